@@ -1,0 +1,42 @@
+// Built-in procedural volumes, generated slab by slab at any size.
+#pragma once
+
+#include <memory>
+#include <optional>
+#include <string>
+#include <string_view>
+
+#include <volstream/brickstore/volume_source.h>
+
+namespace volstream::brickstore {
+
+enum class PhantomKind {
+  kSheppLogan,     ///< 3D Shepp-Logan head (Kak & Slaney's ten ellipsoids)
+  kMarschnerLobb,  ///< Marschner & Lobb 1994 test signal, f_M = 6, alpha = 0.25
+  kCloud,          ///< sparse noise-modulated blobs in mostly empty space
+};
+
+std::string_view toString(PhantomKind kind);  ///< "shepp-logan", "marschner-lobb", "cloud"
+std::optional<PhantomKind> parsePhantomKind(std::string_view s);
+
+struct PhantomSpec {
+  PhantomKind kind = PhantomKind::kSheppLogan;
+  Dims dims{64, 64, 64};
+  VoxelType type = VoxelType::kU8;
+  /// "phantom:shepp-logan:64x64x64:u8".
+  std::string toString() const;
+};
+
+/// Parses "phantom:KIND:XxYxZ[:TYPE]". Returns nullopt if `spec` does not start
+/// with "phantom:"; throws Error(kInvalidArgument) if it does but is malformed.
+std::optional<PhantomSpec> parsePhantomSpec(std::string_view spec);
+
+/// The phantom's value at normalised position p in [-1,1]^3 (voxel centres map
+/// to (2i+1)/n - 1), in [0,1]. This is the analytic definition the source samples.
+double phantomValue(PhantomKind kind, double x, double y, double z);
+
+/// A source generating the phantom; values in [0,1] are scaled to the type's
+/// range (u8: 0..255, u16: 0..65535, i16: 0..32767; f32 unscaled) and rounded.
+std::unique_ptr<VolumeSource> makePhantomSource(const PhantomSpec& spec);
+
+}  // namespace volstream::brickstore

@@ -1,0 +1,21 @@
+# volstream_options: an INTERFACE target carrying warnings and sanitizer flags.
+# Every volstream target links it PRIVATE-ly; nothing edits CMAKE_CXX_FLAGS.
+add_library(volstream_options INTERFACE)
+add_library(volstream::options ALIAS volstream_options)
+target_compile_features(volstream_options INTERFACE cxx_std_20)
+target_compile_options(volstream_options INTERFACE -Wall -Wextra)
+if(VS_WERROR)
+  target_compile_options(volstream_options INTERFACE -Werror)
+endif()
+if(VS_SANITIZE)
+  target_compile_options(volstream_options INTERFACE -fsanitize=address,undefined -fno-omit-frame-pointer)
+  target_link_options(volstream_options INTERFACE -fsanitize=address,undefined)
+endif()
+if(VS_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+    message(FATAL_ERROR "VS_FUZZ=ON needs clang: configure with -DCMAKE_CXX_COMPILER=clang++ -DCMAKE_C_COMPILER=clang")
+  endif()
+  # Instrument the libraries for coverage; the fuzz executables add -fsanitize=fuzzer themselves.
+  target_compile_options(volstream_options INTERFACE -fsanitize=fuzzer-no-link,address,undefined -fno-omit-frame-pointer)
+  target_link_options(volstream_options INTERFACE -fsanitize=address,undefined)
+endif()

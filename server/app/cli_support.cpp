@@ -1,0 +1,125 @@
+#include "cli_support.h"
+
+#include <unistd.h>
+
+#include <cstdio>
+#include <fstream>
+
+#include <fmt/format.h>
+
+#include <volstream/brickstore/errc.h>
+
+namespace volstream::app {
+
+using brickstore::Errc;
+using brickstore::Error;
+
+void InputArgs::addTo(CLI::App& cmd) {
+  cmd.add_option("INPUT", input,
+                 "Volume: a .nii/.nii.gz, .vdb, .nhdr/.mhd, raw file (with --dims/--type), "
+                 "a folder or printf pattern of TIFF/PNG slices, or phantom:KIND:XxYxZ[:TYPE] "
+                 "(KIND: shepp-logan, marschner-lobb, cloud)")
+      ->required();
+  cmd.add_option("--dims", dims, "Raw input: dimensions X Y Z")->expected(3);
+  cmd.add_option("--type", type, "Raw input: voxel type u8|u16|i16|f32");
+  cmd.add_option("--endian", endian, "Raw input: byte order little|big")
+      ->check(CLI::IsMember({"little", "big"}));
+  cmd.add_option("--spacing", spacing, "Voxel spacing X Y Z (overrides the file's)")->expected(3);
+  cmd.add_option("--header-bytes", headerBytes, "Raw input: bytes to skip before the voxels");
+}
+
+brickstore::ImportOptions InputArgs::options() const {
+  brickstore::ImportOptions o;
+  if (!dims.empty()) o.dims = brickstore::Dims{dims[0], dims[1], dims[2]};
+  if (!type.empty()) {
+    o.type = codec::parseVoxelType(type);
+    if (!o.type)
+      throw Error(Errc::kInvalidArgument,
+                  fmt::format("--type: unknown voxel type '{}' (accepted: u8, u16, i16, f32)", type));
+  }
+  o.endian = endian == "big" ? brickstore::Endian::kBig : brickstore::Endian::kLittle;
+  if (!spacing.empty()) {
+    for (double s : spacing)
+      if (!(s > 0) || !std::isfinite(s))
+        throw Error(Errc::kInvalidArgument,
+                    fmt::format("--spacing: {} is not a positive finite number", s));
+    o.spacing = std::array<double, 3>{spacing[0], spacing[1], spacing[2]};
+  }
+  o.headerBytes = headerBytes;
+  return o;
+}
+
+ProgressBar::ProgressBar(std::string label, std::uint64_t total, std::string unit,
+                         double unitScale)
+    : label_(std::move(label)),
+      unit_(std::move(unit)),
+      total_(total),
+      unitScale_(unitScale),
+      tty_(::isatty(STDERR_FILENO) != 0),
+      start_(std::chrono::steady_clock::now()),
+      lastDraw_(start_) {}
+
+ProgressBar::~ProgressBar() { finish(); }
+
+void ProgressBar::update(std::uint64_t done) {
+  done_ = done;
+  const auto now = std::chrono::steady_clock::now();
+  if (tty_) {
+    if (now - lastDraw_ < std::chrono::milliseconds(100)) return;
+    lastDraw_ = now;
+    draw(false);
+  } else {
+    const int decile = total_ ? int(10 * done_ / total_) : 10;
+    if (decile != lastDecile_ && decile < 10) {
+      lastDecile_ = decile;
+      draw(false);
+    }
+  }
+}
+
+void ProgressBar::finish() {
+  if (finished_) return;
+  finished_ = true;
+  done_ = std::max(done_, std::uint64_t(0));
+  draw(true);
+}
+
+void ProgressBar::draw(bool final) {
+  const double elapsed =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count();
+  const double frac = total_ ? std::min(1.0, double(done_) / double(total_)) : 1.0;
+  const double rate = elapsed > 0 ? double(done_) * unitScale_ / elapsed : 0.0;
+  const double eta = frac > 0 ? elapsed * (1.0 - frac) / frac : 0.0;
+  constexpr int kWidth = 30;
+  const int filled = int(frac * kWidth);
+  std::string bar(std::size_t(filled), '#');
+  bar.append(std::size_t(kWidth - filled), '.');
+  const std::string line =
+      fmt::format("{} [{}] {:5.1f}%  {:.1f} {}/s  {} {:.0f}s", label_, bar, 100.0 * frac, rate,
+                  unit_, final ? "took" : "eta", final ? elapsed : eta);
+  if (tty_)
+    std::fprintf(stderr, "\r%s\x1b[K%s", line.c_str(), final ? "\n" : "");
+  else
+    std::fprintf(stderr, "%s\n", line.c_str());
+  std::fflush(stderr);
+}
+
+std::string formatBytes(double bytes) {
+  const char* units[] = {"B", "KiB", "MiB", "GiB", "TiB"};
+  int u = 0;
+  while (bytes >= 1024.0 && u < 4) {
+    bytes /= 1024.0;
+    ++u;
+  }
+  return u == 0 ? fmt::format("{:.0f} B", bytes) : fmt::format("{:.1f} {}", bytes, units[u]);
+}
+
+std::uint64_t peakRssBytes() {
+  std::ifstream status("/proc/self/status");
+  std::string line;
+  while (std::getline(status, line))
+    if (line.rfind("VmHWM:", 0) == 0) return std::stoull(line.substr(6)) * 1024;
+  return 0;
+}
+
+}  // namespace volstream::app

@@ -1,0 +1,40 @@
+// `volstream`: the one command-line tool (import-info, phantom, and later build,
+// info, verify, extract, render, serve, demo).
+#include <cstdio>
+#include <exception>
+#include <vector>
+
+#include <CLI/CLI.hpp>
+#include <fmt/format.h>
+
+#include <volstream/brickstore/errc.h>
+
+#include "commands.h"
+
+int main(int argc, char** argv) {
+  CLI::App app{"volstream: out-of-core volume brick store and streaming render server"};
+  app.set_version_flag("--version", std::string("volstream ") + VS_VERSION);
+  app.require_subcommand(1);
+  app.failure_message([](const CLI::App*, const CLI::Error& e) {
+    return fmt::format("error: {} (run with --help for usage)\n", e.what());
+  });
+
+  const std::vector<volstream::app::Command> commands = {
+      volstream::app::addImportInfoCommand(app),
+      volstream::app::addPhantomCommand(app),
+  };
+
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e);
+  }
+  try {
+    for (const auto& command : commands)
+      if (command.cli->parsed()) return command.run();
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "error: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}
