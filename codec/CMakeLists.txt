@@ -1,6 +1,7 @@
 # volstream::codec — brick codecs (encode/decode one brick), error metrics. Uses zstd only.
 add_library(volstream_codec
   src/errc.cpp
+  src/registry.cpp
 )
 add_library(volstream::codec ALIAS volstream_codec)
 target_include_directories(volstream_codec PUBLIC

@@ -1,15 +1,52 @@
 # Tests: one GoogleTest binary per module, linking only that module and what it may
-# use, so a layering violation fails to link. Benchmarks under bench/, fuzz targets
-# under fuzz/.
+# use, so a layering violation fails to link. Benchmarks under bench/ (built, never
+# run by ctest), libFuzzer targets under fuzz/ (a separate clang build, VS_FUZZ=ON).
 include(GoogleTest)
 
-if(VS_BUILD_TESTS AND NOT VS_FUZZ)
-  add_executable(brickstore_tests
-    brickstore/phantom_test.cpp
-    brickstore/volume_source_test.cpp
-  )
-  target_link_libraries(brickstore_tests PRIVATE volstream::brickstore volstream::options
-                        GTest::gtest_main fmt::fmt)
-  target_include_directories(brickstore_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/support)
-  gtest_discover_tests(brickstore_tests DISCOVERY_TIMEOUT 60 PROPERTIES LABELS brickstore)
+if(VS_FUZZ)
+  add_subdirectory(fuzz)
+  return()
+endif()
+
+function(vs_add_test_binary name)
+  cmake_parse_arguments(ARG "" "LABEL" "SOURCES;LIBS" ${ARGN})
+  add_executable(${name} ${ARG_SOURCES})
+  target_link_libraries(${name} PRIVATE ${ARG_LIBS} volstream::options GTest::gtest_main
+                        GTest::gmock fmt::fmt)
+  target_include_directories(${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/support)
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES LABELS ${ARG_LABEL})
+endfunction()
+
+if(VS_BUILD_TESTS)
+  vs_add_test_binary(codec_tests LABEL codec
+    SOURCES
+      codec/codec_conformance_test.cpp
+      codec/codec_registry_test.cpp
+    LIBS volstream::codec)
+
+  vs_add_test_binary(brickstore_tests LABEL brickstore
+    SOURCES
+      brickstore/atomic_file_test.cpp
+      brickstore/image_stack_importer_test.cpp
+      brickstore/nifti_importer_test.cpp
+      brickstore/phantom_test.cpp
+      brickstore/raw_importer_test.cpp
+      brickstore/vdb_importer_test.cpp
+      brickstore/volume_source_test.cpp
+      brickstore/volume_stats_test.cpp
+    LIBS volstream::brickstore OpenVDB::openvdb OpenImageIO::OpenImageIO ZLIB::ZLIB)
+  # Private headers of brickstore (format parsers) are tested directly.
+  target_include_directories(brickstore_tests PRIVATE ${PROJECT_SOURCE_DIR}/brickstore/src)
+
+  if(VS_BUILD_SERVER)
+    vs_add_test_binary(cli_tests LABEL cli
+      SOURCES cli/cli_test.cpp
+      LIBS volstream::brickstore)
+    add_dependencies(cli_tests volstream)
+    target_compile_definitions(cli_tests PRIVATE VS_CLI_PATH="$<TARGET_FILE:volstream>")
+  endif()
+endif()
+
+if(VS_BUILD_BENCH)
+  add_subdirectory(bench)
 endif()

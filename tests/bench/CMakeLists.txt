@@ -1,0 +1,5 @@
+# Benchmarks: print tables, never run by ctest.
+add_executable(import_bench import_bench.cpp)
+target_link_libraries(import_bench PRIVATE volstream::brickstore volstream::options fmt::fmt
+                      OpenImageIO::OpenImageIO ZLIB::ZLIB)
+target_include_directories(import_bench PRIVATE ${PROJECT_SOURCE_DIR}/tests/support)

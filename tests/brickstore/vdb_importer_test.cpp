@@ -1,0 +1,2 @@
+// Placeholder: tests land with the code they cover.
+#include <gtest/gtest.h>
