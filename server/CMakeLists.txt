@@ -11,7 +11,9 @@ add_executable(volstream
   app/main.cpp
   app/cli_support.cpp
   app/command_import_info.cpp
+  app/command_build.cpp
   app/command_phantom.cpp
+  app/command_store.cpp
 )
 target_link_libraries(volstream PRIVATE volstream::server volstream::brickstore volstream::options
                       CLI11::CLI11 fmt::fmt nlohmann_json::nlohmann_json)

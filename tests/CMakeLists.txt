@@ -41,7 +41,7 @@ if(VS_BUILD_TESTS)
   if(VS_BUILD_SERVER)
     vs_add_test_binary(cli_tests LABEL cli
       SOURCES cli/cli_test.cpp
-      LIBS volstream::brickstore)
+      LIBS nlohmann_json::nlohmann_json)
     add_dependencies(cli_tests volstream)
     target_compile_definitions(cli_tests PRIVATE VS_CLI_PATH="$<TARGET_FILE:volstream>")
   endif()

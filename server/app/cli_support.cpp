@@ -49,6 +49,37 @@ brickstore::ImportOptions InputArgs::options() const {
   return o;
 }
 
+void CodecArgs::addTo(CLI::App& cmd) {
+  cmd.add_option("--level", level, "zstd: compression level");
+  cmd.add_option("--max-error", maxError, "wavelet/auto: max abs error bound per voxel");
+  cmd.add_option("--psnr", psnr, "wavelet: target PSNR in dB");
+  cmd.add_option("--codebook", codebook, "vq: codebook entries (256, 1024, 4096)");
+  cmd.add_option("--tolerance", tolerance, "zfp: fixed-accuracy tolerance");
+  cmd.add_option("--rate", rate, "zfp: fixed rate in bits per voxel");
+  cmd.add_option("--param", extra, "Any codec parameter as NAME=VALUE (repeatable)");
+}
+
+codec::CodecParams CodecArgs::params() const {
+  codec::CodecParams p;
+  auto set = [&](const char* name, const std::optional<std::string>& v) {
+    if (v) p[name] = *v;
+  };
+  set("level", level);
+  set("max_error", maxError);
+  set("psnr", psnr);
+  set("codebook", codebook);
+  set("tolerance", tolerance);
+  set("rate", rate);
+  for (const std::string& kv : extra) {
+    const auto eq = kv.find('=');
+    if (eq == std::string::npos || eq == 0)
+      throw Error(Errc::kInvalidArgument,
+                  fmt::format("--param: expected NAME=VALUE, got '{}'", kv));
+    p[kv.substr(0, eq)] = kv.substr(eq + 1);
+  }
+  return p;
+}
+
 ProgressBar::ProgressBar(std::string label, std::uint64_t total, std::string unit,
                          double unitScale)
     : label_(std::move(label)),
@@ -68,20 +99,13 @@ void ProgressBar::update(std::uint64_t done) {
     if (now - lastDraw_ < std::chrono::milliseconds(100)) return;
     lastDraw_ = now;
     draw(false);
-  } else {
-    const int decile = total_ ? int(10 * done_ / total_) : 10;
-    if (decile != lastDecile_ && decile < 10) {
-      lastDecile_ = decile;
-      draw(false);
-    }
   }
 }
 
 void ProgressBar::finish() {
   if (finished_) return;
   finished_ = true;
-  done_ = std::max(done_, std::uint64_t(0));
-  draw(true);
+  if (tty_) draw(true);
 }
 
 void ProgressBar::draw(bool final) {
@@ -97,10 +121,7 @@ void ProgressBar::draw(bool final) {
   const std::string line =
       fmt::format("{} [{}] {:5.1f}%  {:.1f} {}/s  {} {:.0f}s", label_, bar, 100.0 * frac, rate,
                   unit_, final ? "took" : "eta", final ? elapsed : eta);
-  if (tty_)
-    std::fprintf(stderr, "\r%s\x1b[K%s", line.c_str(), final ? "\n" : "");
-  else
-    std::fprintf(stderr, "%s\n", line.c_str());
+  std::fprintf(stderr, "\r%s\x1b[K%s", line.c_str(), final ? "\n" : "");
   std::fflush(stderr);
 }
 

@@ -3,6 +3,7 @@
 #pragma once
 
 #include <chrono>
+#include <optional>
 #include <cstdint>
 #include <string>
 #include <vector>
@@ -10,6 +11,7 @@
 #include <CLI/CLI.hpp>
 
 #include <volstream/brickstore/importer.h>
+#include <volstream/codec/codec.h>
 
 namespace volstream::app {
 
@@ -29,8 +31,22 @@ struct InputArgs {
   brickstore::ImportOptions options() const;
 };
 
+/// Codec options: the named flags of the command-line contract (--level,
+/// --max-error, --psnr, --codebook, --tolerance, --rate) and --param NAME=VALUE.
+/// Each becomes a codec parameter; the codec rejects the ones it does not take.
+struct CodecArgs {
+  std::optional<std::string> level, maxError, psnr, codebook, tolerance, rate;
+  std::vector<std::string> extra;
+
+  void addTo(CLI::App& cmd);
+  /// Throws brickstore::Error(kInvalidArgument) for a --param without '='.
+  codec::CodecParams params() const;
+};
+
 /// A one-line progress bar with rate and ETA on stderr. Redraws at most 10 times
-/// a second; when stderr is not a terminal it prints a line every 10%.
+/// a second. When stderr is not a terminal it draws nothing, so that stderr of a
+/// script or test holds only the "error: ..." line (the command's summary line on
+/// stdout says what was done).
 class ProgressBar {
  public:
   ProgressBar(std::string label, std::uint64_t total, std::string unit = "MB",
@@ -45,7 +61,6 @@ class ProgressBar {
   std::uint64_t total_, done_ = 0;
   double unitScale_;
   bool tty_, finished_ = false;
-  int lastDecile_ = -1;
   std::chrono::steady_clock::time_point start_, lastDraw_;
 };
 

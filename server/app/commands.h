@@ -16,5 +16,9 @@ struct Command {
 
 Command addImportInfoCommand(CLI::App& app);
 Command addPhantomCommand(CLI::App& app);
+Command addBuildCommand(CLI::App& app);
+Command addInfoCommand(CLI::App& app);
+Command addVerifyCommand(CLI::App& app);
+Command addExtractCommand(CLI::App& app);
 
 }  // namespace volstream::app

@@ -22,6 +22,10 @@ int main(int argc, char** argv) {
   const std::vector<volstream::app::Command> commands = {
       volstream::app::addImportInfoCommand(app),
       volstream::app::addPhantomCommand(app),
+      volstream::app::addBuildCommand(app),
+      volstream::app::addInfoCommand(app),
+      volstream::app::addVerifyCommand(app),
+      volstream::app::addExtractCommand(app),
   };
 
   try {

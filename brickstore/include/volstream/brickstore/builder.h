@@ -1,0 +1,58 @@
+// volstream build: a volume source -> a brick store, streamed with bounded memory.
+#pragma once
+
+#include <atomic>
+#include <cstdint>
+#include <functional>
+#include <optional>
+#include <string>
+
+#include <volstream/brickstore/volume_source.h>
+#include <volstream/codec/codec.h>
+
+namespace volstream::brickstore {
+
+struct BuildOptions {
+  std::uint32_t brickSize = 32;  ///< interior edge B (power of two)
+  std::uint32_t apron = 2;       ///< apron A (2 allows on-the-fly central differences)
+  std::string codec = "zstd";
+  codec::CodecParams codecParams;
+  int threads = 0;                            ///< encoder threads; 0 = hardware concurrency
+  std::uint64_t memoryLimitBytes = 1ull << 30;  ///< budget for the streaming pipeline
+  /// Value of empty space. Default: the source's own background if it has one
+  /// (OpenVDB), else the volume minimum, found by a first scan pass.
+  std::optional<double> background;
+  /// Measure each brick's error against the level-0 voxels it stands for (one
+  /// more pass over the source). Off: levels >= 1 record NaN ("not measured").
+  bool measureErrors = true;
+  std::string metadataSource;  ///< recorded in the store's metadata ("source")
+};
+
+/// Progress of a build: `stage` is "scan", "build" or "errors"; done/total in voxels.
+struct BuildProgress {
+  const char* stage = "";
+  std::uint64_t done = 0, total = 0;
+};
+
+struct BuildSummary {
+  std::uint64_t inputBytes = 0;  ///< level-0 voxels x bytes per voxel
+  std::uint64_t fileBytes = 0;   ///< size of the written store
+  std::uint64_t payloadBytes = 0;
+  std::uint64_t bricksTotal = 0, bricksStored = 0, bricksEmpty = 0;
+  int levels = 0;
+  double seconds = 0;
+  std::uint64_t pipelineBytes = 0;  ///< planned peak of the level buffers
+  double background = 0;
+};
+
+/// Builds `outPath` from `source`. The file appears only when complete (temp file,
+/// fsync, rename); on any error or cancellation the old `outPath`, if any, is
+/// untouched. Throws Error (kInvalidArgument for options or a memory limit too
+/// small for the slab geometry, kCancelled, I/O errors) or codec::CodecError.
+/// progress may be called from the calling thread only.
+BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
+                        const BuildOptions& options, const codec::CodecRegistry& codecs,
+                        const std::function<void(const BuildProgress&)>& progress = {},
+                        const std::atomic<bool>* cancel = nullptr);
+
+}  // namespace volstream::brickstore

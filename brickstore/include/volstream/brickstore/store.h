@@ -1,0 +1,115 @@
+// Reading a brick store (.vbs): header, levels, brick index, payloads.
+// The file format is brickstore/FORMAT.md.
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <memory>
+#include <optional>
+#include <span>
+#include <string>
+#include <system_error>
+#include <vector>
+
+#include <volstream/brickstore/octree_layout.h>
+#include <volstream/brickstore/volume.h>
+#include <volstream/codec/codec.h>
+
+namespace volstream::brickstore {
+
+/// The one store format version this code writes; readers accept 1..kStoreVersion.
+inline constexpr std::uint32_t kStoreVersion = 1;
+
+/// Numeric codec id 0: the brick is empty (every stored voxel equals the
+/// background) and has no payload.
+inline constexpr std::uint8_t kEmptyCodecId = 0;
+
+/// What the index says about one brick (FORMAT.md "Brick entry").
+struct BrickInfo {
+  std::uint64_t payloadOffset = 0;
+  std::uint32_t payloadSize = 0;
+  std::uint8_t codecId = kEmptyCodecId;
+  std::uint64_t checksum = 0;  ///< XXH64 (seed 0) of the payload; 0 when empty
+  float min = 0, max = 0;      ///< finite range over all stored voxels (interior + apron)
+  float mean = 0;              ///< mean of the finite interior voxels
+  float maxError = 0;          ///< max |level-0 voxel - this brick's voxel| over the footprint
+  float rmsError = 0;          ///< RMS of the same differences
+
+  bool empty() const { return codecId == kEmptyCodecId; }
+  std::string toString() const;
+};
+
+/// Per-level summary (FORMAT.md "Level record").
+struct LevelInfo {
+  Dims dims;
+  std::array<std::uint32_t, 3> bricks{};
+  std::uint64_t storedBricks = 0;
+  std::uint64_t storedBytes = 0;
+  float maxError = 0, rmsError = 0;
+};
+
+/// Fixed facts about the volume a store holds.
+struct StoreHeader {
+  std::uint32_t version = kStoreVersion;
+  Dims dims;
+  VoxelType type = VoxelType::kU8;
+  std::uint32_t brickSize = 32, apron = 2;
+  std::uint32_t levelCount = 0;
+  std::array<double, 3> spacing{1, 1, 1};
+  double background = 0;
+  double valueMin = 0, valueMax = 0;  ///< finite range of the level-0 voxels
+  std::uint64_t nanCount = 0, infCount = 0;
+};
+
+/// An open store. Immutable after open(): every method is const and thread-safe;
+/// reads use pread on one descriptor (no lock). Share it via shared_ptr.
+class Store {
+ public:
+  /// Opens and validates `path` (magic, version, footer, section checksums, level
+  /// table against the geometry, every index entry in range). Throws Error naming
+  /// the file and the first problem: kBadMagic, kUnsupportedVersion, kTruncated,
+  /// kChecksumMismatch, kIndexOutOfRange, kCorruptStore, kIo.
+  static std::shared_ptr<const Store> open(const std::string& path);
+
+  ~Store();
+  const std::string& path() const { return path_; }
+  const StoreHeader& header() const { return header_; }
+  const OctreeLayout& layout() const { return layout_; }
+  const LevelInfo& level(int level) const { return levels_.at(std::size_t(level)); }
+  /// Build metadata (JSON text): source, codec and parameters, builder version.
+  const std::string& metadata() const { return metadata_; }
+  std::uint64_t fileSize() const { return fileSize_; }
+  /// Shape of every decoded brick: (B+2A)^3 of the store's type.
+  codec::BrickShape brickShape() const;
+
+  /// The index entry of `key`; nullptr if the key is outside the octree.
+  const BrickInfo* find(const BrickKey& key) const;
+  const BrickInfo& info(std::uint64_t linearIndex) const { return entries_[linearIndex]; }
+
+  /// Reads the payload of a stored brick into `out` (resized) and verifies its
+  /// checksum. Errors: kNoSuchBrick, kIo, kTruncated, kChecksumMismatch.
+  std::error_code readPayload(const BrickKey& key, std::vector<std::byte>& out) const;
+
+  /// Reads, verifies and decodes one brick into `out` (brickShape().byteSize()
+  /// bytes); an empty brick is filled with the background. `codecs` supplies the
+  /// decoders by numeric id. Errors as readPayload plus kDecodeFailed.
+  std::error_code readBrick(const BrickKey& key, const codec::CodecRegistry& codecs,
+                            std::span<std::byte> out) const;
+
+ private:
+  Store() = default;
+  std::string path_;
+  int fd_ = -1;
+  std::uint64_t fileSize_ = 0;
+  StoreHeader header_;
+  OctreeLayout layout_{Dims{1, 1, 1}, 4, 0};
+  std::vector<LevelInfo> levels_;
+  std::vector<BrickInfo> entries_;
+  std::string metadata_;
+  std::uint64_t payloadEnd_ = 0;
+};
+
+/// Fills `out` (shape.byteSize()) with `value` converted to the shape's type.
+void fillBrick(const codec::BrickShape& shape, double value, std::span<std::byte> out);
+
+}  // namespace volstream::brickstore

@@ -1,0 +1,625 @@
+// The streaming brick builder (course notes ch. 46 "Bricking" with overlap,
+// ch. 47 octree multi-resolution built bottom-up by merging 2x2x2 voxels).
+//
+// Three passes over the source, each slab by slab in ascending z:
+//   1. scan   - the volume minimum, the default background (skipped when the
+//               background is given or the source defines one);
+//   2. build  - level-0 slices flow into a chain of LevelStages. Each stage keeps
+//               a window of B + 2A slices of its level, cuts a row of bricks
+//               (with aprons, clamped at the volume border) as soon as the window
+//               holds it, and feeds 2x2x2 box-filtered slices to the next stage.
+//               Bricks are stats'ed, encoded in parallel and appended in order.
+//   3. errors - every level-0 voxel is compared with the decoded voxel of each
+//               level >= 1 that stands for it (brick rows are decoded from the
+//               temporary store), giving exact per-brick max and RMS errors.
+// Memory is bounded by the level windows (about 1.4 (B+2A+2) slices of level 0)
+// plus one source slab, independent of the volume's depth.
+#include <volstream/brickstore/builder.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <deque>
+#include <limits>
+#include <memory>
+#include <thread>
+#include <vector>
+
+#include <fmt/format.h>
+#include <nlohmann/json.hpp>
+
+#include <volstream/brickstore/errc.h>
+#include <volstream/brickstore/octree_layout.h>
+#include <volstream/brickstore/store.h>
+#include <volstream/brickstore/volume_stats.h>
+#include <volstream/codec/check.h>
+
+#include "file_io.h"
+#include "store_format.h"
+#include "store_writer.h"
+
+namespace volstream::brickstore {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+template <typename T>
+bool isFiniteValue(T v) {
+  if constexpr (std::is_floating_point_v<T>)
+    return std::isfinite(v);
+  else
+    return true;
+}
+
+template <typename T>
+T fromDouble(double v) {
+  if constexpr (std::is_floating_point_v<T>)
+    return T(v);
+  else
+    return T(std::clamp(std::round(v), double(std::numeric_limits<T>::lowest()),
+                        double(std::numeric_limits<T>::max())));
+}
+
+/// The level filter (FORMAT.md "Levels"): the mean of the 2x2x2 level-L voxels
+/// (indices clamped to the level, so an odd last plane is averaged with itself),
+/// over the finite ones; integers round half away from zero. If none of the 8
+/// is finite, the first of them in x, y, z order.
+template <typename T>
+T boxFilter(const T* const v[8]) {
+  double sum = 0;
+  int n = 0;
+  for (int c = 0; c < 8; ++c)
+    if (isFiniteValue(*v[c])) {
+      sum += double(*v[c]);
+      ++n;
+    }
+  if (n == 0) return *v[0];
+  return fromDouble<T>(sum / n);
+}
+
+struct Slice {
+  std::uint64_t z = 0;
+  std::vector<std::byte> bytes;  // typed as T by the stage
+};
+
+/// Per-brick results of a row, produced by workers, written in order.
+struct BrickResult {
+  BrickInfo info;
+  std::vector<std::byte> payload;
+};
+
+class WorkerPool {
+ public:
+  explicit WorkerPool(int threads) : threads_(std::max(1, threads)) {}
+  /// Runs fn(index) for index in [0, count) on up to threads_ threads; rethrows
+  /// the first exception.
+  template <typename F>
+  void parallelFor(std::size_t count, F&& fn) {
+    if (threads_ == 1 || count <= 1) {
+      for (std::size_t i = 0; i < count; ++i) fn(i);
+      return;
+    }
+    std::atomic<std::size_t> next{0};
+    std::exception_ptr error;
+    std::mutex errorMutex;
+    auto work = [&] {
+      for (std::size_t i; (i = next.fetch_add(1)) < count;) {
+        try {
+          fn(i);
+        } catch (...) {
+          std::lock_guard lock(errorMutex);
+          if (!error) error = std::current_exception();
+          next = count;
+        }
+      }
+    };
+    std::vector<std::jthread> pool;
+    for (int t = 1; t < std::min<int>(threads_, int(count)); ++t) pool.emplace_back(work);
+    work();
+    pool.clear();
+    if (error) std::rethrow_exception(error);
+  }
+  int threads() const { return threads_; }
+
+ private:
+  int threads_;
+};
+
+template <typename T>
+class Builder {
+ public:
+  Builder(VolumeSource& source, const OctreeLayout& layout, const BuildOptions& options,
+          const codec::Codec& codec, std::uint8_t codecId, double background,
+          detail::StoreWriter& writer, WorkerPool& pool)
+      : source_(source),
+        layout_(layout),
+        options_(options),
+        codec_(codec),
+        codecId_(codecId),
+        background_(fromDouble<T>(background)),
+        writer_(writer),
+        pool_(pool),
+        levelErrors_(std::size_t(layout.levelCount())) {
+    for (int L = 0; L < layout.levelCount(); ++L) stages_.push_back(Stage{L, {}, 0, {}});
+  }
+
+  /// Pass 2; also gathers the level-0 value range for the header.
+  void build(std::uint64_t slabSlices, const std::function<void(std::uint64_t)>& progress,
+             const std::atomic<bool>* cancel) {
+    const VolumeDesc& desc = source_.desc();
+    const std::uint64_t sliceBytes = desc.sliceBytes();
+    std::vector<std::byte> slab(slabSlices * sliceBytes);
+    for (std::uint64_t z0 = 0; z0 < desc.dims.z; z0 += slabSlices) {
+      if (cancel && cancel->load()) throw Error(Errc::kCancelled, "build cancelled");
+      const std::uint64_t count = std::min(slabSlices, desc.dims.z - z0);
+      source_.readSlab(z0, count, std::span(slab.data(), count * sliceBytes));
+      for (std::uint64_t s = 0; s < count; ++s) {
+        Slice slice{z0 + s, std::vector<std::byte>(slab.begin() + std::ptrdiff_t(s * sliceBytes),
+                                                   slab.begin() + std::ptrdiff_t((s + 1) * sliceBytes))};
+        accumulateHeaderStats(slice);
+        push(0, std::move(slice));
+      }
+      if (progress) progress((z0 + count) * desc.sliceVoxels());
+    }
+  }
+
+  /// Pass 3: exact errors of levels >= 1 against the level-0 voxels.
+  void measureErrors(std::uint64_t slabSlices, const std::function<void(std::uint64_t)>& progress,
+                     const std::atomic<bool>* cancel, const codec::CodecRegistry& codecs);
+
+  /// Levels >= 1 record NaN errors ("not measured", FORMAT.md "Brick entry").
+  void markErrorsUnmeasured() {
+    const float nan = std::numeric_limits<float>::quiet_NaN();
+    for (std::uint64_t n = layout_.firstIndexOfLevel(1); n < layout_.totalBricks(); ++n)
+      writer_.entries()[n].maxError = writer_.entries()[n].rmsError = nan;
+    for (int L = 1; L < layout_.levelCount(); ++L)
+      levelErrors_[std::size_t(L)].maxError = levelErrors_[std::size_t(L)].rmsError = nan;
+  }
+
+  const std::vector<LevelInfo>& levelErrors() const { return levelErrors_; }
+  double valueMin() const { return finiteCount_ ? min_ : 0.0; }
+  double valueMax() const { return finiteCount_ ? max_ : 0.0; }
+  std::uint64_t nanCount() const { return nanCount_; }
+  std::uint64_t infCount() const { return infCount_; }
+
+ private:
+  struct Stage {
+    int level;
+    std::deque<Slice> window;
+    std::uint32_t nextRow;
+    Slice pendingEven;  // slice 2s awaiting 2s+1 for the next level
+  };
+
+  void accumulateHeaderStats(const Slice& slice) {
+    const T* v = reinterpret_cast<const T*>(slice.bytes.data());
+    const std::size_t n = slice.bytes.size() / sizeof(T);
+    for (std::size_t i = 0; i < n; ++i) {
+      if constexpr (std::is_floating_point_v<T>) {
+        if (std::isnan(v[i])) {
+          ++nanCount_;
+          continue;
+        }
+        if (std::isinf(v[i])) {
+          ++infCount_;
+          continue;
+        }
+      }
+      min_ = std::min(min_, double(v[i]));
+      max_ = std::max(max_, double(v[i]));
+      ++finiteCount_;
+    }
+  }
+
+  void push(int level, Slice&& slice) {
+    Stage& st = stages_[std::size_t(level)];
+    const Dims& d = layout_.levelDims(level);
+    if (level + 1 < layout_.levelCount()) {
+      if (slice.z % 2 == 0) {
+        st.pendingEven = Slice{slice.z, slice.bytes};
+        if (slice.z + 1 == d.z) push(level + 1, downsample(level, st.pendingEven, st.pendingEven));
+      } else {
+        push(level + 1, downsample(level, st.pendingEven, slice));
+      }
+    }
+    st.window.push_back(std::move(slice));
+    const std::uint32_t B = layout_.brickSize(), A = layout_.apron();
+    const std::uint32_t rows = layout_.bricksPerAxis(level)[2];
+    while (st.nextRow < rows) {
+      const std::uint64_t needed = std::min<std::uint64_t>(std::uint64_t(st.nextRow + 1) * B + A, d.z) - 1;
+      if (st.window.back().z < needed) break;
+      emitRow(level, st.nextRow);
+      ++st.nextRow;
+      const std::uint64_t keepFrom = std::uint64_t(st.nextRow) * B >= A ? std::uint64_t(st.nextRow) * B - A : 0;
+      while (!st.window.empty() && st.window.front().z < keepFrom) st.window.pop_front();
+    }
+  }
+
+  Slice downsample(int level, const Slice& even, const Slice& odd) {
+    const Dims& d = layout_.levelDims(level);
+    const Dims& dn = layout_.levelDims(level + 1);
+    Slice out{even.z / 2, std::vector<std::byte>(dn.x * dn.y * sizeof(T))};
+    const T* a = reinterpret_cast<const T*>(even.bytes.data());
+    const T* b = reinterpret_cast<const T*>(odd.bytes.data());
+    T* o = reinterpret_cast<T*>(out.bytes.data());
+    for (std::uint64_t y = 0; y < dn.y; ++y) {
+      const std::uint64_t y0 = 2 * y, y1 = std::min(2 * y + 1, d.y - 1);
+      for (std::uint64_t x = 0; x < dn.x; ++x) {
+        const std::uint64_t x0 = 2 * x, x1 = std::min(2 * x + 1, d.x - 1);
+        const T* v[8] = {a + y0 * d.x + x0, a + y0 * d.x + x1, a + y1 * d.x + x0,
+                         a + y1 * d.x + x1, b + y0 * d.x + x0, b + y0 * d.x + x1,
+                         b + y1 * d.x + x0, b + y1 * d.x + x1};
+        o[y * dn.x + x] = boxFilter<T>(v);
+      }
+    }
+    return out;
+  }
+
+  void emitRow(int level, std::uint32_t k) {
+    const Stage& st = stages_[std::size_t(level)];
+    const auto& nb = layout_.bricksPerAxis(level);
+    const std::size_t count = std::size_t(nb[0]) * nb[1];
+    std::vector<BrickResult> results(count);
+    pool_.parallelFor(count, [&](std::size_t n) {
+      const BrickKey key{std::uint32_t(level), std::uint32_t(n % nb[0]), std::uint32_t(n / nb[0]), k};
+      results[n] = makeBrick(st, key);
+    });
+    LevelInfo& errors = levelErrors_[std::size_t(level)];
+    for (std::size_t n = 0; n < count; ++n) {
+      const BrickKey key{std::uint32_t(level), std::uint32_t(n % nb[0]), std::uint32_t(n / nb[0]), k};
+      writer_.entry(key) = results[n].info;
+      if (!results[n].payload.empty()) writer_.writePayload(key, results[n].payload);
+      if (level == 0) {
+        errors.maxError = std::max(errors.maxError, results[n].info.maxError);
+        level0SumSq_ += double(results[n].info.rmsError) * results[n].info.rmsError *
+                        double(layout_.interiorBox(key).voxelCount());
+      }
+    }
+    if (level == 0)
+      errors.rmsError = float(std::sqrt(level0SumSq_ / double(layout_.dims().voxelCount())));
+  }
+
+  BrickResult makeBrick(const Stage& st, const BrickKey& key) const {
+    const Dims& d = layout_.levelDims(int(key.level));
+    const std::int64_t B = layout_.brickSize(), A = layout_.apron();
+    const std::uint32_t n = layout_.storedEdge();
+    const codec::BrickShape shape{codec::VoxelType(typeOf()), n, n, n};
+    std::vector<std::byte> bytes(shape.byteSize());
+    T* out = reinterpret_cast<T*>(bytes.data());
+    auto clampTo = [](std::int64_t v, std::uint64_t size) {
+      return std::uint64_t(std::clamp<std::int64_t>(v, 0, std::int64_t(size) - 1));
+    };
+    std::vector<std::uint64_t> xs(n);
+    for (std::uint32_t u = 0; u < n; ++u) xs[u] = clampTo(std::int64_t(key.i) * B - A + u, d.x);
+    const std::uint64_t windowZ0 = st.window.front().z;
+    for (std::uint32_t w = 0; w < n; ++w) {
+      const std::uint64_t z = clampTo(std::int64_t(key.k) * B - A + w, d.z);
+      VS_CHECK_GE(z, windowZ0);
+      const T* slice = reinterpret_cast<const T*>(st.window.at(z - windowZ0).bytes.data());
+      for (std::uint32_t v = 0; v < n; ++v) {
+        const T* row = slice + clampTo(std::int64_t(key.j) * B - A + v, d.y) * d.x;
+        T* dst = out + (std::size_t(w) * n + v) * n;
+        for (std::uint32_t u = 0; u < n; ++u) dst[u] = row[xs[u]];
+      }
+    }
+
+    BrickResult r;
+    BrickInfo& info = r.info;
+    // Range over every stored voxel (what a sampler may touch), mean over the
+    // interior voxels inside the volume.
+    double lo = std::numeric_limits<double>::infinity(), hi = -lo, sum = 0;
+    std::uint64_t finite = 0;
+    bool allBackground = true;
+    const VoxelBox interior = layout_.interiorBox(key);
+    for (std::uint32_t w = 0; w < n; ++w)
+      for (std::uint32_t v = 0; v < n; ++v)
+        for (std::uint32_t u = 0; u < n; ++u) {
+          const T x = out[(std::size_t(w) * n + v) * n + u];
+          allBackground &= std::memcmp(&x, &background_, sizeof(T)) == 0;
+          if (!isFiniteValue(x)) continue;
+          lo = std::min(lo, double(x));
+          hi = std::max(hi, double(x));
+          const std::uint64_t gx = key.i * B - A + u, gy = key.j * B - A + v, gz = key.k * B - A + w;
+          if (u >= A && v >= A && w >= A && gx < interior.hi[0] && gy < interior.hi[1] &&
+              gz < interior.hi[2] && u < A + B && v < A + B && w < A + B) {
+            sum += double(x);
+            ++finite;
+          }
+        }
+    if (allBackground) {
+      info.codecId = kEmptyCodecId;
+      info.min = info.max = info.mean = float(background_);
+      return r;
+    }
+    info.min = std::isfinite(lo) ? float(lo) : 0.f;
+    info.max = std::isfinite(hi) ? float(hi) : 0.f;
+    info.mean = finite ? float(sum / double(finite)) : 0.f;
+    info.codecId = codecId_;
+    r.payload = codec_.encode(shape, bytes);
+    if (key.level == 0 && !codec_.lossless()) measureCodecError(key, shape, bytes, r);
+    return r;
+  }
+
+  // Level 0 of a lossy codec: error of the decoded interior against the input.
+  void measureCodecError(const BrickKey& key, const codec::BrickShape& shape,
+                         const std::vector<std::byte>& original, BrickResult& r) const {
+    std::vector<std::byte> decoded(shape.byteSize());
+    if (auto ec = codec_.decode(shape, r.payload, decoded))
+      throw Error(Errc::kDecodeFailed, fmt::format("codec {} cannot decode its own brick {}: {}",
+                                                   codec_.id(), key.toString(), ec.message()));
+    const std::uint32_t n = shape.nx, A = layout_.apron();
+    const VoxelBox box = layout_.interiorBox(key);
+    const T* a = reinterpret_cast<const T*>(original.data());
+    const T* b = reinterpret_cast<const T*>(decoded.data());
+    double maxAbs = 0, sumSq = 0;
+    std::uint64_t count = 0;
+    for (std::uint64_t z = box.lo[2]; z < box.hi[2]; ++z)
+      for (std::uint64_t y = box.lo[1]; y < box.hi[1]; ++y)
+        for (std::uint64_t x = box.lo[0]; x < box.hi[0]; ++x) {
+          const std::size_t i = ((z - box.lo[2] + A) * n + (y - box.lo[1] + A)) * n + (x - box.lo[0] + A);
+          if (!isFiniteValue(a[i]) || !isFiniteValue(b[i])) continue;
+          const double e = std::abs(double(a[i]) - double(b[i]));
+          maxAbs = std::max(maxAbs, e);
+          sumSq += e * e;
+          ++count;
+        }
+    r.info.maxError = float(maxAbs);
+    r.info.rmsError = count ? float(std::sqrt(sumSq / double(count))) : 0.f;
+  }
+
+  static constexpr codec::VoxelType typeOf() {
+    if constexpr (std::is_same_v<T, std::uint8_t>) return codec::VoxelType::kU8;
+    if constexpr (std::is_same_v<T, std::uint16_t>) return codec::VoxelType::kU16;
+    if constexpr (std::is_same_v<T, std::int16_t>) return codec::VoxelType::kI16;
+    return codec::VoxelType::kF32;
+  }
+
+  VolumeSource& source_;
+  const OctreeLayout& layout_;
+  const BuildOptions& options_;
+  const codec::Codec& codec_;
+  std::uint8_t codecId_;
+  T background_;
+  detail::StoreWriter& writer_;
+  WorkerPool& pool_;
+  std::vector<Stage> stages_;
+  std::vector<LevelInfo> levelErrors_;
+  double min_ = std::numeric_limits<double>::infinity();
+  double max_ = -std::numeric_limits<double>::infinity();
+  std::uint64_t finiteCount_ = 0, nanCount_ = 0, infCount_ = 0;
+  double level0SumSq_ = 0;  // sum of squared level-0 codec errors
+};
+
+template <typename T>
+void Builder<T>::measureErrors(std::uint64_t slabSlices,
+                               const std::function<void(std::uint64_t)>& progress,
+                               const std::atomic<bool>* cancel,
+                               const codec::CodecRegistry& codecs) {
+  const int levels = layout_.levelCount();
+  if (levels <= 1) return;
+  const std::uint32_t B = layout_.brickSize(), A = layout_.apron(), n = layout_.storedEdge();
+  const codec::BrickShape shape{typeOf(), n, n, n};
+  detail::ReadFile temp(writer_.tempPath());
+  std::vector<BrickInfo>& entries = writer_.entries();
+
+  // Per level >= 1: the decoded interiors of the current brick row, laid out as
+  // B slices of the level, and running error sums for that row's bricks.
+  struct RowState {
+    std::int64_t row = -1;
+    std::vector<T> voxels;  // B * dims.y * dims.x
+    std::vector<double> maxAbs, sumSq;
+    std::vector<std::uint64_t> count;
+    double levelSumSq = 0;
+    std::uint64_t levelCount = 0;
+  };
+  std::vector<RowState> rows(static_cast<std::size_t>(levels));
+  std::vector<std::byte> payload, decoded(shape.byteSize());
+  std::unique_ptr<codec::Codec> decoder;
+  const codec::CodecRegistry::Entry* entry = nullptr;
+
+  auto flushRow = [&](int L) {
+    RowState& rs = rows[std::size_t(L)];
+    if (rs.row < 0) return;
+    const auto& nb = layout_.bricksPerAxis(L);
+    for (std::size_t b = 0; b < rs.maxAbs.size(); ++b) {
+      BrickInfo& info = entries[layout_.linearIndex(
+          {std::uint32_t(L), std::uint32_t(b % nb[0]), std::uint32_t(b / nb[0]), std::uint32_t(rs.row)})];
+      info.maxError = float(rs.maxAbs[b]);
+      info.rmsError = rs.count[b] ? float(std::sqrt(rs.sumSq[b] / double(rs.count[b]))) : 0.f;
+      LevelInfo& le = levelErrors_[std::size_t(L)];
+      le.maxError = std::max(le.maxError, info.maxError);
+      rs.levelSumSq += rs.sumSq[b];
+      rs.levelCount += rs.count[b];
+    }
+  };
+
+  auto loadRow = [&](int L, std::uint32_t k) {
+    flushRow(L);
+    RowState& rs = rows[std::size_t(L)];
+    const Dims& d = layout_.levelDims(L);
+    const auto& nb = layout_.bricksPerAxis(L);
+    rs.row = k;
+    rs.voxels.assign(std::size_t(B) * d.y * d.x, T{});
+    rs.maxAbs.assign(std::size_t(nb[0]) * nb[1], 0.0);
+    rs.sumSq.assign(rs.maxAbs.size(), 0.0);
+    rs.count.assign(rs.maxAbs.size(), 0);
+    for (std::uint32_t j = 0; j < nb[1]; ++j)
+      for (std::uint32_t i = 0; i < nb[0]; ++i) {
+        const BrickKey key{std::uint32_t(L), i, j, k};
+        const BrickInfo& info = entries[layout_.linearIndex(key)];
+        if (info.empty()) {
+          fillBrick(shape, double(background_), decoded);
+        } else {
+          payload.resize(info.payloadSize);
+          temp.readAt(info.payloadOffset, payload);
+          if (!entry || entry->numericId != info.codecId) {
+            entry = codecs.findNumeric(info.codecId);
+            VS_CHECK(entry != nullptr);
+            decoder = entry->factory({});
+          }
+          if (auto ec = decoder->decode(shape, payload, decoded))
+            throw Error(Errc::kDecodeFailed, fmt::format("brick {} does not decode: {}",
+                                                         key.toString(), ec.message()));
+        }
+        const T* src = reinterpret_cast<const T*>(decoded.data());
+        const VoxelBox box = layout_.interiorBox(key);
+        for (std::uint64_t z = box.lo[2]; z < box.hi[2]; ++z)
+          for (std::uint64_t y = box.lo[1]; y < box.hi[1]; ++y)
+            for (std::uint64_t x = box.lo[0]; x < box.hi[0]; ++x)
+              rs.voxels[((z - box.lo[2]) * d.y + y) * d.x + x] =
+                  src[((z - box.lo[2] + A) * n + (y - box.lo[1] + A)) * n + (x - box.lo[0] + A)];
+      }
+  };
+
+  const VolumeDesc& desc = source_.desc();
+  std::vector<std::byte> slab(slabSlices * desc.sliceBytes());
+  for (std::uint64_t z0 = 0; z0 < desc.dims.z; z0 += slabSlices) {
+    if (cancel && cancel->load()) throw Error(Errc::kCancelled, "build cancelled");
+    const std::uint64_t count = std::min(slabSlices, desc.dims.z - z0);
+    source_.readSlab(z0, count, std::span(slab.data(), count * desc.sliceBytes()));
+    for (std::uint64_t s = 0; s < count; ++s) {
+      const std::uint64_t z = z0 + s;
+      const T* v0 = reinterpret_cast<const T*>(slab.data() + s * desc.sliceBytes());
+      for (int L = 1; L < levels; ++L) {
+        const std::uint64_t zL = z >> L;
+        const std::uint32_t k = std::uint32_t(zL / B);
+        RowState& rs = rows[std::size_t(L)];
+        if (rs.row != std::int64_t(k)) loadRow(L, k);
+        const Dims& d = layout_.levelDims(L);
+        const std::uint32_t nbx = layout_.bricksPerAxis(L)[0];
+        const T* plane = rs.voxels.data() + (zL - std::uint64_t(k) * B) * d.y * d.x;
+        for (std::uint64_t y = 0; y < desc.dims.y; ++y) {
+          const std::uint64_t yL = y >> L;
+          const T* dl = plane + yL * d.x;
+          const T* src = v0 + y * desc.dims.x;
+          const std::size_t rowBrick = std::size_t(yL / B) * nbx;
+          for (std::uint64_t x = 0; x < desc.dims.x; ++x) {
+            const T a = src[x], b = dl[x >> L];
+            if (!isFiniteValue(a) || !isFiniteValue(b)) continue;
+            const double e = std::abs(double(a) - double(b));
+            const std::size_t bi = rowBrick + std::size_t((x >> L) / B);
+            rs.maxAbs[bi] = std::max(rs.maxAbs[bi], e);
+            rs.sumSq[bi] += e * e;
+            ++rs.count[bi];
+          }
+        }
+      }
+    }
+    if (progress) progress((z0 + count) * desc.sliceVoxels());
+  }
+  for (int L = 1; L < levels; ++L) {
+    flushRow(L);
+    const RowState& rs = rows[std::size_t(L)];
+    levelErrors_[std::size_t(L)].rmsError =
+        rs.levelCount ? float(std::sqrt(rs.levelSumSq / double(rs.levelCount))) : 0.f;
+  }
+}
+
+}  // namespace
+
+BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
+                        const BuildOptions& options, const codec::CodecRegistry& codecs,
+                        const std::function<void(const BuildProgress&)>& progress,
+                        const std::atomic<bool>* cancel) {
+  const auto start = Clock::now();
+  const VolumeDesc& desc = source.desc();
+  const OctreeLayout layout(desc.dims, options.brickSize, options.apron);
+  const codec::CodecRegistry::Entry* entry = codecs.find(options.codec);
+  const std::unique_ptr<codec::Codec> codec = codecs.create(options.codec, options.codecParams);
+  const std::uint64_t total = desc.dims.voxelCount();
+
+  // Memory plan: each level keeps B + 2A window slices, one pending slice and one
+  // in flight; levels shrink 4x per step, so their sum is below 4/3 of level 0.
+  // Workers hold a row of results (about the window again) and a brick each.
+  const std::uint64_t sliceBytes = desc.sliceBytes();
+  std::uint64_t levelBytes = 0;
+  for (int L = 0; L < layout.levelCount(); ++L) {
+    const Dims& d = layout.levelDims(L);
+    levelBytes += (std::uint64_t(layout.storedEdge()) + 2) * d.x * d.y * codec::bytesPerVoxel(desc.type);
+  }
+  const int threads = options.threads > 0 ? options.threads
+                                           : int(std::max(1u, std::thread::hardware_concurrency()));
+  const std::uint64_t rowBytes = std::uint64_t(layout.bricksPerAxis(0)[0]) * layout.bricksPerAxis(0)[1] *
+                                 layout.storedVoxels() * codec::bytesPerVoxel(desc.type);
+  const std::uint64_t fixedBytes = levelBytes + rowBytes +
+                                   std::uint64_t(threads) * 3 * layout.storedVoxels() * 4 +
+                                   layout.totalBricks() * sizeof(BrickInfo);
+  if (fixedBytes + sliceBytes > options.memoryLimitBytes)
+    throw Error(Errc::kInvalidArgument,
+                fmt::format("--memory-limit {} MB is too small for {} slices of {} with brick {}: "
+                            "the pipeline needs at least {} MB",
+                            options.memoryLimitBytes >> 20, desc.dims.toString(),
+                            codec::toString(desc.type), layout.brickSize(),
+                            ((fixedBytes + sliceBytes) >> 20) + 1));
+  const std::uint64_t slabSlices = std::clamp<std::uint64_t>(
+      (options.memoryLimitBytes - fixedBytes) / 4 / std::max<std::uint64_t>(sliceBytes, 1), 1,
+      std::min<std::uint64_t>(64, desc.dims.z));
+
+  // Pass 1: the background.
+  double background = 0;
+  if (options.background) {
+    background = *options.background;
+  } else if (desc.background) {
+    background = *desc.background;
+  } else {
+    const VolumeStats stats = computeVolumeStats(
+        source, slabSlices * sliceBytes, [&](std::uint64_t done, std::uint64_t) {
+          if (progress) progress({"scan", std::min(done, total), total});
+          if (cancel && cancel->load()) throw Error(Errc::kCancelled, "build cancelled");
+        });
+    background = stats.min;
+  }
+
+  detail::StoreWriter writer(outPath, layout);
+  WorkerPool pool(threads);
+  BuildSummary summary;
+  StoreHeader header;
+  header.dims = desc.dims;
+  header.type = desc.type;
+  header.brickSize = layout.brickSize();
+  header.apron = layout.apron();
+  header.levelCount = std::uint32_t(layout.levelCount());
+  header.spacing = desc.spacing;
+  header.background = background;
+
+  codec::visitVoxelType(desc.type, [&]<typename T>() {
+    Builder<T> b(source, layout, options, *codec, entry->numericId, background, writer, pool);
+    b.build(slabSlices, [&](std::uint64_t done) {
+      if (progress) progress({"build", done, total});
+    }, cancel);
+    if (options.measureErrors) {
+      b.measureErrors(slabSlices, [&](std::uint64_t done) {
+        if (progress) progress({"errors", done, total});
+      }, cancel, codecs);
+    } else {
+      b.markErrorsUnmeasured();
+    }
+    header.valueMin = b.valueMin();
+    header.valueMax = b.valueMax();
+    header.nanCount = b.nanCount();
+    header.infCount = b.infCount();
+    // For integer types the background must be a representable value.
+    header.background = double(fromDouble<T>(background));
+
+    nlohmann::json meta;
+    meta["builder"] = "volstream 0.1";
+    meta["source"] = options.metadataSource.empty() ? desc.source : options.metadataSource;
+    meta["source_format"] = desc.format;
+    meta["codec"] = options.codec;
+    meta["codec_params"] = options.codecParams;
+    meta["errors_measured"] = options.measureErrors;
+    writer.finish(header, b.levelErrors(), meta.dump());
+  });
+
+  summary.inputBytes = desc.totalBytes();
+  summary.fileBytes = writer.fileBytes();
+  summary.payloadBytes = writer.payloadBytes();
+  summary.bricksTotal = layout.totalBricks();
+  for (const BrickInfo& e : writer.entries()) (e.empty() ? summary.bricksEmpty : summary.bricksStored)++;
+  summary.levels = layout.levelCount();
+  summary.seconds = std::chrono::duration<double>(Clock::now() - start).count();
+  summary.pipelineBytes = fixedBytes + slabSlices * sliceBytes;
+  summary.background = header.background;
+  return summary;
+}
+
+}  // namespace volstream::brickstore

@@ -1,0 +1,239 @@
+#include <volstream/brickstore/store.h>
+
+#include <fcntl.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cerrno>
+#include <cmath>
+#include <cstring>
+
+#include <fmt/format.h>
+
+#include <volstream/brickstore/errc.h>
+#include <volstream/codec/check.h>
+
+#include "file_io.h"
+#include "store_format.h"
+
+namespace volstream::brickstore {
+
+std::string BrickInfo::toString() const {
+  if (empty()) return fmt::format("empty [min {} max {}]", min, max);
+  return fmt::format("codec {} {} bytes at {} [min {} max {} mean {}] err max {} rms {}", codecId,
+                     payloadSize, payloadOffset, min, max, mean, maxError, rmsError);
+}
+
+namespace {
+
+std::vector<std::byte> readRange(const detail::ReadFile& file, std::uint64_t offset,
+                                 std::uint64_t size) {
+  std::vector<std::byte> out(size);
+  file.readAt(offset, out);
+  return out;
+}
+
+}  // namespace
+
+std::shared_ptr<const Store> Store::open(const std::string& path) {
+  detail::ReadFile file(path);
+  const std::uint64_t size = file.size();
+  if (size < format::kHeaderSize + format::kFooterSize) {
+    // Distinguish "not a store at all" from "a store cut short".
+    if (size >= format::kMagic.size()) {
+      std::array<std::byte, 8> magic{};
+      file.readAt(0, magic);
+      if (std::memcmp(magic.data(), format::kMagic.data(), 8) != 0)
+        throw Error(Errc::kBadMagic, fmt::format("{}: not a volstream store (bad magic)", path));
+    }
+    throw Error(Errc::kTruncated,
+                fmt::format("{}: {} bytes is too short for a store (truncated)", path, size));
+  }
+
+  std::shared_ptr<Store> s(new Store());
+  s->path_ = path;
+  s->fileSize_ = size;
+  s->header_ = format::parseHeader(readRange(file, 0, format::kHeaderSize), path);
+  const format::Footer footer =
+      format::parseFooter(readRange(file, size - format::kFooterSize, format::kFooterSize), path);
+  if (footer.version != s->header_.version)
+    throw Error(Errc::kCorruptStore, fmt::format("{}: footer version {} differs from header version {}",
+                                                 path, footer.version, s->header_.version));
+  if (footer.fileSize != size)
+    throw Error(footer.fileSize > size ? Errc::kTruncated : Errc::kCorruptStore,
+                fmt::format("{}: file is {} bytes but the footer records {}", path, size,
+                            footer.fileSize));
+  const std::uint64_t dirBytes = std::uint64_t(footer.sectionCount) * format::kSectionEntrySize;
+  if (footer.sectionCount > format::kMaxSections ||
+      footer.sectionDirOffset != size - format::kFooterSize - dirBytes ||
+      footer.sectionDirOffset < format::kHeaderSize)
+    throw Error(Errc::kIndexOutOfRange,
+                fmt::format("{}: section directory ({} entries at {}) is out of range", path,
+                            footer.sectionCount, footer.sectionDirOffset));
+  const auto dirBytesRead = readRange(file, footer.sectionDirOffset, dirBytes);
+  if (format::checksum(dirBytesRead) != footer.sectionDirChecksum)
+    throw Error(Errc::kChecksumMismatch, fmt::format("{}: section directory checksum mismatch", path));
+  const auto sections = format::parseSections(dirBytesRead, path);
+
+  // Geometry first: the layout constructor rejects impossible dims, brick sizes
+  // and aprons before anything is sized from them.
+  try {
+    s->layout_ = OctreeLayout(s->header_.dims, s->header_.brickSize, s->header_.apron);
+  } catch (const Error& e) {
+    throw Error(Errc::kCorruptStore, fmt::format("{}: header geometry is invalid: {}", path, e.what()));
+  }
+  if (s->header_.levelCount != std::uint32_t(s->layout_.levelCount()))
+    throw Error(Errc::kCorruptStore,
+                fmt::format("{}: header says {} levels, the geometry gives {}", path,
+                            s->header_.levelCount, s->layout_.levelCount()));
+
+  std::uint64_t payloadEnd = footer.sectionDirOffset;
+  const format::Section* levelSection = nullptr;
+  const format::Section* indexSection = nullptr;
+  const format::Section* metadataSection = nullptr;
+  for (const auto& sec : sections) {
+    if (sec.offset < format::kHeaderSize || sec.size > footer.sectionDirOffset ||
+        sec.offset > footer.sectionDirOffset - sec.size)
+      throw Error(Errc::kIndexOutOfRange,
+                  fmt::format("{}: section type {} ({} bytes at {}) lies outside the file", path,
+                              sec.type, sec.size, sec.offset));
+    payloadEnd = std::min(payloadEnd, sec.offset);
+    switch (static_cast<format::SectionType>(sec.type)) {
+      case format::SectionType::kLevelTable: levelSection = &sec; break;
+      case format::SectionType::kBrickIndex: indexSection = &sec; break;
+      case format::SectionType::kMetadata: metadataSection = &sec; break;
+      default:
+        if (sec.flags & format::kSectionRequired)
+          throw Error(Errc::kUnsupportedVersion,
+                      fmt::format("{}: required section type {} is unknown to this reader", path,
+                                  sec.type));
+    }
+  }
+  if (!levelSection || !indexSection)
+    throw Error(Errc::kCorruptStore, fmt::format("{}: level table or brick index missing", path));
+  auto loadSection = [&](const format::Section& sec, const char* what) {
+    auto bytes = readRange(file, sec.offset, sec.size);
+    if (format::checksum(bytes) != sec.checksum)
+      throw Error(Errc::kChecksumMismatch, fmt::format("{}: {} checksum mismatch", path, what));
+    return bytes;
+  };
+
+  s->levels_ = format::parseLevelTable(loadSection(*levelSection, "level table"), path);
+  if (s->levels_.size() != std::size_t(s->layout_.levelCount()))
+    throw Error(Errc::kCorruptStore, fmt::format("{}: level table has {} records, expected {}",
+                                                 path, s->levels_.size(), s->layout_.levelCount()));
+  for (int L = 0; L < s->layout_.levelCount(); ++L)
+    if (s->levels_[std::size_t(L)].dims != s->layout_.levelDims(L) ||
+        s->levels_[std::size_t(L)].bricks != s->layout_.bricksPerAxis(L))
+      throw Error(Errc::kCorruptStore,
+                  fmt::format("{}: level {} record disagrees with the geometry", path, L));
+
+  const std::uint64_t total = s->layout_.totalBricks();
+  if (indexSection->size != total * format::kBrickEntrySize)
+    throw Error(Errc::kCorruptStore,
+                fmt::format("{}: brick index is {} bytes, {} bricks need {}", path,
+                            indexSection->size, total, total * format::kBrickEntrySize));
+  const auto index = loadSection(*indexSection, "brick index");
+  s->entries_.resize(total);
+  for (std::uint64_t n = 0; n < total; ++n) {
+    std::span<const std::byte, format::kBrickEntrySize> e(index.data() + n * format::kBrickEntrySize,
+                                                          format::kBrickEntrySize);
+    auto where = [&] { return fmt::format("{}: brick {}", path, s->layout_.keyAt(n).toString()); };
+    BrickInfo& info = s->entries_[n];
+    info = format::parseBrickEntry(e, path);
+    if (!info.empty() &&
+        (info.payloadSize == 0 || info.payloadOffset < format::kHeaderSize ||
+         info.payloadOffset > payloadEnd || info.payloadSize > payloadEnd - info.payloadOffset))
+      throw Error(Errc::kIndexOutOfRange,
+                  fmt::format("{} payload ({} bytes at {}) lies outside the payload region "
+                              "[{}, {})",
+                              where(), info.payloadSize, info.payloadOffset, format::kHeaderSize,
+                              payloadEnd));
+  }
+  if (metadataSection) {
+    auto bytes = loadSection(*metadataSection, "metadata");
+    s->metadata_.assign(reinterpret_cast<const char*>(bytes.data()), bytes.size());
+  }
+  s->payloadEnd_ = payloadEnd;
+  s->fd_ = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (s->fd_ < 0)
+    throw Error(Errc::kIo, fmt::format("{}: cannot open: {}", path, detail::errnoMessage()));
+  return s;
+}
+
+Store::~Store() {
+  if (fd_ >= 0) ::close(fd_);
+}
+
+codec::BrickShape Store::brickShape() const {
+  const std::uint32_t n = layout_.storedEdge();
+  return {header_.type, n, n, n};
+}
+
+const BrickInfo* Store::find(const BrickKey& key) const {
+  if (!layout_.contains(key)) return nullptr;
+  return &entries_[layout_.linearIndex(key)];
+}
+
+std::error_code Store::readPayload(const BrickKey& key, std::vector<std::byte>& out) const {
+  const BrickInfo* info = find(key);
+  if (!info) return Errc::kNoSuchBrick;
+  out.resize(info->payloadSize);
+  std::size_t done = 0;
+  while (done < out.size()) {
+    const ssize_t n = ::pread(fd_, out.data() + done, out.size() - done,
+                              off_t(info->payloadOffset + done));
+    if (n < 0) {
+      if (errno == EINTR) continue;
+      return Errc::kIo;
+    }
+    if (n == 0) return Errc::kTruncated;
+    done += std::size_t(n);
+  }
+  if (format::checksum(out) != info->checksum) return Errc::kChecksumMismatch;
+  return {};
+}
+
+std::error_code Store::readBrick(const BrickKey& key, const codec::CodecRegistry& codecs,
+                                 std::span<std::byte> out) const {
+  const BrickInfo* info = find(key);
+  if (!info) return Errc::kNoSuchBrick;
+  const codec::BrickShape shape = brickShape();
+  VS_CHECK_EQ(out.size(), shape.byteSize());
+  if (info->empty()) {
+    fillBrick(shape, header_.background, out);
+    return {};
+  }
+  const codec::CodecRegistry::Entry* entry = codecs.findNumeric(info->codecId);
+  if (!entry) return Errc::kDecodeFailed;
+  thread_local std::vector<std::byte> payload;
+  if (auto ec = readPayload(key, payload)) return ec;
+  // Decoders need no encoder parameters: everything they need is in the payload.
+  // One decoder per (registry entry, thread), made on first use.
+  thread_local std::vector<std::pair<const void*, std::unique_ptr<codec::Codec>>> decoders;
+  codec::Codec* decoder = nullptr;
+  for (auto& [owner, c] : decoders)
+    if (owner == entry) decoder = c.get();
+  if (!decoder) {
+    decoders.emplace_back(entry, entry->factory({}));
+    decoder = decoders.back().second.get();
+  }
+  if (decoder->decode(shape, payload, out)) return Errc::kDecodeFailed;
+  return {};
+}
+
+void fillBrick(const codec::BrickShape& shape, double value, std::span<std::byte> out) {
+  VS_CHECK_EQ(out.size(), shape.byteSize());
+  codec::visitVoxelType(shape.type, [&]<typename T>() {
+    T* v = reinterpret_cast<T*>(out.data());
+    T t;
+    if constexpr (std::is_floating_point_v<T>)
+      t = T(value);
+    else
+      t = T(std::clamp(std::round(value), double(std::numeric_limits<T>::lowest()),
+                       double(std::numeric_limits<T>::max())));
+    std::fill(v, v + shape.voxelCount(), t);
+  });
+}
+
+}  // namespace volstream::brickstore

@@ -1,0 +1,68 @@
+// Byte layouts of the store file (brickstore/FORMAT.md), as pure encode/parse
+// functions over byte spans so that readers, writers and fuzzers share them.
+#pragma once
+
+#include <array>
+#include <cstddef>
+#include <cstdint>
+#include <span>
+#include <string>
+#include <vector>
+
+#include <volstream/brickstore/store.h>
+
+namespace volstream::brickstore::format {
+
+inline constexpr std::array<std::uint8_t, 8> kMagic{0x89, 'V', 'B', 'S', 0x0D, 0x0A, 0x1A, 0x0A};
+inline constexpr std::size_t kHeaderSize = 128;
+inline constexpr std::size_t kFooterSize = 64;
+inline constexpr std::size_t kSectionEntrySize = 32;
+inline constexpr std::size_t kLevelRecordSize = 64;
+inline constexpr std::size_t kBrickEntrySize = 48;
+inline constexpr std::uint32_t kMaxSections = 64;
+
+enum class SectionType : std::uint32_t {
+  kLevelTable = 1,
+  kBrickIndex = 2,
+  kMetadata = 3,
+};
+inline constexpr std::uint32_t kSectionRequired = 1u;
+
+struct Footer {
+  std::uint64_t sectionDirOffset = 0;
+  std::uint32_t sectionCount = 0;
+  std::uint32_t version = kStoreVersion;
+  std::uint64_t fileSize = 0;
+  std::uint64_t sectionDirChecksum = 0;
+};
+
+struct Section {
+  std::uint32_t type = 0;
+  std::uint32_t flags = 0;
+  std::uint64_t offset = 0;
+  std::uint64_t size = 0;
+  std::uint64_t checksum = 0;
+};
+
+std::uint64_t checksum(std::span<const std::byte> bytes);
+
+std::array<std::byte, kHeaderSize> encodeHeader(const StoreHeader& h);
+/// Throws Error (kBadMagic, kUnsupportedVersion, kChecksumMismatch, kCorruptStore)
+/// with `path` in the message.
+StoreHeader parseHeader(std::span<const std::byte> bytes, const std::string& path);
+
+std::array<std::byte, kFooterSize> encodeFooter(const Footer& f);
+Footer parseFooter(std::span<const std::byte> bytes, const std::string& path);
+
+std::vector<std::byte> encodeSections(const std::vector<Section>& sections);
+std::vector<Section> parseSections(std::span<const std::byte> bytes, const std::string& path);
+
+std::vector<std::byte> encodeLevelTable(const std::vector<LevelInfo>& levels);
+std::vector<LevelInfo> parseLevelTable(std::span<const std::byte> bytes, const std::string& path);
+
+void encodeBrickEntry(const BrickInfo& info, std::span<std::byte, kBrickEntrySize> out);
+/// Parses one entry; `where` names it in messages ("store.vbs: brick L0(1,2,3)").
+BrickInfo parseBrickEntry(std::span<const std::byte, kBrickEntrySize> bytes,
+                          const std::string& where);
+
+}  // namespace volstream::brickstore::format

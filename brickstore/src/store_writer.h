@@ -1,0 +1,41 @@
+// Writes a store file (FORMAT.md): payloads as they come, then the sections,
+// the directory, the footer and the final header, atomically.
+#pragma once
+
+#include <cstdint>
+#include <span>
+#include <string>
+#include <vector>
+
+#include <volstream/brickstore/atomic_file.h>
+#include <volstream/brickstore/store.h>
+
+namespace volstream::brickstore::detail {
+
+class StoreWriter {
+ public:
+  StoreWriter(const std::string& path, const OctreeLayout& layout);
+
+  /// Appends a payload for `key` and fills the entry's offset, size and checksum.
+  void writePayload(const BrickKey& key, std::span<const std::byte> payload);
+  BrickInfo& entry(const BrickKey& key) { return entries_[layout_.linearIndex(key)]; }
+  std::vector<BrickInfo>& entries() { return entries_; }
+  /// Path of the temporary file, readable (pread) while the writer is open.
+  const std::string& tempPath() const { return file_.tempPath(); }
+  std::uint64_t payloadBytes() const { return file_.size() - kPayloadStart; }
+
+  /// Writes level table (stored counts and bytes recomputed from the entries;
+  /// errors from `levelErrors`), index, metadata, directory, footer and header;
+  /// then fsyncs and renames into place.
+  void finish(const StoreHeader& header, const std::vector<LevelInfo>& levelErrors,
+              const std::string& metadata);
+  std::uint64_t fileBytes() const { return file_.size(); }
+
+ private:
+  static constexpr std::uint64_t kPayloadStart = 128;
+  OctreeLayout layout_;
+  AtomicFileWriter file_;
+  std::vector<BrickInfo> entries_;
+};
+
+}  // namespace volstream::brickstore::detail

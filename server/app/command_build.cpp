@@ -1,0 +1,99 @@
+// volstream build INPUT -o out.vbs [--brick N] [--apron N] [--codec NAME [codec options]]
+//                                  [--threads N] [--memory-limit MB] [--background V]
+#include <memory>
+#include <optional>
+#include <vector>
+
+#include <fmt/format.h>
+
+#include <volstream/brickstore/builder.h>
+#include <volstream/brickstore/importer.h>
+#include <volstream/codec/codec.h>
+
+#include "cli_support.h"
+#include "commands.h"
+
+namespace volstream::app {
+namespace {
+
+struct BuildArgs {
+  InputArgs input;
+  std::string output;
+  std::uint32_t brick = 32, apron = 2;
+  std::string codec = "zstd";
+  CodecArgs codecArgs;
+  int threads = 0;
+  std::uint64_t memoryLimitMb = 1024;
+  std::optional<double> background;
+  bool noErrors = false;
+  bool quiet = false;
+};
+
+int runBuild(const BuildArgs& args) {
+  const auto importers = brickstore::ImporterRegistry::withBuiltins();
+  const auto codecs = codec::CodecRegistry::withBuiltins();
+  auto source = importers.open(args.input.input, args.input.options());
+
+  brickstore::BuildOptions o;
+  o.brickSize = args.brick;
+  o.apron = args.apron;
+  o.codec = args.codec;
+  o.codecParams = args.codecArgs.params();
+  o.threads = args.threads;
+  o.memoryLimitBytes = args.memoryLimitMb << 20;
+  o.background = args.background;
+  o.measureErrors = !args.noErrors;
+  o.metadataSource = args.input.input;
+
+  std::unique_ptr<ProgressBar> bar;
+  std::string stage;
+  const double bytesPerVoxel = double(codec::bytesPerVoxel(source->desc().type));
+  const auto summary = brickstore::buildStore(
+      *source, args.output, o, codecs, [&](const brickstore::BuildProgress& p) {
+        if (args.quiet) return;
+        if (stage != p.stage) {
+          if (bar) bar->finish();
+          stage = p.stage;
+          bar = std::make_unique<ProgressBar>(fmt::format("{:<6}", stage),
+                                              std::uint64_t(double(p.total) * bytesPerVoxel));
+        }
+        bar->update(std::uint64_t(double(p.done) * bytesPerVoxel));
+      });
+  if (bar) bar->finish();
+  const double inMb = double(summary.inputBytes) / 1e6, outMb = double(summary.fileBytes) / 1e6;
+  fmt::print("built {}: {:.1f} MB -> {:.1f} MB (ratio {:.2f}:1), {} levels, {} bricks ({} stored, "
+             "{} empty = {:.1f}%), {:.1f} MB/s, {:.1f} s, peak RSS {:.0f} MB\n",
+             args.output, inMb, outMb, inMb / std::max(outMb, 1e-9), summary.levels,
+             summary.bricksTotal, summary.bricksStored, summary.bricksEmpty,
+             100.0 * double(summary.bricksEmpty) / double(summary.bricksTotal),
+             inMb / std::max(summary.seconds, 1e-9), summary.seconds,
+             double(peakRssBytes()) / 1e6);
+  return 0;
+}
+
+}  // namespace
+
+Command addBuildCommand(CLI::App& app) {
+  auto args = std::make_shared<BuildArgs>();
+  CLI::App* cmd = app.add_subcommand(
+      "build", "Build a brick store (octree of overlapping compressed bricks) from a volume");
+  args->input.addTo(*cmd);
+  cmd->add_option("-o,--output", args->output, "Output store (.vbs)")->required();
+  cmd->add_option("--brick", args->brick, "Brick interior edge B, a power of two (default 32)");
+  cmd->add_option("--apron", args->apron, "Apron voxels per side (default 2)");
+  cmd->add_option("--codec", args->codec,
+                  "Brick codec: " + fmt::format("{}", fmt::join(codec::CodecRegistry::withBuiltins().ids(), ", ")) +
+                      " (default zstd)");
+  args->codecArgs.addTo(*cmd);
+  cmd->add_option("--threads", args->threads, "Encoder threads (default: all cores)");
+  cmd->add_option("--memory-limit", args->memoryLimitMb,
+                  "Memory budget of the streaming pipeline in MB (default 1024)");
+  cmd->add_option("--background", args->background,
+                  "Value of empty space (default: the volume minimum)");
+  cmd->add_flag("--no-errors", args->noErrors,
+                "Skip measuring per-brick error against level 0 (saves one pass)");
+  cmd->add_flag("-q,--quiet", args->quiet, "No progress bar");
+  return {cmd, [args] { return runBuild(*args); }};
+}
+
+}  // namespace volstream::app
