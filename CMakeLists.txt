@@ -6,6 +6,7 @@ option(VS_BUILD_BENCH "Build the benchmarks under tests/bench" ON)
 option(VS_FUZZ "Build libFuzzer targets (needs clang)" OFF)
 option(VS_WERROR "Treat warnings as errors" OFF)
 option(VS_SANITIZE "Build with ASan+UBSan" OFF)
+option(VS_TSAN "Build with ThreadSanitizer (not with VS_SANITIZE or VS_FUZZ)" OFF)
 option(VS_BUILD_SERVER "Build render/server modules (need EGL, Boost)" ON)
 
 if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)

@@ -27,6 +27,10 @@ if(VS_BUILD_TESTS)
   vs_add_test_binary(brickstore_tests LABEL brickstore
     SOURCES
       brickstore/atomic_file_test.cpp
+      brickstore/brick_cache_test.cpp
+      brickstore/builder_test.cpp
+      brickstore/octree_layout_test.cpp
+      brickstore/store_test.cpp
       brickstore/image_stack_importer_test.cpp
       brickstore/nifti_importer_test.cpp
       brickstore/phantom_test.cpp

@@ -7,6 +7,7 @@
 #include <charconv>
 #include <cmath>
 #include <cstring>
+#include <limits>
 #include <numbers>
 #include <vector>
 
@@ -43,19 +44,36 @@ constexpr Ellipsoid kShepp[] = {
     {0.056, 0.056, 0.1, 0.0, 0.1, 0.625, 0.0, 0.2},
 };
 
-bool insideEllipsoid(const Ellipsoid& e, double x, double y, double z) {
-  const double phi = e.phiDeg * pi / 180.0;
-  const double c = std::cos(phi), s = std::sin(phi);
-  const double dx = x - e.x0, dy = y - e.y0, dz = z - e.z0;
-  const double u = dx * c + dy * s;
-  const double v = -dx * s + dy * c;
-  return u * u / (e.a * e.a) + v * v / (e.b * e.b) + dz * dz / (e.c * e.c) <= 1.0;
+// An ellipsoid with its rotation and inverse squared semi-axes precomputed.
+struct PreparedEllipsoid {
+  Ellipsoid e;
+  double cosPhi, sinPhi, invA2, invB2, invC2;
+};
+
+const std::vector<PreparedEllipsoid>& sheppEllipsoids() {
+  static const std::vector<PreparedEllipsoid> prepared = [] {
+    std::vector<PreparedEllipsoid> out;
+    for (const Ellipsoid& e : kShepp) {
+      const double phi = e.phiDeg * pi / 180.0;
+      out.push_back({e, std::cos(phi), std::sin(phi), 1.0 / (e.a * e.a), 1.0 / (e.b * e.b),
+                     1.0 / (e.c * e.c)});
+    }
+    return out;
+  }();
+  return prepared;
+}
+
+bool insideEllipsoid(const PreparedEllipsoid& p, double x, double y, double z) {
+  const double dx = x - p.e.x0, dy = y - p.e.y0, dz = z - p.e.z0;
+  const double u = dx * p.cosPhi + dy * p.sinPhi;
+  const double v = -dx * p.sinPhi + dy * p.cosPhi;
+  return u * u * p.invA2 + v * v * p.invB2 + dz * dz * p.invC2 <= 1.0;
 }
 
 double sheppLogan(double x, double y, double z) {
   double v = 0;
-  for (const Ellipsoid& e : kShepp)
-    if (insideEllipsoid(e, x, y, z)) v += e.rho;
+  for (const PreparedEllipsoid& p : sheppEllipsoids())
+    if (insideEllipsoid(p, x, y, z)) v += p.e.rho;
   return std::clamp(v, 0.0, 1.0);
 }
 
@@ -111,32 +129,51 @@ double latticeValue(std::int64_t i, std::int64_t j, std::int64_t k) {
                   std::uint64_t(k) * 0xA0761D6478BD642Full);
 }
 
-double valueNoise(double x, double y, double z) {
+// The 8 lattice values around a cell, remembered so that consecutive voxels of
+// a row in the same cell (most of them, at high resolution) skip the hashing.
+struct NoiseCell {
+  std::int64_t i = std::numeric_limits<std::int64_t>::min(), j = 0, k = 0;
+  double v[2][2][2] = {};
+};
+
+double valueNoise(double x, double y, double z, NoiseCell& cell) {
   const double fx = std::floor(x), fy = std::floor(y), fz = std::floor(z);
   const auto i = std::int64_t(fx), j = std::int64_t(fy), k = std::int64_t(fz);
+  if (i != cell.i || j != cell.j || k != cell.k) {
+    cell.i = i, cell.j = j, cell.k = k;
+    for (int dz = 0; dz < 2; ++dz)
+      for (int dy = 0; dy < 2; ++dy)
+        for (int dx = 0; dx < 2; ++dx) cell.v[dz][dy][dx] = latticeValue(i + dx, j + dy, k + dz);
+  }
   auto smooth = [](double t) { return t * t * (3.0 - 2.0 * t); };
   const double tx = smooth(x - fx), ty = smooth(y - fy), tz = smooth(z - fz);
   auto lerp = [](double a, double b, double t) { return a + (b - a) * t; };
   double c[2][2];
   for (int dz = 0; dz < 2; ++dz)
-    for (int dy = 0; dy < 2; ++dy)
-      c[dz][dy] = lerp(latticeValue(i, j + dy, k + dz), latticeValue(i + 1, j + dy, k + dz), tx);
+    for (int dy = 0; dy < 2; ++dy) c[dz][dy] = lerp(cell.v[dz][dy][0], cell.v[dz][dy][1], tx);
   return lerp(lerp(c[0][0], c[0][1], ty), lerp(c[1][0], c[1][1], ty), tz);
 }
 
-double cloudBlobDensity(const Blob& b, double x, double y, double z) {
+/// Per-octave caches for one row of cloud samples.
+struct CloudNoiseCache {
+  NoiseCell octave[3];
+};
+
+double cloudBlobDensity(const Blob& b, double x, double y, double z, CloudNoiseCache& cache) {
   const double d2 = ((x - b.x) * (x - b.x) + (y - b.y) * (y - b.y) + (z - b.z) * (z - b.z)) /
                     (b.r * b.r);
   if (d2 >= 1.0) return 0.0;
   const double falloff = (1.0 - d2) * (1.0 - d2);
-  const double n = 0.5 * valueNoise(8 * x, 8 * y, 8 * z) + 0.3 * valueNoise(16 * x, 16 * y, 16 * z) +
-                   0.2 * valueNoise(32 * x, 32 * y, 32 * z);
+  const double n = 0.5 * valueNoise(8 * x, 8 * y, 8 * z, cache.octave[0]) +
+                   0.3 * valueNoise(16 * x, 16 * y, 16 * z, cache.octave[1]) +
+                   0.2 * valueNoise(32 * x, 32 * y, 32 * z, cache.octave[2]);
   return std::max(0.0, falloff * (0.4 + 0.6 * n) - kCloudThreshold) / (1.0 - kCloudThreshold);
 }
 
 double cloud(double x, double y, double z) {
   double v = 0;
-  for (const Blob& b : cloudBlobs()) v = std::max(v, cloudBlobDensity(b, x, y, z));
+  CloudNoiseCache cache;
+  for (const Blob& b : cloudBlobs()) v = std::max(v, cloudBlobDensity(b, x, y, z, cache));
   return std::min(v, 1.0);
 }
 
@@ -211,12 +248,13 @@ class PhantomSource final : public VolumeSource {
     std::fill(row_.begin(), row_.end(), 0.0);
     switch (spec_.kind) {
       case PhantomKind::kSheppLogan: {
-        for (const Ellipsoid& e : kShepp) {
+        for (const PreparedEllipsoid& p : sheppEllipsoids()) {
+          const Ellipsoid& e = p.e;
           const double reach = std::max(e.a, e.b);
           if (std::abs(z - e.z0) > e.c || std::abs(y - e.y0) > reach) continue;
           auto [lo, hi] = candidateRange(e.x0, reach, d.x);
           for (std::uint64_t x = lo; x < hi; ++x)
-            if (insideEllipsoid(e, voxelCentre(x, d.x), y, z)) row_[x] += e.rho;
+            if (insideEllipsoid(p, voxelCentre(x, d.x), y, z)) row_[x] += e.rho;
         }
         for (double& v : row_) v = std::clamp(v, 0.0, 1.0);
         break;
@@ -232,8 +270,9 @@ class PhantomSource final : public VolumeSource {
         for (const Blob& b : cloudBlobs()) {
           if (std::abs(z - b.z) >= b.r || std::abs(y - b.y) >= b.r) continue;
           auto [lo, hi] = candidateRange(b.x, b.r, d.x);
+          CloudNoiseCache cache;
           for (std::uint64_t x = lo; x < hi; ++x)
-            row_[x] = std::max(row_[x], cloudBlobDensity(b, voxelCentre(x, d.x), y, z));
+            row_[x] = std::max(row_[x], cloudBlobDensity(b, voxelCentre(x, d.x), y, z, cache));
         }
         for (double& v : row_) v = std::min(v, 1.0);
         break;

@@ -1,6 +1,7 @@
 #include <volstream/brickstore/volume_stats.h>
 
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <vector>
 

@@ -1,8 +1,14 @@
 // The `volstream` binary as a user runs it: exit status, the one-line "error:"
 // contract, --help on every subcommand, and JSON output.
+#include <signal.h>
+#include <spawn.h>
 #include <sys/wait.h>
+#include <unistd.h>
 
 #include <array>
+#include <chrono>
+#include <filesystem>
+#include <thread>
 #include <cstdio>
 #include <string>
 
@@ -10,6 +16,8 @@
 #include <nlohmann/json.hpp>
 
 #include "test_dir.h"
+
+extern "C" char** environ;
 
 namespace {
 
@@ -48,7 +56,7 @@ TEST(Cli, PrintsVersionAndHelpForEverySubcommand) {
   RunResult v = run("--version", dir);
   EXPECT_EQ(v.status, 0);
   EXPECT_NE(v.out.find("volstream "), std::string::npos);
-  for (const char* sub : {"import-info", "phantom"}) {
+  for (const char* sub : {"import-info", "phantom", "build", "info", "verify", "extract"}) {
     RunResult h = run(std::string(sub) + " --help", dir);
     EXPECT_EQ(h.status, 0) << sub;
     EXPECT_NE(h.out.find("Usage:"), std::string::npos) << sub;
@@ -108,7 +116,122 @@ TEST(Cli, ImportInfoReadsTheRealMriWithTheHeaderDimensions) {
   EXPECT_EQ(j["type"], "u8");
   EXPECT_EQ(j["spacing"], nlohmann::json({0.5, 0.5, 0.5}));
   EXPECT_EQ(j["nan_count"], 0);
-  EXPECT_GE(j["max"].get<double>(), 200.0);
+  // Measured independently (Python's gzip over the 352-byte-offset voxels):
+  // min 0, max 130, mean 34.72327.
+  EXPECT_EQ(j["min"], 0.0);
+  EXPECT_EQ(j["max"], 130.0);
+  EXPECT_NEAR(j["mean"].get<double>(), 34.72327, 1e-4);
+}
+
+// Starts `volstream ARGS...` in the background; returns its pid.
+pid_t spawnCli(const std::vector<std::string>& args) {
+  std::vector<std::string> argv{VS_CLI_PATH};
+  argv.insert(argv.end(), args.begin(), args.end());
+  std::vector<char*> cargv;
+  for (auto& a : argv) cargv.push_back(a.data());
+  cargv.push_back(nullptr);
+  pid_t pid = -1;
+  if (::posix_spawn(&pid, VS_CLI_PATH, nullptr, nullptr, cargv.data(), environ) != 0) return -1;
+  return pid;
+}
+
+// Waits until a hidden temporary of the build appears in `dir` and has grown
+// past `bytes`, i.e. the builder is writing bricks.
+bool waitForTempFile(const std::filesystem::path& dir, std::uintmax_t bytes) {
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+  while (std::chrono::steady_clock::now() < deadline) {
+    for (const auto& e : std::filesystem::directory_iterator(dir)) {
+      std::error_code ec;
+      if (e.path().filename().string().find(".tmp-") != std::string::npos &&
+          std::filesystem::file_size(e.path(), ec) > bytes)
+        return true;
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  }
+  return false;
+}
+
+TEST(Cli, KilledBuildLeavesNoStore) {
+  volstream::testing::TestDir dir;
+  const std::string out = dir.file("big.vbs");
+  pid_t pid = spawnCli({"build", "phantom:marschner-lobb:256x256x512:u16", "-o", out, "-q",
+                        "--codec", "raw", "--background", "0"});
+  ASSERT_GT(pid, 0);
+  ASSERT_TRUE(waitForTempFile(dir.path(), 1 << 20)) << "the build never started writing";
+  ::kill(pid, SIGKILL);
+  int st = 0;
+  ::waitpid(pid, &st, 0);
+  ASSERT_TRUE(WIFSIGNALED(st));
+  EXPECT_FALSE(std::filesystem::exists(out));
+}
+
+TEST(Cli, KilledRebuildLeavesTheExistingStoreUnchanged) {
+  volstream::testing::TestDir dir;
+  const std::string out = dir.file("store.vbs");
+  ASSERT_EQ(run("build phantom:shepp-logan:40x40x40 -q --brick 8 -o " + out, dir).status, 0);
+  const auto before = volstream::testing::readBytes(out);
+  pid_t pid = spawnCli({"build", "phantom:marschner-lobb:256x256x512:u16", "-o", out, "-q",
+                        "--codec", "raw", "--background", "0"});
+  ASSERT_GT(pid, 0);
+  ASSERT_TRUE(waitForTempFile(dir.path(), 1 << 20));
+  ::kill(pid, SIGKILL);
+  int st = 0;
+  ::waitpid(pid, &st, 0);
+  EXPECT_EQ(volstream::testing::readBytes(out), before);
+  EXPECT_EQ(run("verify -q " + out, dir).status, 0);
+}
+
+TEST(Cli, BuildInfoVerifyExtractRoundTrip) {
+  volstream::testing::TestDir dir;
+  const std::string store = dir.file("sl.vbs"), raw = dir.file("sl.raw"), ex = dir.file("ex.raw");
+  ASSERT_EQ(run("phantom --kind shepp-logan --dims 45 38 29 --type i16 -q -o " + raw, dir).status, 0);
+  RunResult b = run("build " + raw + " --dims 45 38 29 --type i16 --brick 16 --codec zstd --level 9 -q -o " + store, dir);
+  ASSERT_EQ(b.status, 0) << b.err;
+  EXPECT_NE(b.out.find("built " + store), std::string::npos) << b.out;
+  RunResult info = run("info --json " + store, dir);
+  ASSERT_EQ(info.status, 0) << info.err;
+  auto j = nlohmann::json::parse(info.out);
+  for (const char* key : {"dims", "type", "levels", "brick", "apron", "bricks_total", "bricks_stored",
+                          "bricks_empty", "input_bytes", "stored_bytes", "ratio"})
+    EXPECT_TRUE(j.contains(key)) << key;
+  EXPECT_EQ(j["dims"], nlohmann::json({45, 38, 29}));
+  EXPECT_EQ(j["type"], "i16");
+  EXPECT_EQ(j["brick"], 16);
+  EXPECT_EQ(j["levels"][0]["max_error"], 0.0);
+  EXPECT_GT(j["levels"][1]["max_error"].get<double>(), 0.0);
+  EXPECT_EQ(j["metadata"]["codec_params"]["level"], "9");
+  EXPECT_EQ(run("verify -q " + store, dir).status, 0);
+  ASSERT_EQ(run("extract " + store + " --level 0 -o " + ex, dir).status, 0);
+  EXPECT_EQ(volstream::testing::readBytes(ex), volstream::testing::readBytes(raw));
+  // A sub-box of level 0 equals the same box cut from the input.
+  ASSERT_EQ(run("extract " + store + " --level 0 --box 3 4 5 20 30 9 -o " + ex, dir).status, 0);
+  const auto whole = volstream::testing::readBytes(raw);
+  const auto part = volstream::testing::readBytes(ex);
+  ASSERT_EQ(part.size(), 17u * 26 * 4 * 2);
+  std::size_t n = 0;
+  for (int z = 5; z < 9; ++z)
+    for (int y = 4; y < 30; ++y)
+      for (int x = 3; x < 20; ++x, n += 2)
+        ASSERT_EQ(std::memcmp(&part[n], &whole[((z * 38 + y) * 45 + x) * 2], 2), 0);
+}
+
+TEST(Cli, StoreCommandErrorsAreOneLine) {
+  volstream::testing::TestDir dir;
+  const std::string store = dir.file("s.vbs");
+  ASSERT_EQ(run("build phantom:cloud:32x32x32 -q --brick 8 -o " + store, dir).status, 0);
+  expectOneLineError(run("extract " + store + " --level 9 -o " + dir.file("x.raw"), dir), "--level 9 does not exist");
+  expectOneLineError(run("extract " + store + " --level 0 --box 0 0 0 64 8 8 -o " + dir.file("x.raw"), dir),
+                     "outside level 0");
+  expectOneLineError(run("build phantom:cloud:32x32x32 -q --codec zstd --level 40 -o " + store, dir), "level");
+  expectOneLineError(run("build phantom:cloud:32x32x32 -q --codec zstd --psnr 40 -o " + store, dir),
+                     "unknown parameter 'psnr'");
+  expectOneLineError(run("info " + dir.file("absent.vbs"), dir), "absent.vbs: cannot open");
+  auto bytes = volstream::testing::readBytes(store);
+  bytes[bytes.size() / 2] ^= std::byte{0xFF};
+  volstream::testing::writeBytes(dir.file("bad.vbs"), bytes);
+  RunResult v = run("verify -q " + dir.file("bad.vbs"), dir);
+  EXPECT_NE(v.status, 0);
+  EXPECT_EQ(v.err.rfind("error: ", 0), 0u) << v.err;
 }
 
 }  // namespace

@@ -1,2 +1,541 @@
-// Placeholder: tests land with the code they cover.
+// Conformance suite over every codec in CodecRegistry::withBuiltins() (STYLE.md,
+// "One conformance suite runs over every registered codec"): round trips on hard
+// bricks, determinism, and hostile payloads (empty, truncated, extended,
+// bit-flipped, garbage, wrong output size). Codec-specific payload rules from
+// brickstore/FORMAT.md ("Brick payloads") follow in the RawPayload and ZstdPayload tests.
+#include <algorithm>
+#include <array>
+#include <bit>
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <functional>
+#include <limits>
+#include <random>
+#include <string>
+#include <thread>
+#include <tuple>
+#include <vector>
+
 #include <gtest/gtest.h>
+
+#include <volstream/codec/codec.h>
+#include <volstream/codec/errc.h>
+#include <volstream/codec/metrics.h>
+
+namespace volstream::codec {
+namespace {
+
+using Bytes = std::vector<std::byte>;
+
+// ---------------------------------------------------------------------------
+// Codec configurations: every registered codec with its defaults, plus a few
+// non-default settings of codecs whose parameters change the payload layout.
+
+struct CodecConfig {
+  std::string id;
+  CodecParams params;
+  std::string name;  // for test names: letters, digits and '_' only
+};
+
+std::vector<CodecConfig> codecConfigs() {
+  const CodecRegistry registry = CodecRegistry::withBuiltins();
+  std::vector<CodecConfig> configs;
+  for (const std::string& id : registry.ids()) configs.push_back({id, {}, id});
+  if (registry.find("zstd")) {
+    configs.push_back({"zstd", {{"shuffle", "0"}}, "zstd_shuffle0"});
+    configs.push_back({"zstd", {{"level", "19"}}, "zstd_level19"});
+  }
+  return configs;
+}
+
+std::unique_ptr<Codec> createCodec(const CodecConfig& config) {
+  return CodecRegistry::withBuiltins().create(config.id, config.params);
+}
+
+// The stated max-abs error bound of a lossy codec configuration on a brick of
+// `type`, or nullopt when none is stated (which fails the suite: every lossy
+// codec must state and meet one, STYLE.md "Tests").
+std::optional<double> lossyMaxAbsBound(const CodecConfig&, VoxelType) {
+  return std::nullopt;
+}
+
+// ---------------------------------------------------------------------------
+// Test bricks.
+
+struct Dims {
+  std::uint32_t nx, ny, nz;
+};
+
+BrickShape shapeOf(VoxelType type, Dims d) {
+  return {type, d.nx, d.ny, d.nz};
+}
+
+template <typename T>
+void put(Bytes& bytes, std::size_t index, T value) {
+  std::memcpy(bytes.data() + index * sizeof(T), &value, sizeof(T));
+}
+
+// Stores `value` (in [0,1] of the type's useful range) as voxel `index`.
+void putUnit(Bytes& bytes, VoxelType type, std::size_t index, double unit) {
+  switch (type) {
+    case VoxelType::kU8:
+      return put(bytes, index, std::uint8_t(std::lround(unit * 255)));
+    case VoxelType::kU16:
+      return put(bytes, index, std::uint16_t(std::lround(unit * 65535)));
+    case VoxelType::kI16:
+      return put(bytes, index, std::int16_t(std::lround(unit * 65535) - 32768));
+    case VoxelType::kF32:
+      return put(bytes, index, float(unit * 1000.0 - 500.0));
+  }
+}
+
+using UnitField = std::function<double(std::uint32_t, std::uint32_t, std::uint32_t)>;
+
+Bytes fieldBrick(const BrickShape& shape, const UnitField& f) {
+  Bytes bytes(shape.byteSize());
+  for (std::uint32_t z = 0; z < shape.nz; ++z)
+    for (std::uint32_t y = 0; y < shape.ny; ++y)
+      for (std::uint32_t x = 0; x < shape.nx; ++x)
+        putUnit(bytes, shape.type, (std::size_t(z) * shape.ny + y) * shape.nx + x, f(x, y, z));
+  return bytes;
+}
+
+struct Pattern {
+  std::string name;
+  std::function<Bytes(const BrickShape&)> make;
+};
+
+std::vector<Pattern> patternsFor(VoxelType type) {
+  std::vector<Pattern> patterns = {
+      // Random bit patterns: for f32 these include NaNs with arbitrary payloads,
+      // infinities, denormals and -0, all of which a lossless codec must keep.
+      {"random",
+       [](const BrickShape& s) {
+         std::mt19937_64 rng(42);
+         Bytes b(s.byteSize());
+         for (std::byte& v : b) v = std::byte(rng() >> 56);
+         return b;
+       }},
+      {"smooth",
+       [](const BrickShape& s) {
+         return fieldBrick(s, [](std::uint32_t x, std::uint32_t y, std::uint32_t z) {
+           return 0.5 + 0.5 * std::sin(0.21 * x) * std::cos(0.17 * y) * std::sin(0.13 * z + 1.0);
+         });
+       }},
+      {"constant",
+       [](const BrickShape& s) {
+         return fieldBrick(s, [](std::uint32_t, std::uint32_t, std::uint32_t) { return 0.3; });
+       }},
+      {"step_edge",
+       [](const BrickShape& s) {
+         return fieldBrick(s, [&s](std::uint32_t x, std::uint32_t, std::uint32_t) {
+           return x < s.nx / 2 ? 0.0 : 1.0;
+         });
+       }},
+      {"single_voxel_spike",
+       [](const BrickShape& s) {
+         return fieldBrick(s, [&s](std::uint32_t x, std::uint32_t y, std::uint32_t z) {
+           return x == s.nx / 2 && y == s.ny / 2 && z == s.nz / 2 ? 1.0 : 0.0;
+         });
+       }},
+  };
+  if (type == VoxelType::kF32) {
+    patterns.push_back({"all_nan", [](const BrickShape& s) {
+                          Bytes b(s.byteSize());
+                          for (std::size_t i = 0; i < s.voxelCount(); ++i)
+                            put(b, i, std::numeric_limits<float>::quiet_NaN());
+                          return b;
+                        }});
+    patterns.push_back(
+        {"mixed_nan_inf", [](const BrickShape& s) {
+           Bytes b(s.byteSize());
+           const float special[] = {
+               std::numeric_limits<float>::quiet_NaN(),
+               -std::numeric_limits<float>::quiet_NaN(),
+               std::bit_cast<float>(0x7FA00001u),  // signalling NaN payload
+               std::numeric_limits<float>::infinity(),
+               -std::numeric_limits<float>::infinity(),
+               -0.0f,
+               std::numeric_limits<float>::denorm_min(),
+               std::numeric_limits<float>::max(),
+           };
+           for (std::size_t i = 0; i < s.voxelCount(); ++i)
+             put(b, i, i % 3 == 0 ? special[(i / 3) % std::size(special)] : float(i) * 0.25f);
+           return b;
+         }});
+  }
+  return patterns;
+}
+
+// ---------------------------------------------------------------------------
+// Helpers for hostile decoding.
+
+// True if `ec` is one of the codec module's error codes.
+bool isCodecError(std::error_code ec) {
+  return ec && ec.category() == errorCategory() && ec.value() >= 1 && ec.value() <= 8;
+}
+
+// Decodes `payload` twice into buffers pre-filled with different bytes. Returns
+// the error; on success also checks that both outputs agree, i.e. that the
+// decoder wrote every output byte rather than leaving some untouched.
+std::error_code decodeChecked(const Codec& codec, const BrickShape& shape,
+                              std::span<const std::byte> payload) {
+  Bytes a(shape.byteSize(), std::byte{0x00});
+  Bytes b(shape.byteSize(), std::byte{0xFF});
+  // A heap copy of exactly the payload's size, so reading past it is visible to ASan.
+  const Bytes exact(payload.begin(), payload.end());
+  const std::error_code ea = codec.decode(shape, exact, a);
+  const std::error_code eb = codec.decode(shape, exact, b);
+  EXPECT_EQ(ea, eb) << "decoding the same payload twice disagreed";
+  if (!ea) {
+    EXPECT_TRUE(a == b) << "a successful decode left output bytes unwritten";
+  }
+  return ea;
+}
+
+// Prefix lengths to try: all of them for small payloads, a sample for large ones.
+std::vector<std::size_t> prefixLengths(std::size_t size) {
+  std::vector<std::size_t> lengths;
+  if (size <= 512) {
+    for (std::size_t n = 0; n < size; ++n) lengths.push_back(n);
+    return lengths;
+  }
+  for (std::size_t n = 0; n < 64; ++n) lengths.push_back(n);
+  for (std::size_t k = 1; k < 64; ++k) lengths.push_back(size * k / 64);
+  for (std::size_t n = size - 64; n < size; ++n) lengths.push_back(n);
+  std::sort(lengths.begin(), lengths.end());
+  lengths.erase(std::unique(lengths.begin(), lengths.end()), lengths.end());
+  return lengths;
+}
+
+// ---------------------------------------------------------------------------
+// The parameterised suite: codec configuration x voxel type x brick shape.
+
+using ConformanceParam = std::tuple<CodecConfig, VoxelType, Dims>;
+
+class CodecConformance : public ::testing::TestWithParam<ConformanceParam> {
+ protected:
+  void SetUp() override {
+    config_ = std::get<0>(GetParam());
+    shape_ = shapeOf(std::get<1>(GetParam()), std::get<2>(GetParam()));
+    codec_ = createCodec(config_);
+  }
+
+  Bytes encode(const Bytes& voxels) const { return codec_->encode(shape_, voxels); }
+
+  // Payloads of a few representative bricks for the hostile-input tests.
+  std::vector<std::pair<std::string, Bytes>> samplePayloads() const {
+    std::vector<std::pair<std::string, Bytes>> out;
+    for (const Pattern& p : patternsFor(shape_.type))
+      if (p.name == "random" || p.name == "smooth" || p.name == "constant")
+        out.emplace_back(p.name, encode(p.make(shape_)));
+    return out;
+  }
+
+  CodecConfig config_;
+  BrickShape shape_;
+  std::unique_ptr<Codec> codec_;
+};
+
+TEST_P(CodecConformance, RoundTripsEveryPattern) {
+  for (const Pattern& pattern : patternsFor(shape_.type)) {
+    SCOPED_TRACE(pattern.name + " " + shape_.toString());
+    const Bytes voxels = pattern.make(shape_);
+    const Bytes payload = encode(voxels);
+    Bytes decoded(shape_.byteSize());
+    ASSERT_EQ(codec_->decode(shape_, payload, decoded), std::error_code());
+    const BrickError error = measureError(shape_, voxels, decoded);
+    if (codec_->lossless()) {
+      EXPECT_TRUE(decoded == voxels) << "lossless codec changed bits: " << error.toString();
+    } else {
+      const std::optional<double> bound = lossyMaxAbsBound(config_, shape_.type);
+      ASSERT_TRUE(bound.has_value()) << config_.name << " is lossy but states no error bound";
+      EXPECT_LE(error.maxAbsError, *bound) << error.toString();
+    }
+  }
+}
+
+TEST_P(CodecConformance, EncodesDeterministically) {
+  const std::unique_ptr<Codec> second = createCodec(config_);
+  for (const Pattern& pattern : patternsFor(shape_.type)) {
+    SCOPED_TRACE(pattern.name);
+    const Bytes voxels = pattern.make(shape_);
+    const Bytes first = encode(voxels);
+    EXPECT_TRUE(encode(voxels) == first) << "same codec, second encode differs";
+    EXPECT_TRUE(second->encode(shape_, voxels) == first) << "a second instance encodes differently";
+    Bytes fromThread;
+    std::thread([&] { fromThread = encode(voxels); }).join();
+    EXPECT_TRUE(fromThread == first) << "another thread encodes differently";
+  }
+}
+
+TEST_P(CodecConformance, RejectsEncodeOfWrongSizedInput) {
+  const Bytes tooShort(shape_.byteSize() - 1);
+  const Bytes tooLong(shape_.byteSize() + 1);
+  for (const Bytes* input : {&tooShort, &tooLong}) {
+    try {
+      codec_->encode(shape_, *input);
+      ADD_FAILURE() << "encode accepted " << input->size() << " bytes for " << shape_.toString();
+    } catch (const CodecError& e) {
+      EXPECT_EQ(e.code(), Errc::kSizeMismatch) << e.what();
+    }
+  }
+}
+
+TEST_P(CodecConformance, RejectsEmptyPayloadAsTruncated) {
+  EXPECT_EQ(decodeChecked(*codec_, shape_, {}), Errc::kTruncatedPayload);
+}
+
+TEST_P(CodecConformance, RejectsEveryTruncationAsTruncated) {
+  for (const auto& [name, payload] : samplePayloads()) {
+    SCOPED_TRACE(name);
+    for (std::size_t n : prefixLengths(payload.size()))
+      ASSERT_EQ(decodeChecked(*codec_, shape_, std::span(payload).first(n)),
+                Errc::kTruncatedPayload)
+          << "prefix of " << n << " of " << payload.size() << " bytes";
+  }
+}
+
+TEST_P(CodecConformance, RejectsExtendedPayloadsAsTrailingBytes) {
+  for (const auto& [name, payload] : samplePayloads()) {
+    SCOPED_TRACE(name);
+    for (std::byte extra : {std::byte{0x00}, std::byte{0xFF}}) {
+      Bytes extended = payload;
+      extended.push_back(extra);
+      EXPECT_EQ(decodeChecked(*codec_, shape_, extended), Errc::kTrailingBytes);
+    }
+    Bytes doubled = payload;
+    doubled.insert(doubled.end(), payload.begin(), payload.end());
+    EXPECT_EQ(decodeChecked(*codec_, shape_, doubled), Errc::kTrailingBytes);
+  }
+}
+
+TEST_P(CodecConformance, RejectsWrongSizedOutput) {
+  const Bytes payload = encode(patternsFor(shape_.type)[1].make(shape_));
+  for (std::size_t size : {shape_.byteSize() - 1, shape_.byteSize() + 1, std::size_t{0}}) {
+    Bytes out(size);
+    EXPECT_EQ(codec_->decode(shape_, payload, out), Errc::kSizeMismatch) << "output of " << size;
+  }
+}
+
+TEST_P(CodecConformance, RejectsPayloadOfAnotherShape) {
+  const Bytes payload = encode(patternsFor(shape_.type)[1].make(shape_));
+  for (Dims other : {Dims{shape_.nx + 1, shape_.ny, shape_.nz}, Dims{2, 2, 2}}) {
+    const BrickShape otherShape = shapeOf(shape_.type, other);
+    if (otherShape.byteSize() == shape_.byteSize()) continue;
+    const std::error_code ec = decodeChecked(*codec_, otherShape, payload);
+    EXPECT_TRUE(isCodecError(ec)) << "decoded a " << shape_.toString() << " payload as "
+                                  << otherShape.toString() << ": " << ec.message();
+  }
+}
+
+TEST_P(CodecConformance, SurvivesBitFlipsWithAnErrorOrAFullBrick) {
+  std::mt19937_64 rng(7);
+  for (const auto& [name, payload] : samplePayloads()) {
+    SCOPED_TRACE(name);
+    std::vector<std::size_t> bits;
+    // Every bit of the first 16 bytes (all headers), then a sample of the body.
+    for (std::size_t bit = 0; bit < std::min<std::size_t>(payload.size(), 16) * 8; ++bit)
+      bits.push_back(bit);
+    for (int k = 0; k < 64; ++k) bits.push_back(rng() % (payload.size() * 8));
+    for (std::size_t bit : bits) {
+      Bytes flipped = payload;
+      flipped[bit / 8] ^= std::byte(1u << (bit % 8));
+      const std::error_code ec = decodeChecked(*codec_, shape_, flipped);
+      EXPECT_TRUE(!ec || isCodecError(ec)) << "bit " << bit << ": " << ec.message();
+    }
+  }
+}
+
+TEST_P(CodecConformance, SurvivesGarbageWithAnErrorOrAFullBrick) {
+  std::mt19937_64 rng(11);
+  for (std::size_t size : {std::size_t{1}, std::size_t{2}, std::size_t{5}, std::size_t{9},
+                           std::size_t{100}, shape_.byteSize(), shape_.byteSize() + 9}) {
+    for (int trial = 0; trial < 8; ++trial) {
+      Bytes garbage(size);
+      for (std::byte& b : garbage) b = std::byte(rng() >> 56);
+      const std::error_code ec = decodeChecked(*codec_, shape_, garbage);
+      EXPECT_TRUE(!ec || isCodecError(ec)) << size << " bytes: " << ec.message();
+    }
+  }
+}
+
+TEST_P(CodecConformance, DecodesConcurrentlyFromOneInstance) {
+  const Bytes voxels = patternsFor(shape_.type)[1].make(shape_);
+  const Bytes payload = encode(voxels);
+  std::vector<std::thread> threads;
+  std::array<int, 4> mismatches{};
+  for (int t = 0; t < 4; ++t)
+    threads.emplace_back([&, t] {
+      Bytes out(shape_.byteSize());
+      for (int i = 0; i < 20; ++i)
+        if (codec_->decode(shape_, payload, out) || out != voxels) ++mismatches[t];
+    });
+  for (std::thread& t : threads) t.join();
+  EXPECT_EQ(mismatches, (std::array<int, 4>{}));
+}
+
+std::string conformanceName(const ::testing::TestParamInfo<ConformanceParam>& info) {
+  const auto& [config, type, dims] = info.param;
+  return config.name + "_" + std::string(toString(type)) + "_" + std::to_string(dims.nx) + "x" +
+         std::to_string(dims.ny) + "x" + std::to_string(dims.nz);
+}
+
+INSTANTIATE_TEST_SUITE_P(AllBuiltins, CodecConformance,
+                         ::testing::Combine(::testing::ValuesIn(codecConfigs()),
+                                            ::testing::Values(VoxelType::kU8, VoxelType::kU16,
+                                                              VoxelType::kI16, VoxelType::kF32),
+                                            ::testing::Values(Dims{36, 36, 36}, Dims{1, 1, 1},
+                                                              Dims{5, 7, 3})),
+                         conformanceName);
+
+// ---------------------------------------------------------------------------
+// raw (brickstore/FORMAT.md ("Brick payloads"), "raw").
+
+TEST(RawPayload, IsTheVoxelsVerbatim) {
+  const auto codec = CodecRegistry::withBuiltins().create("raw");
+  const BrickShape shape{VoxelType::kU16, 2, 1, 1};
+  const Bytes voxels = {std::byte{0x34}, std::byte{0x12}, std::byte{0xCD}, std::byte{0xAB}};
+  EXPECT_TRUE(codec->encode(shape, voxels) == voxels);
+}
+
+TEST(RawPayload, RejectsShortAndLongPayloadsBySize) {
+  const auto codec = CodecRegistry::withBuiltins().create("raw");
+  const BrickShape shape{VoxelType::kF32, 3, 2, 1};  // 24 bytes
+  Bytes out(shape.byteSize());
+  EXPECT_EQ(codec->decode(shape, Bytes(23), out), Errc::kTruncatedPayload);
+  EXPECT_EQ(codec->decode(shape, Bytes(25), out), Errc::kTrailingBytes);
+  EXPECT_EQ(codec->decode(shape, Bytes(1000), out), Errc::kTrailingBytes);
+  EXPECT_EQ(codec->decode(shape, Bytes(24, std::byte{0x5A}), out), std::error_code());
+  EXPECT_TRUE(out == Bytes(24, std::byte{0x5A}));
+}
+
+// ---------------------------------------------------------------------------
+// zstd (brickstore/FORMAT.md ("Brick payloads"), "zstd"). Hand-made frames below follow RFC 8878:
+// magic, frame header descriptor, optional window descriptor / content size,
+// then blocks with a 3-byte little-endian header (last flag, type, size).
+
+Bytes bytesOf(std::initializer_list<unsigned> values) {
+  Bytes out;
+  for (unsigned v : values) out.push_back(std::byte(v));
+  return out;
+}
+
+// A zstd payload with flags `flags` and a single-segment frame declaring
+// `contentSize` (1-byte field, < 256) whose only block is a raw block of `data`.
+Bytes handMadePayload(std::uint8_t flags, unsigned contentSize, const Bytes& data) {
+  Bytes p = bytesOf({flags, 0x28, 0xB5, 0x2F, 0xFD, 0x20, contentSize});
+  const unsigned header = unsigned(data.size()) << 3 | 1u;  // raw block, last
+  for (unsigned v : {header & 0xFF, (header >> 8) & 0xFF, header >> 16}) p.push_back(std::byte(v));
+  p.insert(p.end(), data.begin(), data.end());
+  return p;
+}
+
+class ZstdPayload : public ::testing::Test {
+ protected:
+  std::unique_ptr<Codec> codec_ = CodecRegistry::withBuiltins().create("zstd");
+  BrickShape u8Shape_{VoxelType::kU8, 4, 2, 1};    // 8 bytes
+  BrickShape u16Shape_{VoxelType::kU16, 4, 1, 1};  // 8 bytes
+  Bytes out_ = Bytes(8);
+  Bytes data_ = bytesOf({1, 2, 3, 4, 5, 6, 7, 8});
+};
+
+TEST_F(ZstdPayload, DecodesAHandMadeFrameFromTheSpec) {
+  ASSERT_EQ(codec_->decode(u8Shape_, handMadePayload(0x00, 8, data_), out_), std::error_code());
+  EXPECT_TRUE(out_ == data_);
+  // Shuffled u16: planes of low bytes (1 2 3 4) then high bytes (5 6 7 8).
+  ASSERT_EQ(codec_->decode(u16Shape_, handMadePayload(0x01, 8, data_), out_), std::error_code());
+  EXPECT_TRUE(out_ == bytesOf({1, 5, 2, 6, 3, 7, 4, 8}));
+}
+
+TEST_F(ZstdPayload, SetsTheShuffleFlagOnlyForMultiByteVoxels) {
+  const auto noShuffle = CodecRegistry::withBuiltins().create("zstd", {{"shuffle", "0"}});
+  EXPECT_EQ(codec_->encode(u16Shape_, data_)[0], std::byte{0x01});
+  EXPECT_EQ(codec_->encode(u8Shape_, data_)[0], std::byte{0x00});
+  EXPECT_EQ(noShuffle->encode(u16Shape_, data_)[0], std::byte{0x00});
+}
+
+TEST_F(ZstdPayload, RejectsEachReservedFlagBitAsBadHeader) {
+  for (int bit = 1; bit < 8; ++bit) {
+    Bytes p = codec_->encode(u16Shape_, data_);
+    p[0] ^= std::byte(1u << bit);
+    EXPECT_EQ(codec_->decode(u16Shape_, p, out_), Errc::kBadPayloadHeader) << "bit " << bit;
+  }
+}
+
+TEST_F(ZstdPayload, RejectsTheShuffleFlagOnOneByteVoxelsAsBadHeader) {
+  EXPECT_EQ(codec_->decode(u8Shape_, handMadePayload(0x01, 8, data_), out_),
+            Errc::kBadPayloadHeader);
+}
+
+TEST_F(ZstdPayload, RejectsEachFrameMagicBitFlipAsCorruptEntropy) {
+  const Bytes payload = codec_->encode(u16Shape_, data_);
+  for (std::size_t bit = 8; bit < 5 * 8; ++bit) {
+    Bytes p = payload;
+    p[bit / 8] ^= std::byte(1u << (bit % 8));
+    EXPECT_EQ(codec_->decode(u16Shape_, p, out_), Errc::kCorruptEntropy) << "bit " << bit;
+  }
+}
+
+TEST_F(ZstdPayload, RejectsGarbageAfterTheFlagsAsCorruptEntropy) {
+  std::mt19937_64 rng(3);
+  for (std::size_t size : {5, 16, 200}) {
+    Bytes p(size);
+    for (std::byte& b : p) b = std::byte(rng() >> 56);
+    p[0] = std::byte{0x01};
+    p[1] = std::byte{0x00};  // not the first magic byte 0x28
+    EXPECT_EQ(codec_->decode(u16Shape_, p, out_), Errc::kCorruptEntropy) << size << " bytes";
+  }
+}
+
+TEST_F(ZstdPayload, RejectsASkippableFrameAsCorruptEntropy) {
+  const Bytes p = bytesOf({0x00, 0x50, 0x2A, 0x4D, 0x18, 0x00, 0x00, 0x00, 0x00});
+  EXPECT_EQ(codec_->decode(u8Shape_, p, out_), Errc::kCorruptEntropy);
+}
+
+TEST_F(ZstdPayload, RejectsAFrameWithoutContentSizeAsLimitExceeded) {
+  // Frame header descriptor 0x00: no content size, one window descriptor byte.
+  Bytes p = bytesOf({0x00, 0x28, 0xB5, 0x2F, 0xFD, 0x00, 0x00, 8 << 3 | 1, 0, 0});
+  p.insert(p.end(), data_.begin(), data_.end());
+  EXPECT_EQ(codec_->decode(u8Shape_, p, out_), Errc::kLimitExceeded);
+}
+
+TEST_F(ZstdPayload, RejectsADeclaredContentSizeOtherThanTheBricksAsSizeMismatch) {
+  EXPECT_EQ(codec_->decode(u8Shape_, handMadePayload(0x00, 7, Bytes(7)), out_),
+            Errc::kSizeMismatch);
+  // An 8-byte content size field declaring 2^40 bytes: rejected before any allocation.
+  Bytes p = bytesOf({0x00, 0x28, 0xB5, 0x2F, 0xFD, 0xE0, 0, 0, 0, 0, 0, 1, 0, 0, 8 << 3 | 1, 0, 0});
+  p.insert(p.end(), data_.begin(), data_.end());
+  EXPECT_EQ(codec_->decode(u8Shape_, p, out_), Errc::kSizeMismatch);
+}
+
+TEST_F(ZstdPayload, RejectsBlocksThatDisagreeWithTheContentSizeAsCorruptEntropy) {
+  EXPECT_EQ(codec_->decode(u8Shape_, handMadePayload(0x00, 8, Bytes(7)), out_),
+            Errc::kCorruptEntropy);
+}
+
+TEST_F(ZstdPayload, RejectsASecondFrameAsTrailingBytes) {
+  Bytes p = handMadePayload(0x00, 8, data_);
+  const Bytes again = handMadePayload(0x00, 8, data_);
+  p.insert(p.end(), again.begin() + 1, again.end());
+  EXPECT_EQ(codec_->decode(u8Shape_, p, out_), Errc::kTrailingBytes);
+}
+
+TEST(ZstdCompression, ShufflingShrinksASmoothU16Brick) {
+  // The measurement behind the default shuffle=1 (brickstore/FORMAT.md ("Brick payloads")), on a
+  // smaller smooth brick: it must keep holding for the default to stay.
+  const BrickShape shape{VoxelType::kU16, 36, 36, 36};
+  const Bytes voxels = fieldBrick(shape, [](std::uint32_t x, std::uint32_t y, std::uint32_t z) {
+    const double r = std::sqrt(double(x * x + y * y + z * z)) / 62.4;
+    return 0.5 + 0.5 * std::cos(3.0 * r) * std::cos(0.05 * z);
+  });
+  const auto registry = CodecRegistry::withBuiltins();
+  const std::size_t shuffled = registry.create("zstd")->encode(shape, voxels).size();
+  const std::size_t plain =
+      registry.create("zstd", {{"shuffle", "0"}})->encode(shape, voxels).size();
+  EXPECT_LT(shuffled, plain) << "shuffle " << shuffled << " bytes vs " << plain;
+}
+
+}  // namespace
+}  // namespace volstream::codec

@@ -1,0 +1,346 @@
+#include <volstream/brickstore/brick_cache.h>
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <new>
+#include <utility>
+
+#include <fmt/format.h>
+
+#include <volstream/brickstore/errc.h>
+#include <volstream/codec/check.h>
+
+namespace volstream::brickstore {
+
+namespace detail {
+
+// One cached brick. The bookkeeping fields are guarded by BrickCache::mutex_;
+// `voxels` is written only by the loading thread while state == kLoading and is
+// read-only once state == kReady (the state change under the mutex publishes it).
+struct CachedBrick {
+  enum class State { kLoading, kReady, kFailed };
+
+  explicit CachedBrick(const BrickKey& k) : key(k) {}
+
+  const BrickKey key;
+  State state = State::kLoading;
+  std::error_code error;  // set with kFailed, for the threads that waited
+  std::unique_ptr<std::byte[]> voxels;
+  int pins = 0;  // live handles plus threads waiting for the load
+  bool inLru = false;
+  std::list<CachedBrick*>::iterator lruPos;
+  // The prefetch() call that last asked for this brick; prefetch does not evict
+  // bricks of its own current list (0: never asked for).
+  std::uint64_t prefetchGeneration = 0;
+};
+
+}  // namespace detail
+
+std::string BrickCacheCounters::toString() const {
+  return fmt::format(
+      "hits {} misses {} (shared {}) empty {} prefetched {} read {} B resident {} bricks / {} B "
+      "evictions {} errors {} over-budget {} cancelled {}",
+      hits, misses, sharedLoads, emptyHits, prefetchLoads, bytesRead, bricksResident, bytesResident,
+      evictions, loadErrors, overBudgetLoads, cancelledPrefetches);
+}
+
+PinnedBrick::PinnedBrick(PinnedBrick&& other) noexcept
+    : cache_(std::exchange(other.cache_, nullptr)),
+      entry_(std::exchange(other.entry_, nullptr)),
+      key_(other.key_),
+      voxels_(std::exchange(other.voxels_, {})) {}
+
+PinnedBrick& PinnedBrick::operator=(PinnedBrick&& other) noexcept {
+  if (this != &other) {
+    reset();
+    cache_ = std::exchange(other.cache_, nullptr);
+    entry_ = std::exchange(other.entry_, nullptr);
+    key_ = other.key_;
+    voxels_ = std::exchange(other.voxels_, {});
+  }
+  return *this;
+}
+
+void PinnedBrick::reset() {
+  if (!cache_) return;
+  cache_->unpin(entry_);
+  cache_ = nullptr;
+  entry_ = nullptr;
+  voxels_ = {};
+}
+
+BrickCache::BrickCache(std::shared_ptr<const Store> store, const codec::CodecRegistry& codecs,
+                       std::uint64_t budgetBytes, int workerThreads)
+    : store_(std::move(store)),
+      codecs_(codecs),
+      budgetBytes_(budgetBytes),
+      brickBytes_(store_->brickShape().byteSize()) {
+  VS_CHECK(store_ != nullptr);
+  VS_CHECK_GE(workerThreads, 0);
+  emptyBrick_.resize(brickBytes_);
+  fillBrick(store_->brickShape(), store_->header().background, emptyBrick_);
+  workers_.reserve(std::size_t(workerThreads));
+  for (int t = 0; t < workerThreads; ++t) workers_.emplace_back([this] { workerLoop(); });
+}
+
+BrickCache::~BrickCache() {
+  {
+    std::lock_guard lock(mutex_);
+    stop_ = true;
+    counters_.cancelledPrefetches += pending_.size();
+    pending_.clear();
+  }
+  workAvailable_.notify_all();
+  // A worker in the middle of a load finishes it before it sees stop_.
+  for (auto& worker : workers_) worker.join();
+  std::lock_guard lock(mutex_);
+  VS_CHECK_EQ(liveHandles_, 0u);
+  VS_CHECK_EQ(inFlight_, 0);
+}
+
+AcquireResult BrickCache::acquire(const BrickKey& key) {
+  const BrickInfo* info = store_->find(key);
+  if (!info) return {{}, make_error_code(Errc::kNoSuchBrick)};
+  std::unique_lock lock(mutex_);
+  if (info->empty()) {
+    ++counters_.emptyHits;
+    ++liveHandles_;
+    return {PinnedBrick(this, nullptr, key, emptyBrick_), {}};
+  }
+  if (auto it = entries_.find(key); it != entries_.end()) {
+    // Keep our own reference: a failed load erases the entry from the map.
+    std::shared_ptr<Entry> entry = it->second;
+    if (entry->state == Entry::State::kReady) {
+      ++counters_.hits;
+      return {pinLocked(*entry), {}};
+    }
+    // In flight on another thread: wait rather than read it twice. The pin taken
+    // now keeps the brick from being evicted between its arrival and our wakeup.
+    ++counters_.misses;
+    ++counters_.sharedLoads;
+    ++entry->pins;
+    loadDone_.wait(lock, [&] { return entry->state != Entry::State::kLoading; });
+    if (entry->state == Entry::State::kFailed) {
+      --entry->pins;
+      return {{}, entry->error};
+    }
+    ++liveHandles_;
+    return {PinnedBrick(this, entry.get(), key, {entry->voxels.get(), brickBytes_}), {}};
+  }
+
+  ++counters_.misses;
+  if (makeRoomLocked(/*forPrefetch=*/false) == Room::kOverBudget) ++counters_.overBudgetLoads;
+  // The loader's pin becomes the caller's handle.
+  std::shared_ptr<Entry> entry = startLoadLocked(key, /*pins=*/1);
+  lock.unlock();
+  const std::error_code ec = load(*entry);
+  lock.lock();
+  finishLoadLocked(*entry, ec, /*prefetch=*/false);
+  if (ec) return {{}, ec};
+  ++liveHandles_;
+  return {PinnedBrick(this, entry.get(), key, {entry->voxels.get(), brickBytes_}), {}};
+}
+
+std::optional<PinnedBrick> BrickCache::tryAcquire(const BrickKey& key) {
+  const BrickInfo* info = store_->find(key);
+  if (!info) return std::nullopt;
+  std::lock_guard lock(mutex_);
+  if (info->empty()) {
+    ++counters_.emptyHits;
+    ++liveHandles_;
+    return PinnedBrick(this, nullptr, key, emptyBrick_);
+  }
+  auto it = entries_.find(key);
+  if (it == entries_.end() || it->second->state != Entry::State::kReady) return std::nullopt;
+  ++counters_.hits;
+  return pinLocked(*it->second);
+}
+
+void BrickCache::prefetch(std::vector<PrefetchRequest> requests) {
+  // Sort outside the lock. NaN priorities sort last (a NaN in the comparator
+  // would break its strict weak ordering). Highest first, ties in the given
+  // order, then reversed so that pending_.back() is the next to load.
+  auto rank = [](float p) { return std::isnan(p) ? -std::numeric_limits<float>::infinity() : p; };
+  std::stable_sort(requests.begin(), requests.end(),
+                   [&](const PrefetchRequest& a, const PrefetchRequest& b) {
+                     return rank(a.priority) > rank(b.priority);
+                   });
+  std::reverse(requests.begin(), requests.end());
+  {
+    std::lock_guard lock(mutex_);
+    counters_.cancelledPrefetches += pending_.size();
+    pending_.clear();
+    if (workers_.empty() || stop_) {
+      counters_.cancelledPrefetches += requests.size();
+    } else {
+      pending_ = std::move(requests);
+      ++generation_;
+    }
+    notifyIfIdleLocked();
+  }
+  workAvailable_.notify_all();
+}
+
+void BrickCache::cancelPrefetch() {
+  std::lock_guard lock(mutex_);
+  counters_.cancelledPrefetches += pending_.size();
+  pending_.clear();
+  notifyIfIdleLocked();
+}
+
+void BrickCache::waitIdle() {
+  std::unique_lock lock(mutex_);
+  idle_.wait(lock, [&] { return pending_.empty() && inFlight_ == 0; });
+}
+
+BrickCacheCounters BrickCache::counters() const {
+  std::lock_guard lock(mutex_);
+  return counters_;
+}
+
+bool BrickCache::contains(const BrickKey& key) const {
+  std::lock_guard lock(mutex_);
+  auto it = entries_.find(key);
+  return it != entries_.end() && it->second->state == Entry::State::kReady;
+}
+
+BrickCache::Room BrickCache::makeRoomLocked(bool forPrefetch) {
+  while (counters_.bytesResident + brickBytes_ > budgetBytes_) {
+    // Oldest first; prefetch passes over the bricks of its own current list so
+    // that its lower-priority requests never push out its higher ones.
+    auto victim = lru_.begin();
+    if (forPrefetch)
+      while (victim != lru_.end() && (*victim)->prefetchGeneration == generation_) ++victim;
+    if (victim == lru_.end()) return forPrefetch ? Room::kNoRoom : Room::kOverBudget;
+    evictLocked(**victim);
+  }
+  return Room::kFits;
+}
+
+void BrickCache::evictLocked(Entry& entry) {
+  VS_DCHECK(entry.inLru && entry.pins == 0 && entry.state == Entry::State::kReady);
+  lru_.erase(entry.lruPos);
+  counters_.bytesResident -= brickBytes_;
+  --counters_.bricksResident;
+  ++counters_.evictions;
+  const BrickKey key = entry.key;  // a copy: erasing destroys `entry`
+  entries_.erase(key);
+}
+
+void BrickCache::trimToBudgetLocked() {
+  while (counters_.bytesResident > budgetBytes_ && !lru_.empty()) evictLocked(*lru_.front());
+}
+
+void BrickCache::notifyIfIdleLocked() {
+  if (pending_.empty() && inFlight_ == 0) idle_.notify_all();
+}
+
+PinnedBrick BrickCache::pinLocked(Entry& entry) {
+  if (entry.pins++ == 0 && entry.inLru) {
+    lru_.erase(entry.lruPos);
+    entry.inLru = false;
+  }
+  ++liveHandles_;
+  return PinnedBrick(this, &entry, entry.key, {entry.voxels.get(), brickBytes_});
+}
+
+std::shared_ptr<BrickCache::Entry> BrickCache::startLoadLocked(const BrickKey& key, int pins) {
+  auto entry = std::make_shared<Entry>(key);
+  entry->pins = pins;
+  entry->prefetchGeneration = pins == 0 ? generation_ : 0;
+  entries_.emplace(key, entry);
+  // Counted from now on, so that the memory the load is about to allocate is
+  // already within the budget.
+  counters_.bytesResident += brickBytes_;
+  ++counters_.bricksResident;
+  ++inFlight_;
+  return entry;
+}
+
+std::error_code BrickCache::load(Entry& entry) const {
+  try {
+    entry.voxels = std::make_unique_for_overwrite<std::byte[]>(brickBytes_);
+  } catch (const std::bad_alloc&) {
+    // Waiters must be woken with an error, not left behind an exception.
+    return std::make_error_code(std::errc::not_enough_memory);
+  }
+  return store_->readBrick(entry.key, codecs_, {entry.voxels.get(), brickBytes_});
+}
+
+void BrickCache::finishLoadLocked(Entry& entry, std::error_code ec, bool prefetch) {
+  --inFlight_;
+  if (ec) {
+    ++counters_.loadErrors;
+    entry.state = Entry::State::kFailed;
+    entry.error = ec;
+    entry.voxels.reset();
+    counters_.bytesResident -= brickBytes_;
+    --counters_.bricksResident;
+    // Not cached: the next acquire retries. Waiters hold their own reference.
+    entries_.erase(entry.key);
+  } else {
+    entry.state = Entry::State::kReady;
+    counters_.bytesRead += store_->find(entry.key)->payloadSize;
+    if (prefetch) ++counters_.prefetchLoads;
+    if (entry.pins == 0) {
+      entry.lruPos = lru_.insert(lru_.end(), &entry);
+      entry.inLru = true;
+    }
+  }
+  loadDone_.notify_all();
+  notifyIfIdleLocked();
+}
+
+void BrickCache::unpin(Entry* entry) {
+  std::lock_guard lock(mutex_);
+  VS_CHECK_GT(liveHandles_, 0u);
+  --liveHandles_;
+  if (!entry) return;  // the shared empty brick
+  VS_DCHECK(entry->pins > 0);
+  if (--entry->pins == 0) {
+    // Released means just used: most recently used end.
+    entry->lruPos = lru_.insert(lru_.end(), entry);
+    entry->inLru = true;
+    // Over-budget loads made while everything was pinned are evicted now.
+    trimToBudgetLocked();
+  }
+}
+
+void BrickCache::workerLoop() {
+  std::unique_lock lock(mutex_);
+  for (;;) {
+    workAvailable_.wait(lock, [&] { return stop_ || !pending_.empty(); });
+    if (stop_) return;
+    const PrefetchRequest request = pending_.back();
+    pending_.pop_back();
+    const BrickInfo* info = store_->find(request.key);
+    if (!info || info->empty()) {
+      notifyIfIdleLocked();
+      continue;
+    }
+    if (auto it = entries_.find(request.key); it != entries_.end()) {
+      // Resident or in flight: it belongs to the current view now, so keep it
+      // from being evicted by this list and make it recently used.
+      Entry& entry = *it->second;
+      entry.prefetchGeneration = generation_;
+      if (entry.inLru) lru_.splice(lru_.end(), lru_, entry.lruPos);
+      notifyIfIdleLocked();
+      continue;
+    }
+    if (makeRoomLocked(/*forPrefetch=*/true) != Room::kFits) {
+      // Every brick has the same size, so no lower-priority request fits either.
+      counters_.cancelledPrefetches += 1 + pending_.size();
+      pending_.clear();
+      notifyIfIdleLocked();
+      continue;
+    }
+    std::shared_ptr<Entry> entry = startLoadLocked(request.key, /*pins=*/0);
+    lock.unlock();
+    const std::error_code ec = load(*entry);
+    lock.lock();
+    finishLoadLocked(*entry, ec, /*prefetch=*/true);
+  }
+}
+
+}  // namespace volstream::brickstore

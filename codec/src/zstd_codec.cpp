@@ -1,0 +1,239 @@
+// The "zstd" codec (numeric id 2): an optional byte shuffle (Blosc's "shuffle"
+// filter: byte b of every voxel goes to plane b) followed by one zstd frame.
+// Lossless. Layout and what a decoder rejects: brickstore/FORMAT.md, "Brick payloads", section "zstd".
+//
+// | parameter | values | default | meaning                                        |
+// |-----------|--------|---------|------------------------------------------------|
+// | level     | 1..19  | 3       | zstd compression level                         |
+// | shuffle   | 0, 1   | 1       | byte-shuffle multi-byte voxels before zstd     |
+//
+// Shuffling puts the slowly varying high bytes of smooth u16/i16/f32 data next to
+// each other, which zstd's match finder and entropy stage both exploit; the
+// measurement that chose the default is in brickstore/FORMAT.md ("Brick payloads").
+#include <algorithm>
+#include <bit>
+#include <cstring>
+#include <memory>
+#include <new>
+#include <stdexcept>
+
+#include <zstd.h>
+#include <zstd_errors.h>
+
+#include <volstream/codec/check.h>
+#include <volstream/codec/codec.h>
+#include <volstream/codec/errc.h>
+
+#include "params.h"
+
+namespace volstream::codec::detail {
+namespace {
+
+static_assert(std::endian::native == std::endian::little,
+              "zstd payloads hold little-endian voxels; a big-endian host needs a byte swap here");
+
+constexpr std::uint8_t kShuffleFlag = 0x01;
+constexpr std::uint8_t kReservedFlags = static_cast<std::uint8_t>(~kShuffleFlag);
+constexpr std::uint32_t kZstdFrameMagic = 0xFD2FB528;  // little-endian on disk
+constexpr int kDefaultLevel = 3;
+
+struct CCtxDeleter {
+  void operator()(ZSTD_CCtx* c) const { ZSTD_freeCCtx(c); }
+};
+struct DCtxDeleter {
+  void operator()(ZSTD_DCtx* c) const { ZSTD_freeDCtx(c); }
+};
+
+// One compression and one decompression context per thread: contexts are costly
+// to create (hundreds of KiB) and not thread-safe, and the codec object must stay
+// immutable so that any number of threads can share it (codec.h).
+ZSTD_CCtx* threadCCtx() {
+  thread_local std::unique_ptr<ZSTD_CCtx, CCtxDeleter> ctx;
+  if (!ctx) ctx.reset(ZSTD_createCCtx());
+  if (!ctx) throw std::bad_alloc();
+  return ctx.get();
+}
+
+ZSTD_DCtx* threadDCtx() {
+  thread_local std::unique_ptr<ZSTD_DCtx, DCtxDeleter> ctx;
+  if (!ctx) ctx.reset(ZSTD_createDCtx());
+  if (!ctx) throw std::bad_alloc();
+  return ctx.get();
+}
+
+// Per-thread buffer for the shuffled bytes. It grows to the largest brick the
+// thread has handled (shape.byteSize(), within the decoder's allocation bound)
+// and is reused, so the hot decode path does not allocate.
+std::span<std::byte> threadScratch(std::size_t size) {
+  thread_local std::vector<std::byte> scratch;
+  if (scratch.size() < size) scratch.resize(size);
+  return {scratch.data(), size};
+}
+
+// Byte shuffle of `count` elements of K bytes: dst[b * count + i] = src[i * K + b].
+template <std::size_t K>
+void shuffleBytes(const std::byte* src, std::byte* dst, std::size_t count) {
+  for (std::size_t i = 0; i < count; ++i)
+    for (std::size_t b = 0; b < K; ++b) dst[b * count + i] = src[i * K + b];
+}
+
+template <std::size_t K>
+void unshuffleBytes(const std::byte* src, std::byte* dst, std::size_t count) {
+  for (std::size_t i = 0; i < count; ++i)
+    for (std::size_t b = 0; b < K; ++b) dst[i * K + b] = src[b * count + i];
+}
+
+void shuffle(std::size_t elementSize, std::span<const std::byte> src, std::span<std::byte> dst) {
+  VS_CHECK_EQ(src.size(), dst.size());
+  const std::size_t count = src.size() / elementSize;
+  switch (elementSize) {
+    case 2:
+      return shuffleBytes<2>(src.data(), dst.data(), count);
+    case 4:
+      return shuffleBytes<4>(src.data(), dst.data(), count);
+  }
+  VS_CHECK(false && "shuffle: unsupported element size");
+}
+
+void unshuffle(std::size_t elementSize, std::span<const std::byte> src, std::span<std::byte> dst) {
+  VS_CHECK_EQ(src.size(), dst.size());
+  const std::size_t count = src.size() / elementSize;
+  switch (elementSize) {
+    case 2:
+      return unshuffleBytes<2>(src.data(), dst.data(), count);
+    case 4:
+      return unshuffleBytes<4>(src.data(), dst.data(), count);
+  }
+  VS_CHECK(false && "unshuffle: unsupported element size");
+}
+
+void setParameter(ZSTD_CCtx* cctx, ZSTD_cParameter param, int value) {
+  const std::size_t r = ZSTD_CCtx_setParameter(cctx, param, value);
+  // Levels are range-checked by the factory, so zstd refusing one is a bug.
+  VS_CHECK(!ZSTD_isError(r));
+}
+
+class ZstdCodec final : public Codec {
+ public:
+  ZstdCodec(int level, bool shuffle) : level_(level), shuffle_(shuffle) {}
+
+  std::string_view id() const override { return "zstd"; }
+  bool lossless() const override { return true; }
+
+  std::vector<std::byte> encode(const BrickShape& shape,
+                                std::span<const std::byte> voxels) const override {
+    if (voxels.size() != shape.byteSize())
+      throw CodecError(Errc::kSizeMismatch, "zstd: encode got " + std::to_string(voxels.size()) +
+                                                " bytes for a " + shape.toString() + " brick (" +
+                                                std::to_string(shape.byteSize()) + " bytes)");
+    const std::size_t elementSize = bytesPerVoxel(shape.type);
+    // Shuffling one-byte voxels is the identity; the flag stays clear so that each
+    // brick has exactly one encoding (the decoder rejects the flag for them).
+    const bool shuffled = shuffle_ && elementSize > 1;
+
+    std::span<const std::byte> source = voxels;
+    std::vector<std::byte> planes;
+    if (shuffled) {
+      planes.resize(voxels.size());
+      shuffle(elementSize, voxels, planes);
+      source = planes;
+    }
+
+    std::vector<std::byte> payload(1 + ZSTD_compressBound(source.size()));
+    payload[0] = std::byte{shuffled ? kShuffleFlag : std::uint8_t{0}};
+
+    ZSTD_CCtx* cctx = threadCCtx();
+    ZSTD_CCtx_reset(cctx, ZSTD_reset_session_and_parameters);
+    setParameter(cctx, ZSTD_c_compressionLevel, level_);
+    // The decoder needs the content size to check it before decoding; a checksum
+    // would duplicate the store's per-brick checksum; no dictionary is used.
+    setParameter(cctx, ZSTD_c_contentSizeFlag, 1);
+    setParameter(cctx, ZSTD_c_checksumFlag, 0);
+    setParameter(cctx, ZSTD_c_dictIDFlag, 0);
+    // Single-threaded compression is what makes the output deterministic.
+    setParameter(cctx, ZSTD_c_nbWorkers, 0);
+
+    const std::size_t written =
+        ZSTD_compress2(cctx, payload.data() + 1, payload.size() - 1, source.data(), source.size());
+    if (ZSTD_isError(written)) {
+      // The destination is ZSTD_compressBound() bytes, so only allocation can fail.
+      if (ZSTD_getErrorCode(written) == ZSTD_error_memory_allocation) throw std::bad_alloc();
+      throw std::runtime_error(std::string("zstd: compression failed: ") +
+                               ZSTD_getErrorName(written));
+    }
+    payload.resize(1 + written);
+    return payload;
+  }
+
+  std::error_code decode(const BrickShape& shape, std::span<const std::byte> payload,
+                         std::span<std::byte> out) const override {
+    if (out.size() != shape.byteSize()) return Errc::kSizeMismatch;
+    if (payload.empty()) return Errc::kTruncatedPayload;
+
+    const auto flags = std::to_integer<std::uint8_t>(payload[0]);
+    if (flags & kReservedFlags) return Errc::kBadPayloadHeader;
+    const std::size_t elementSize = bytesPerVoxel(shape.type);
+    const bool shuffled = (flags & kShuffleFlag) != 0;
+    if (shuffled && elementSize == 1) return Errc::kBadPayloadHeader;
+
+    const std::span<const std::byte> frame = payload.subspan(1);
+    // Only a zstd frame is accepted: zstd itself would also skip "skippable"
+    // frames, which have no place in a brick.
+    std::byte magic[4];
+    std::uint32_t magicValue = kZstdFrameMagic;
+    std::memcpy(magic, &magicValue, sizeof magic);
+    const std::size_t magicBytes = std::min(frame.size(), sizeof magic);
+    if (std::memcmp(frame.data(), magic, magicBytes) != 0) return Errc::kCorruptEntropy;
+    if (frame.size() < sizeof magic) return Errc::kTruncatedPayload;
+
+    // Walks the frame and block headers without decoding or allocating.
+    const std::size_t frameSize = ZSTD_findFrameCompressedSize(frame.data(), frame.size());
+    if (ZSTD_isError(frameSize))
+      return ZSTD_getErrorCode(frameSize) == ZSTD_error_srcSize_wrong ? Errc::kTruncatedPayload
+                                                                      : Errc::kCorruptEntropy;
+    if (frameSize != frame.size()) return Errc::kTrailingBytes;
+
+    // The content size is checked before anything is decoded, so a hostile frame
+    // can neither make us allocate nor overrun `out`.
+    const unsigned long long contentSize = ZSTD_getFrameContentSize(frame.data(), frame.size());
+    if (contentSize == ZSTD_CONTENTSIZE_ERROR) return Errc::kCorruptEntropy;
+    if (contentSize == ZSTD_CONTENTSIZE_UNKNOWN) return Errc::kLimitExceeded;
+    if (contentSize != out.size()) return Errc::kSizeMismatch;
+
+    const std::span<std::byte> target = shuffled ? threadScratch(out.size()) : out;
+    const std::size_t decoded =
+        ZSTD_decompressDCtx(threadDCtx(), target.data(), target.size(), frame.data(), frame.size());
+    if (ZSTD_isError(decoded)) {
+      if (ZSTD_getErrorCode(decoded) == ZSTD_error_memory_allocation) throw std::bad_alloc();
+      return Errc::kCorruptEntropy;
+    }
+    // zstd verifies the declared content size itself; this keeps the guarantee
+    // that a success fills all of `out` independent of that.
+    if (decoded != out.size()) return Errc::kSizeMismatch;
+    if (shuffled) unshuffle(elementSize, target, out);
+    return {};
+  }
+
+ private:
+  int level_;
+  bool shuffle_;
+};
+
+}  // namespace
+
+CodecRegistry::Entry zstdCodecEntry() {
+  return {
+      .id = "zstd",
+      .numericId = 2,
+      .summary = "byte shuffle + zstd (lossless)",
+      .parameters = "level: 1..19 (default 3); shuffle: 0|1 (default 1)",
+      .factory = [](const CodecParams& params) -> std::unique_ptr<Codec> {
+        const ParamReader reader("zstd", params, {"level", "shuffle"});
+        const auto level = static_cast<int>(reader.integer("level", 1, 19, kDefaultLevel));
+        const bool shuffle = reader.integer("shuffle", 0, 1, 1) != 0;
+        return std::make_unique<ZstdCodec>(level, shuffle);
+      },
+  };
+}
+
+}  // namespace volstream::codec::detail

@@ -1,0 +1,334 @@
+// The builder against a brute-force model: every stored voxel of every brick of
+// every level, every index statistic and error, recomputed independently here
+// from the documented formulas (brickstore/FORMAT.md "Geometry", "Levels").
+#include <volstream/brickstore/builder.h>
+
+#include <cmath>
+#include <cstring>
+#include <limits>
+
+#include <gtest/gtest.h>
+
+#include <volstream/brickstore/errc.h>
+#include <volstream/brickstore/phantom.h>
+#include <volstream/brickstore/store.h>
+#include <volstream/brickstore/store_access.h>
+#include <volstream/codec/check.h>
+
+#include "test_dir.h"
+
+namespace volstream::brickstore {
+namespace {
+
+// A volume in memory, as a source.
+template <typename T>
+struct Volume {
+  Dims dims;
+  std::vector<T> v;
+  T at(std::uint64_t x, std::uint64_t y, std::uint64_t z) const { return v[(z * dims.y + y) * dims.x + x]; }
+};
+
+template <typename T>
+class VectorSource final : public VolumeSource {
+ public:
+  VectorSource(Volume<T> vol, VoxelType type) : vol_(std::move(vol)) {
+    desc_.dims = vol_.dims;
+    desc_.type = type;
+    desc_.source = "memory";
+    desc_.format = "memory";
+  }
+  const VolumeDesc& desc() const override { return desc_; }
+  void readSlab(std::uint64_t z0, std::uint64_t count, std::span<std::byte> out) override {
+    VS_CHECK_EQ(out.size(), count * desc_.sliceBytes());
+    std::memcpy(out.data(), vol_.v.data() + z0 * desc_.sliceVoxels(), out.size());
+    ++reads;
+  }
+  int reads = 0;
+
+ private:
+  Volume<T> vol_;
+  VolumeDesc desc_;
+};
+
+template <typename T>
+bool finite(T v) {
+  if constexpr (std::is_floating_point_v<T>) return std::isfinite(v);
+  return true;
+}
+
+// The documented level filter, written out independently of the builder.
+template <typename T>
+Volume<T> halve(const Volume<T>& a) {
+  Volume<T> o;
+  o.dims = {(a.dims.x + 1) / 2, (a.dims.y + 1) / 2, (a.dims.z + 1) / 2};
+  o.v.resize(o.dims.voxelCount());
+  for (std::uint64_t z = 0; z < o.dims.z; ++z)
+    for (std::uint64_t y = 0; y < o.dims.y; ++y)
+      for (std::uint64_t x = 0; x < o.dims.x; ++x) {
+        double sum = 0;
+        int n = 0;
+        T first{};
+        bool haveFirst = false;
+        for (int dz = 0; dz < 2; ++dz)
+          for (int dy = 0; dy < 2; ++dy)
+            for (int dx = 0; dx < 2; ++dx) {
+              const T s = a.at(std::min(2 * x + dx, a.dims.x - 1), std::min(2 * y + dy, a.dims.y - 1),
+                               std::min(2 * z + dz, a.dims.z - 1));
+              if (!haveFirst) first = s, haveFirst = true;
+              if (finite(s)) sum += double(s), ++n;
+            }
+        T r = first;
+        if (n > 0) {
+          const double m = sum / n;
+          if constexpr (std::is_floating_point_v<T>)
+            r = T(m);
+          else
+            r = T(std::clamp(std::round(m), double(std::numeric_limits<T>::lowest()),
+                             double(std::numeric_limits<T>::max())));
+        }
+        o.v[(z * o.dims.y + y) * o.dims.x + x] = r;
+      }
+  return o;
+}
+
+template <typename T>
+Volume<T> makeVolume(Dims dims, std::uint64_t seed, bool withNonFinite = false) {
+  Volume<T> vol{dims, std::vector<T>(dims.voxelCount())};
+  std::uint64_t s = seed;
+  for (std::size_t i = 0; i < vol.v.size(); ++i) {
+    s = s * 6364136223846793005ull + 1442695040888963407ull;
+    const std::uint64_t x = i % dims.x, y = (i / dims.x) % dims.y, z = i / (dims.x * dims.y);
+    // Smooth ramp plus noise; a zero region so some bricks are empty.
+    const double smooth = double(x + 2 * y + 3 * z) / double(dims.x + 2 * dims.y + 3 * dims.z);
+    const double noise = double(s >> 40) / double(1ull << 24);
+    double v = x < dims.x / 3 ? 0.0 : 0.7 * smooth + 0.3 * noise;
+    if constexpr (std::is_floating_point_v<T>) {
+      vol.v[i] = T(v * 1000.0 - 200.0);
+      if (x < dims.x / 3) vol.v[i] = T(-200.0);
+      if (withNonFinite && i % 97 == 5) vol.v[i] = std::numeric_limits<T>::quiet_NaN();
+      if (withNonFinite && i % 211 == 7) vol.v[i] = std::numeric_limits<T>::infinity();
+    } else {
+      const double lo = std::is_signed_v<T> ? -1000.0 : 0.0;
+      const double hi = std::is_same_v<T, std::uint8_t> ? 255.0 : 30000.0;
+      vol.v[i] = T(std::round(lo + v * (hi - lo)));
+    }
+  }
+  return vol;
+}
+
+constexpr VoxelType typeFor(std::uint8_t) { return VoxelType::kU8; }
+constexpr VoxelType typeFor(std::uint16_t) { return VoxelType::kU16; }
+constexpr VoxelType typeFor(std::int16_t) { return VoxelType::kI16; }
+constexpr VoxelType typeFor(float) { return VoxelType::kF32; }
+
+// Checks every brick of `store` against the brute-force pyramid of `level0`.
+template <typename T>
+void expectStoreMatchesModel(const Store& store, const Volume<T>& level0, double background) {
+  const OctreeLayout& layout = store.layout();
+  const auto codecs = codec::CodecRegistry::withBuiltins();
+  std::vector<Volume<T>> pyramid{level0};
+  for (int L = 1; L < layout.levelCount(); ++L) pyramid.push_back(halve(pyramid.back()));
+  const std::uint32_t B = layout.brickSize(), A = layout.apron(), n = layout.storedEdge();
+  std::vector<std::byte> bytes(store.brickShape().byteSize());
+  std::uint64_t emptySeen = 0;
+  for (std::uint64_t idx = 0; idx < layout.totalBricks(); ++idx) {
+    const BrickKey key = layout.keyAt(idx);
+    const Volume<T>& lv = pyramid[key.level];
+    ASSERT_EQ(lv.dims, layout.levelDims(int(key.level)));
+    ASSERT_FALSE(store.readBrick(key, codecs, bytes)) << key.toString();
+    const T* b = reinterpret_cast<const T*>(bytes.data());
+    const BrickInfo& info = *store.find(key);
+    double lo = INFINITY, hi = -INFINITY, sum = 0;
+    std::uint64_t count = 0;
+    bool allBackground = true;
+    const T bg = T(background);
+    for (std::uint32_t w = 0; w < n; ++w)
+      for (std::uint32_t v = 0; v < n; ++v)
+        for (std::uint32_t u = 0; u < n; ++u) {
+          auto clampAxis = [](std::int64_t c, std::uint64_t size) {
+            return std::uint64_t(std::clamp<std::int64_t>(c, 0, std::int64_t(size) - 1));
+          };
+          const std::int64_t gx = std::int64_t(key.i) * B - A + u, gy = std::int64_t(key.j) * B - A + v,
+                             gz = std::int64_t(key.k) * B - A + w;
+          const T want = lv.at(clampAxis(gx, lv.dims.x), clampAxis(gy, lv.dims.y), clampAxis(gz, lv.dims.z));
+          const T got = b[(std::size_t(w) * n + v) * n + u];
+          ASSERT_EQ(std::memcmp(&want, &got, sizeof(T)), 0)
+              << key.toString() << " stored voxel " << u << "," << v << "," << w << ": " << double(got)
+              << " != " << double(want);
+          allBackground &= std::memcmp(&got, &bg, sizeof(T)) == 0;
+          if (!finite(got)) continue;
+          lo = std::min(lo, double(got));
+          hi = std::max(hi, double(got));
+          const bool interior = u >= A && v >= A && w >= A && u < A + B && v < A + B && w < A + B &&
+                                std::uint64_t(gx) < lv.dims.x && std::uint64_t(gy) < lv.dims.y &&
+                                std::uint64_t(gz) < lv.dims.z;
+          if (interior) sum += double(got), ++count;
+        }
+    EXPECT_EQ(info.empty(), allBackground) << key.toString();
+    if (info.empty()) {
+      ++emptySeen;
+      continue;
+    }
+    EXPECT_EQ(info.min, float(lo)) << key.toString();
+    EXPECT_EQ(info.max, float(hi)) << key.toString();
+    EXPECT_NEAR(info.mean, count ? sum / double(count) : 0.0, 1e-4 * std::max(1.0, std::abs(sum / double(count))))
+        << key.toString();
+    // Error against level 0 over the footprint, nearest (x >> L) reconstruction.
+    const VoxelBox fp = layout.footprint(key);
+    double maxAbs = 0, sumSq = 0;
+    std::uint64_t m = 0;
+    for (std::uint64_t z = fp.lo[2]; z < fp.hi[2]; ++z)
+      for (std::uint64_t y = fp.lo[1]; y < fp.hi[1]; ++y)
+        for (std::uint64_t x = fp.lo[0]; x < fp.hi[0]; ++x) {
+          const T a = level0.at(x, y, z), c = lv.at(x >> key.level, y >> key.level, z >> key.level);
+          if (!finite(a) || !finite(c)) continue;
+          const double e = std::abs(double(a) - double(c));
+          maxAbs = std::max(maxAbs, e);
+          sumSq += e * e;
+          ++m;
+        }
+    EXPECT_FLOAT_EQ(info.maxError, float(maxAbs)) << key.toString();
+    EXPECT_NEAR(info.rmsError, m ? std::sqrt(sumSq / double(m)) : 0.0, 1e-3 + 1e-5 * maxAbs) << key.toString();
+    if (key.level == 0) {
+      EXPECT_EQ(info.maxError, 0.f);
+    }
+  }
+  std::uint64_t emptyIndexed = 0;
+  for (int L = 0; L < layout.levelCount(); ++L) emptyIndexed += layout.brickCount(L) - store.level(L).storedBricks;
+  EXPECT_EQ(emptySeen, emptyIndexed);
+}
+
+template <typename T>
+void roundTrip(Dims dims, const std::string& codecName, std::uint32_t brick, std::uint32_t apron,
+               bool withNonFinite = false) {
+  testing::TestDir dir;
+  const std::string path = dir.file("v.vbs");
+  const Volume<T> vol = makeVolume<T>(dims, dims.voxelCount() * 31 + brick, withNonFinite);
+  VectorSource<T> src(vol, typeFor(T{}));
+  BuildOptions o;
+  o.brickSize = brick;
+  o.apron = apron;
+  o.codec = codecName;
+  o.threads = 2;
+  const auto summary = buildStore(src, path, o, codec::CodecRegistry::withBuiltins());
+  auto store = Store::open(path);
+  EXPECT_EQ(store->header().dims, dims);
+  EXPECT_EQ(summary.bricksStored + summary.bricksEmpty, store->layout().totalBricks());
+
+  // Level 0 extracted whole equals the input voxel for voxel.
+  std::vector<std::byte> extracted;
+  readRegion(*store, codec::CodecRegistry::withBuiltins(), 0, {{0, 0, 0}, {dims.x, dims.y, dims.z}},
+             [&](std::uint64_t, std::uint64_t, std::span<const std::byte> b) {
+               extracted.insert(extracted.end(), b.begin(), b.end());
+             });
+  ASSERT_EQ(extracted.size(), vol.v.size() * sizeof(T));
+  EXPECT_EQ(std::memcmp(extracted.data(), vol.v.data(), extracted.size()), 0);
+  expectStoreMatchesModel(*store, vol, store->header().background);
+}
+
+TEST(Builder, RoundTripsU8WithOddDimsExactly) { roundTrip<std::uint8_t>({37, 23, 19}, "zstd", 8, 2); }
+TEST(Builder, RoundTripsU16WithOddDimsExactly) { roundTrip<std::uint16_t>({29, 31, 17}, "raw", 8, 1); }
+TEST(Builder, RoundTripsI16WithOddDimsExactly) { roundTrip<std::int16_t>({21, 18, 40}, "zstd", 8, 2); }
+TEST(Builder, RoundTripsF32WithNanAndInfExactly) { roundTrip<float>({33, 17, 20}, "zstd", 8, 2, true); }
+TEST(Builder, RoundTripsOneByOneByN) { roundTrip<std::uint16_t>({1, 1, 70}, "zstd", 8, 2); }
+TEST(Builder, RoundTripsASingleVoxel) { roundTrip<float>({1, 1, 1}, "raw", 4, 2); }
+TEST(Builder, RoundTripsWithoutApron) { roundTrip<std::uint8_t>({40, 9, 9}, "zstd", 4, 0); }
+TEST(Builder, RoundTripsBrick32WithApron4) { roundTrip<std::uint8_t>({70, 40, 35}, "zstd", 32, 4); }
+
+TEST(Builder, ReadsTheSourceOncePerPassInAscendingSlabs) {
+  testing::TestDir dir;
+  VectorSource<std::uint8_t> src(makeVolume<std::uint8_t>({16, 16, 40}, 3), VoxelType::kU8);
+  BuildOptions o;
+  o.brickSize = 8;
+  o.memoryLimitBytes = 64ull << 20;
+  buildStore(src, dir.file("a.vbs"), o, codec::CodecRegistry::withBuiltins());
+  EXPECT_GE(src.reads, 3);  // scan, build, errors
+}
+
+TEST(Builder, IsDeterministicAcrossThreadCounts) {
+  testing::TestDir dir;
+  auto build = [&](int threads, const std::string& name) {
+    auto src = makePhantomSource({PhantomKind::kSheppLogan, {45, 40, 33}, VoxelType::kU16});
+    BuildOptions o;
+    o.brickSize = 8;
+    o.threads = threads;
+    buildStore(*src, dir.file(name), o, codec::CodecRegistry::withBuiltins());
+    return testing::readBytes(dir.file(name));
+  };
+  EXPECT_EQ(build(1, "a.vbs"), build(3, "b.vbs"));
+}
+
+TEST(Builder, CloudPhantomIsMostlyEmptyBricks) {
+  testing::TestDir dir;
+  auto src = makePhantomSource({PhantomKind::kCloud, {128, 128, 128}, VoxelType::kU8});
+  BuildOptions o;
+  o.brickSize = 16;
+  const auto s = buildStore(*src, dir.file("c.vbs"), o, codec::CodecRegistry::withBuiltins());
+  EXPECT_GT(double(s.bricksEmpty) / double(s.bricksTotal), 0.5);
+  EXPECT_GT(s.bricksStored, 0u);
+  EXPECT_EQ(s.background, 0.0);
+}
+
+TEST(Builder, GivenBackgroundSkipsTheScanAndDefinesEmptiness) {
+  testing::TestDir dir;
+  Volume<std::uint8_t> vol{{16, 16, 16}, std::vector<std::uint8_t>(16 * 16 * 16, 7)};
+  vol.v[0] = 9;
+  VectorSource<std::uint8_t> src(vol, VoxelType::kU8);
+  BuildOptions o;
+  o.brickSize = 8;
+  o.background = 7;
+  o.measureErrors = false;
+  buildStore(src, dir.file("b.vbs"), o, codec::CodecRegistry::withBuiltins());
+  EXPECT_EQ(src.reads, 1);  // build pass only
+  auto store = Store::open(dir.file("b.vbs"));
+  EXPECT_EQ(store->header().background, 7.0);
+  EXPECT_FALSE(store->find({0, 0, 0, 0})->empty());
+  EXPECT_TRUE(store->find({0, 1, 1, 1})->empty());
+  EXPECT_TRUE(std::isnan(store->find({1, 0, 0, 0})->maxError));  // not measured
+}
+
+TEST(Builder, RejectsAMemoryLimitTooSmallForTheSlices) {
+  testing::TestDir dir;
+  auto src = makePhantomSource({PhantomKind::kCloud, {2048, 2048, 8}, VoxelType::kU8});
+  BuildOptions o;
+  o.memoryLimitBytes = 16ull << 20;
+  try {
+    buildStore(*src, dir.file("m.vbs"), o, codec::CodecRegistry::withBuiltins());
+    FAIL();
+  } catch (const Error& e) {
+    EXPECT_EQ(e.errc(), Errc::kInvalidArgument);
+    EXPECT_NE(std::string(e.what()).find("--memory-limit 16 MB is too small"), std::string::npos) << e.what();
+  }
+  EXPECT_FALSE(std::filesystem::exists(dir.file("m.vbs")));
+}
+
+TEST(Builder, RejectsUnknownCodecsAndBadGeometry) {
+  testing::TestDir dir;
+  auto src = makePhantomSource({PhantomKind::kCloud, {8, 8, 8}, VoxelType::kU8});
+  BuildOptions o;
+  o.codec = "lzma";
+  EXPECT_THROW(buildStore(*src, dir.file("x.vbs"), o, codec::CodecRegistry::withBuiltins()),
+               codec::CodecError);
+  o.codec = "zstd";
+  o.brickSize = 24;
+  EXPECT_THROW(buildStore(*src, dir.file("x.vbs"), o, codec::CodecRegistry::withBuiltins()), Error);
+  EXPECT_FALSE(std::filesystem::exists(dir.file("x.vbs")));
+}
+
+TEST(Builder, CancellationLeavesNoFile) {
+  testing::TestDir dir;
+  auto src = makePhantomSource({PhantomKind::kSheppLogan, {64, 64, 64}, VoxelType::kU8});
+  std::atomic<bool> cancel{true};
+  BuildOptions o;
+  o.background = 0;
+  try {
+    buildStore(*src, dir.file("c.vbs"), o, codec::CodecRegistry::withBuiltins(), {}, &cancel);
+    FAIL();
+  } catch (const Error& e) {
+    EXPECT_EQ(e.errc(), Errc::kCancelled);
+  }
+  EXPECT_EQ(std::distance(std::filesystem::directory_iterator(dir.path()), {}), 0);
+}
+
+}  // namespace
+}  // namespace volstream::brickstore

@@ -1,0 +1,213 @@
+// A store that is damaged in any way is rejected with a specific error, and a
+// damaged payload is caught on read, never returned.
+#include <volstream/brickstore/store.h>
+
+#include <cstring>
+#include <filesystem>
+
+#include <gtest/gtest.h>
+
+#include <volstream/brickstore/builder.h>
+#include <volstream/brickstore/errc.h>
+#include <volstream/brickstore/phantom.h>
+#include <volstream/brickstore/store_access.h>
+
+#include "store_format.h"
+#include "test_dir.h"
+
+namespace volstream::brickstore {
+namespace {
+
+class StoreFile : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    path_ = dir_.file("good.vbs");
+    auto src = makePhantomSource({PhantomKind::kSheppLogan, {40, 36, 30}, VoxelType::kU16});
+    BuildOptions o;
+    o.brickSize = 8;
+    buildStore(*src, path_, o, codec::CodecRegistry::withBuiltins());
+    good_ = testing::readBytes(path_);
+  }
+
+  // Writes `bytes` as a new file and expects Store::open to fail with `code`
+  // and a message containing `fragment`.
+  void expectOpenFails(const std::vector<std::byte>& bytes, Errc code, const std::string& fragment) {
+    const std::string p = dir_.file("bad.vbs");
+    testing::writeBytes(p, bytes);
+    try {
+      Store::open(p);
+      ADD_FAILURE() << "opened a store that should fail with " << fragment;
+    } catch (const Error& e) {
+      EXPECT_EQ(e.errc(), code) << e.what();
+      EXPECT_NE(std::string(e.what()).find(fragment), std::string::npos) << e.what();
+      EXPECT_EQ(std::string(e.what()).rfind(p, 0), 0u) << "message names the file: " << e.what();
+    }
+  }
+
+  format::Footer footer(const std::vector<std::byte>& b) {
+    return format::parseFooter(std::span(b).last(format::kFooterSize), "x");
+  }
+  std::vector<format::Section> sections(const std::vector<std::byte>& b) {
+    const auto f = footer(b);
+    return format::parseSections(
+        std::span(b).subspan(f.sectionDirOffset, f.sectionCount * format::kSectionEntrySize), "x");
+  }
+  format::Section section(const std::vector<format::Section>& s, format::SectionType t) {
+    for (const auto& x : s)
+      if (x.type == std::uint32_t(t)) return x;
+    throw std::runtime_error("no section");
+  }
+
+  // Rewrites section checksums, the directory and the footer after an edit, so
+  // that only the edited content itself is wrong.
+  void resealSections(std::vector<std::byte>& b) {
+    auto f = footer(b);
+    auto secs = sections(b);
+    for (auto& s : secs) s.checksum = format::checksum(std::span(b).subspan(s.offset, s.size));
+    const auto dir = format::encodeSections(secs);
+    std::memcpy(b.data() + f.sectionDirOffset, dir.data(), dir.size());
+    f.sectionDirChecksum = format::checksum(dir);
+    const auto fb = format::encodeFooter(f);
+    std::memcpy(b.data() + b.size() - format::kFooterSize, fb.data(), fb.size());
+  }
+
+  testing::TestDir dir_;
+  std::string path_;
+  std::vector<std::byte> good_;
+};
+
+TEST_F(StoreFile, OpensAndVerifiesAGoodStore) {
+  auto s = Store::open(path_);
+  EXPECT_EQ(s->header().dims, (Dims{40, 36, 30}));
+  EXPECT_EQ(s->header().type, VoxelType::kU16);
+  const auto report = verifyStore(*s, codec::CodecRegistry::withBuiltins());
+  EXPECT_FALSE(report.firstFailure);
+  EXPECT_GT(report.bricksChecked, 0u);
+}
+
+TEST_F(StoreFile, RejectsEmptyAndGarbageFiles) {
+  expectOpenFails({}, Errc::kTruncated, "too short");
+  std::vector<std::byte> garbage(4096);
+  for (std::size_t i = 0; i < garbage.size(); ++i) garbage[i] = std::byte(i * 37 + 11);
+  expectOpenFails(garbage, Errc::kBadMagic, "bad magic");
+}
+
+TEST_F(StoreFile, RejectsAWrongMagic) {
+  auto b = good_;
+  b[1] = std::byte{'X'};
+  expectOpenFails(b, Errc::kBadMagic, "not a volstream store");
+}
+
+TEST_F(StoreFile, RejectsAFutureVersion) {
+  auto b = good_;
+  StoreHeader h = format::parseHeader(b, "x");
+  h.version = kStoreVersion + 1;
+  const auto hb = format::encodeHeader(h);
+  std::memcpy(b.data(), hb.data(), hb.size());
+  expectOpenFails(b, Errc::kUnsupportedVersion, "version 2 is not supported");
+}
+
+TEST_F(StoreFile, RejectsAFlippedHeaderByte) {
+  auto b = good_;
+  b[20] ^= std::byte{0x01};
+  expectOpenFails(b, Errc::kChecksumMismatch, "header checksum mismatch");
+}
+
+TEST_F(StoreFile, RejectsATruncatedFileAtAnyLength) {
+  for (std::size_t keep : {good_.size() - 1, good_.size() - 64, good_.size() / 2, std::size_t(200), std::size_t(100)}) {
+    std::vector<std::byte> b(good_.begin(), good_.begin() + std::ptrdiff_t(keep));
+    expectOpenFails(b, Errc::kTruncated, keep < 192 ? "too short" : "footer");
+  }
+}
+
+TEST_F(StoreFile, RejectsAnExtendedFile) {
+  auto b = good_;
+  b.resize(b.size() + 10);
+  expectOpenFails(b, Errc::kTruncated, "no store footer");
+}
+
+TEST_F(StoreFile, RejectsAFlippedIndexByte) {
+  auto b = good_;
+  const auto idx = section(sections(b), format::SectionType::kBrickIndex);
+  b[idx.offset + 3 * format::kBrickEntrySize + 17] ^= std::byte{0x40};
+  expectOpenFails(b, Errc::kChecksumMismatch, "brick index checksum mismatch");
+}
+
+TEST_F(StoreFile, RejectsAnIndexEntryPointingPastTheEnd) {
+  auto b = good_;
+  auto s = Store::open(path_);
+  std::uint64_t n = 0;
+  while (s->info(n).empty()) ++n;
+  const auto idx = section(sections(b), format::SectionType::kBrickIndex);
+  BrickInfo e = s->info(n);
+  e.payloadOffset = b.size() - 10;
+  format::encodeBrickEntry(e, std::span<std::byte, format::kBrickEntrySize>(
+                                  b.data() + idx.offset + n * format::kBrickEntrySize,
+                                  format::kBrickEntrySize));
+  resealSections(b);
+  expectOpenFails(b, Errc::kIndexOutOfRange, "lies outside the payload region");
+}
+
+TEST_F(StoreFile, RejectsAbsurdBrickCounts) {
+  auto b = good_;
+  StoreHeader h = format::parseHeader(b, "x");
+  h.dims = {1u << 20, 1u << 20, 1u << 20};  // 2^60 voxels: more bricks than any file holds
+  h.brickSize = 4;
+  const auto hb = format::encodeHeader(h);
+  std::memcpy(b.data(), hb.data(), hb.size());
+  expectOpenFails(b, Errc::kCorruptStore, "header geometry is invalid");
+}
+
+TEST_F(StoreFile, RejectsALevelTableThatDisagreesWithTheGeometry) {
+  auto b = good_;
+  const auto lt = section(sections(b), format::SectionType::kLevelTable);
+  b[lt.offset + 24] ^= std::byte{0x01};  // bricks along x of level 0
+  resealSections(b);
+  expectOpenFails(b, Errc::kCorruptStore, "level 0 record disagrees");
+}
+
+TEST_F(StoreFile, FlippedPayloadByteIsCaughtOnReadAndByVerify) {
+  auto s0 = Store::open(path_);
+  BrickKey victim{};
+  for (std::uint64_t n = 0;; ++n)
+    if (!s0->info(n).empty()) {
+      victim = s0->layout().keyAt(n);
+      break;
+    }
+  auto b = good_;
+  b[s0->find(victim)->payloadOffset + s0->find(victim)->payloadSize / 2] ^= std::byte{0x10};
+  const std::string p = dir_.file("flipped.vbs");
+  testing::writeBytes(p, b);
+  auto s = Store::open(p);  // structure is intact
+  std::vector<std::byte> out(s->brickShape().byteSize());
+  EXPECT_EQ(s->readBrick(victim, codec::CodecRegistry::withBuiltins(), out), make_error_code(Errc::kChecksumMismatch));
+  const auto report = verifyStore(*s, codec::CodecRegistry::withBuiltins());
+  ASSERT_TRUE(report.firstFailure);
+  EXPECT_EQ(report.failures, 1u);
+  EXPECT_NE(report.firstFailure->find(victim.toString() + ": checksum mismatch"), std::string::npos)
+      << *report.firstFailure;
+}
+
+TEST_F(StoreFile, UnknownKeysAreNoSuchBrick) {
+  auto s = Store::open(path_);
+  std::vector<std::byte> out(s->brickShape().byteSize());
+  EXPECT_EQ(s->readBrick({0, 99, 0, 0}, codec::CodecRegistry::withBuiltins(), out),
+            make_error_code(Errc::kNoSuchBrick));
+  EXPECT_EQ(s->find({17, 0, 0, 0}), nullptr);
+}
+
+TEST_F(StoreFile, FailedRebuildLeavesTheGoodStoreUnchanged) {
+  auto src = makePhantomSource({PhantomKind::kSheppLogan, {40, 36, 30}, VoxelType::kU16});
+  BuildOptions o;
+  o.codec = "zstd";
+  o.codecParams = {{"level", "99"}};  // rejected by the codec before any write
+  EXPECT_THROW(buildStore(*src, path_, o, codec::CodecRegistry::withBuiltins()), codec::CodecError);
+  std::atomic<bool> cancel{true};
+  o.codecParams = {};
+  EXPECT_THROW(buildStore(*src, path_, o, codec::CodecRegistry::withBuiltins(), {}, &cancel), Error);
+  EXPECT_EQ(testing::readBytes(path_), good_);
+  EXPECT_EQ(std::distance(std::filesystem::directory_iterator(dir_.path()), {}), 1);
+}
+
+}  // namespace
+}  // namespace volstream::brickstore
