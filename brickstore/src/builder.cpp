@@ -128,12 +128,10 @@ class WorkerPool {
 template <typename T>
 class Builder {
  public:
-  Builder(VolumeSource& source, const OctreeLayout& layout, const BuildOptions& options,
-          const codec::Codec& codec, std::uint8_t codecId, double background,
-          detail::StoreWriter& writer, WorkerPool& pool)
+  Builder(VolumeSource& source, const OctreeLayout& layout, const codec::Codec& codec,
+          std::uint8_t codecId, double background, detail::StoreWriter& writer, WorkerPool& pool)
       : source_(source),
         layout_(layout),
-        options_(options),
         codec_(codec),
         codecId_(codecId),
         background_(fromDouble<T>(background)),
@@ -375,7 +373,6 @@ class Builder {
 
   VolumeSource& source_;
   const OctreeLayout& layout_;
-  const BuildOptions& options_;
   const codec::Codec& codec_;
   std::uint8_t codecId_;
   T background_;
@@ -582,7 +579,7 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
   header.background = background;
 
   codec::visitVoxelType(desc.type, [&]<typename T>() {
-    Builder<T> b(source, layout, options, *codec, entry->numericId, background, writer, pool);
+    Builder<T> b(source, layout, *codec, entry->numericId, background, writer, pool);
     b.build(slabSlices, [&](std::uint64_t done) {
       if (progress) progress({"build", done, total});
     }, cancel);
