@@ -410,8 +410,6 @@ void Builder<T>::measureErrors(std::uint64_t slabSlices,
   };
   std::vector<RowState> rows(static_cast<std::size_t>(levels));
   std::vector<std::byte> payload, decoded(shape.byteSize());
-  std::unique_ptr<codec::Codec> decoder;
-  const codec::CodecRegistry::Entry* entry = nullptr;
 
   auto flushRow = [&](int L) {
     RowState& rs = rows[std::size_t(L)];
@@ -448,12 +446,9 @@ void Builder<T>::measureErrors(std::uint64_t slabSlices,
         } else {
           payload.resize(info.payloadSize);
           temp.readAt(info.payloadOffset, payload);
-          if (!entry || entry->numericId != info.codecId) {
-            entry = codecs.findNumeric(info.codecId);
-            VS_CHECK(entry != nullptr);
-            decoder = entry->factory({});
-          }
-          if (auto ec = decoder->decode(shape, payload, decoded))
+          const codec::CodecRegistry::Entry* entry = codecs.findNumeric(info.codecId);
+          VS_CHECK(entry != nullptr);
+          if (auto ec = entry->decoder->decode(shape, payload, decoded))
             throw Error(Errc::kDecodeFailed, fmt::format("brick {} does not decode: {}",
                                                          key.toString(), ec.message()));
         }

@@ -208,17 +208,7 @@ std::error_code Store::readBrick(const BrickKey& key, const codec::CodecRegistry
   if (!entry) return Errc::kDecodeFailed;
   thread_local std::vector<std::byte> payload;
   if (auto ec = readPayload(key, payload)) return ec;
-  // Decoders need no encoder parameters: everything they need is in the payload.
-  // One decoder per (registry entry, thread), made on first use.
-  thread_local std::vector<std::pair<const void*, std::unique_ptr<codec::Codec>>> decoders;
-  codec::Codec* decoder = nullptr;
-  for (auto& [owner, c] : decoders)
-    if (owner == entry) decoder = c.get();
-  if (!decoder) {
-    decoders.emplace_back(entry, entry->factory({}));
-    decoder = decoders.back().second.get();
-  }
-  if (decoder->decode(shape, payload, out)) return Errc::kDecodeFailed;
+  if (entry->decoder->decode(shape, payload, out)) return Errc::kDecodeFailed;
   return {};
 }
 

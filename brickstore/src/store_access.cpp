@@ -61,7 +61,7 @@ VerifyReport verifyStore(const Store& store, const codec::CodecRegistry& codecs,
   const std::uint64_t total = layout.totalBricks();
   std::vector<int> lossless(256, -1);  // by numeric codec id: -1 unknown yet
   auto losslessCodec = [&](std::uint8_t id) {
-    if (lossless[id] < 0) lossless[id] = codecs.findNumeric(id)->factory({})->lossless() ? 1 : 0;
+    if (lossless[id] < 0) lossless[id] = codecs.findNumeric(id)->decoder->lossless() ? 1 : 0;
     return lossless[id] == 1;
   };
   auto fail = [&](const BrickKey& key, const std::string& why) {

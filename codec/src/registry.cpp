@@ -15,6 +15,8 @@ std::string BrickShape::toString() const {
 void CodecRegistry::add(Entry entry) {
   VS_CHECK(find(entry.id) == nullptr);
   VS_CHECK(findNumeric(entry.numericId) == nullptr);
+  entry.decoder = entry.factory({});
+  VS_CHECK(entry.decoder != nullptr);
   entries_.push_back(std::move(entry));
 }
 

@@ -73,20 +73,6 @@ double median(int repeats, F&& f) {
   return v[v.size() / 2];
 }
 
-struct Row {
-  std::string name;
-  std::uint64_t fileBytes, volumeBytes;
-  double plainSeconds, slabSeconds;
-};
-
-void printRow(const Row& r) {
-  const double plainMBs = double(r.fileBytes) / 1e6 / r.plainSeconds;
-  const double slabMBs = double(r.volumeBytes) / 1e6 / r.slabSeconds;
-  fmt::print("{:<28} {:>9.1f} {:>9.1f} {:>12.0f} {:>12.0f} {:>10.3f}\n", r.name,
-             double(r.fileBytes) / 1e6, double(r.volumeBytes) / 1e6, plainMBs, slabMBs,
-             r.plainSeconds / r.slabSeconds);
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -127,7 +113,8 @@ int main(int argc, char** argv) {
 
   // 2. Test data: one phantom written as raw, .nii.gz and a TIFF stack.
   fs::create_directories(dir);
-  const bs::PhantomSpec spec{bs::PhantomKind::kSheppLogan, dims, bs::VoxelType::kU16};
+  // Marschner-Lobb: smooth but not piecewise constant, so gzip has real work.
+  const bs::PhantomSpec spec{bs::PhantomKind::kMarschnerLobb, dims, bs::VoxelType::kU16};
   auto src = bs::makePhantomSource(spec);
   const std::uint64_t volumeBytes = src->desc().totalBytes();
   const std::string raw = (dir / "volume.raw").string();
@@ -160,6 +147,7 @@ int main(int argc, char** argv) {
         const auto name = (stackDir / fmt::format("slice_{:04d}.tif", z0 + s)).string();
         auto out = OIIO::ImageOutput::create(name);
         OIIO::ImageSpec ispec(int(dims.x), int(dims.y), 1, OIIO::TypeDesc::UINT16);
+        ispec.attribute("compression", "none");
         out->open(name, ispec);
         out->write_image(OIIO::TypeDesc::UINT16, bytes.data() + s * src->desc().sliceBytes());
         out->close();
@@ -175,37 +163,31 @@ int main(int argc, char** argv) {
   rawOptions.dims = dims;
   rawOptions.type = bs::VoxelType::kU16;
 
-  fmt::print("\nslab reading of phantom:shepp-logan:{} u16 ({:.0f} MB), median of 3, warm page "
-             "cache\n",
-             dims.toString(), double(volumeBytes) / 1e6);
-  fmt::print("{:<28} {:>9} {:>9} {:>12} {:>12} {:>10}\n", "format", "file MB", "volume MB",
-             "read() MB/s", "slabs MB/s", "slab/read");
+  // The floor every importer is compared with: read() of the same voxel bytes,
+  // uncompressed, from the page cache.
+  std::uint64_t rawBytes = 0;
+  plainReadSeconds({raw}, &rawBytes);
+  const double floorMBs = double(rawBytes) / 1e6 / median(3, [&] { return plainReadSeconds({raw}, &rawBytes); });
+  fmt::print("\nslab reading of {} ({:.0f} MB of voxels), 16 MiB slabs, median of 3, warm page cache\n",
+             spec.toString(), double(volumeBytes) / 1e6);
+  fmt::print("floor: read() of the {:.0f} MB raw file: {:.0f} MB/s\n", double(rawBytes) / 1e6, floorMBs);
+  fmt::print("{:<30} {:>9} {:>14} {:>12}\n", "format", "file MB", "slabs MB/s", "vs floor");
   auto bench = [&](const std::string& name, const std::vector<std::string>& files,
-                   const std::string& input, const bs::ImportOptions& o) {
+                   const std::string& input, const bs::ImportOptions& o, std::uint64_t voxelBytes) {
     std::uint64_t fileBytes = 0;
     plainReadSeconds(files, &fileBytes);  // warm the page cache
-    const double plain = median(3, [&] { return plainReadSeconds(files, &fileBytes); });
     const double slab = median(3, [&] { return slabReadSeconds(input, o); });
-    printRow({name, fileBytes, volumeBytes, plain, slab});
+    const double mbs = double(voxelBytes) / 1e6 / slab;
+    fmt::print("{:<30} {:>9.1f} {:>14.0f} {:>11.3f}x\n", name, double(fileBytes) / 1e6, mbs,
+               mbs / floorMBs);
   };
-  bench("raw", {raw}, raw, rawOptions);
-  bench("nifti .nii.gz (zlib -6)", {gz}, gz, {});
-  bench("tiff stack (uncompressed)", slices, (stackDir / "slice_%04d.tif").string(), {});
-
+  bench("raw", {raw}, raw, rawOptions, volumeBytes);
+  bench("nifti .nii.gz (zlib -6)", {gz}, gz, {}, volumeBytes);
+  bench("tiff stack (uncompressed)", slices, (stackDir / "slice_%04d.tif").string(), {}, volumeBytes);
   const std::string mri = "/usr/share/mricron/templates/ch2better.nii.gz";
-  if (fs::exists(mri)) {
-    std::uint64_t fileBytes = 0;
-    plainReadSeconds({mri}, &fileBytes);
-    const double plain = median(3, [&] { return plainReadSeconds({mri}, &fileBytes); });
-    const double slab = median(3, [&] { return slabReadSeconds(mri, {}); });
-    const std::uint64_t mriBytes = 301ull * 370 * 316;
-    const double plainMBs = double(fileBytes) / 1e6 / plain;
-    fmt::print("{:<28} {:>9.1f} {:>9.1f} {:>12.0f} {:>12.0f} {:>10.3f}\n", "ch2better.nii.gz (real)",
-               double(fileBytes) / 1e6, double(mriBytes) / 1e6, plainMBs,
-               double(mriBytes) / 1e6 / slab, plain / slab);
-  }
-  fmt::print("\nslab/read = time of read() of the file bytes / time of slab import (1.0 = as "
-             "fast as the page cache; gzip is bound by inflate)\n");
+  if (fs::exists(mri)) bench("ch2better.nii.gz (real, u8)", {mri}, mri, {}, 301ull * 370 * 316);
+  fmt::print("\nvs floor = importer MB/s of voxels / read() MB/s of the same voxels uncompressed "
+             "(1.0 = as fast as the page cache; .nii.gz is bound by zlib inflate)\n");
   fs::remove_all(dir);
   return 0;
 }

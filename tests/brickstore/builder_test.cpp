@@ -15,39 +15,18 @@
 #include <volstream/brickstore/store_access.h>
 #include <volstream/codec/check.h>
 
+#include "brickstore_testing.h"
 #include "test_dir.h"
 
 namespace volstream::brickstore {
 namespace {
 
-// A volume in memory, as a source.
+// A volume in memory.
 template <typename T>
 struct Volume {
   Dims dims;
   std::vector<T> v;
   T at(std::uint64_t x, std::uint64_t y, std::uint64_t z) const { return v[(z * dims.y + y) * dims.x + x]; }
-};
-
-template <typename T>
-class VectorSource final : public VolumeSource {
- public:
-  VectorSource(Volume<T> vol, VoxelType type) : vol_(std::move(vol)) {
-    desc_.dims = vol_.dims;
-    desc_.type = type;
-    desc_.source = "memory";
-    desc_.format = "memory";
-  }
-  const VolumeDesc& desc() const override { return desc_; }
-  void readSlab(std::uint64_t z0, std::uint64_t count, std::span<std::byte> out) override {
-    VS_CHECK_EQ(out.size(), count * desc_.sliceBytes());
-    std::memcpy(out.data(), vol_.v.data() + z0 * desc_.sliceVoxels(), out.size());
-    ++reads;
-  }
-  int reads = 0;
-
- private:
-  Volume<T> vol_;
-  VolumeDesc desc_;
 };
 
 template <typename T>
@@ -204,7 +183,7 @@ void roundTrip(Dims dims, const std::string& codecName, std::uint32_t brick, std
   testing::TestDir dir;
   const std::string path = dir.file("v.vbs");
   const Volume<T> vol = makeVolume<T>(dims, dims.voxelCount() * 31 + brick, withNonFinite);
-  VectorSource<T> src(vol, typeFor(T{}));
+  testing::MemorySource<T> src(vol.dims, typeFor(T{}), vol.v);
   BuildOptions o;
   o.brickSize = brick;
   o.apron = apron;
@@ -237,7 +216,8 @@ TEST(Builder, RoundTripsBrick32WithApron4) { roundTrip<std::uint8_t>({70, 40, 35
 
 TEST(Builder, ReadsTheSourceOncePerPassInAscendingSlabs) {
   testing::TestDir dir;
-  VectorSource<std::uint8_t> src(makeVolume<std::uint8_t>({16, 16, 40}, 3), VoxelType::kU8);
+  const auto vol = makeVolume<std::uint8_t>({16, 16, 40}, 3);
+  testing::MemorySource<std::uint8_t> src(vol.dims, VoxelType::kU8, vol.v);
   BuildOptions o;
   o.brickSize = 8;
   o.memoryLimitBytes = 64ull << 20;
@@ -273,7 +253,7 @@ TEST(Builder, GivenBackgroundSkipsTheScanAndDefinesEmptiness) {
   testing::TestDir dir;
   Volume<std::uint8_t> vol{{16, 16, 16}, std::vector<std::uint8_t>(16 * 16 * 16, 7)};
   vol.v[0] = 9;
-  VectorSource<std::uint8_t> src(vol, VoxelType::kU8);
+  testing::MemorySource<std::uint8_t> src(vol.dims, VoxelType::kU8, vol.v);
   BuildOptions o;
   o.brickSize = 8;
   o.background = 7;

@@ -15,10 +15,13 @@
 #include <volstream/brickstore/errc.h>
 #include <volstream/brickstore/importer.h>
 
+#include "brickstore_testing.h"
 #include "test_dir.h"
 
 namespace volstream::brickstore {
 namespace {
+
+using testing::expectError;
 
 // Voxel values that differ along every axis, so a transposed or reordered read
 // cannot pass. Channels past 0 hold other values, to show only channel 0 is read.
@@ -81,19 +84,6 @@ void expectVoxels(VolumeSource& source, int w, int h, int d, int zOffset = 0) {
     for (int y = 0; y < h; ++y)
       for (int x = 0; x < w; ++x, ++i)
         ASSERT_EQ(v[i], typedValue<T>(x, y, z + zOffset, 0)) << "at " << x << "," << y << "," << z;
-}
-
-void expectError(const std::function<void()>& fn, Errc code,
-                 std::initializer_list<std::string> fragments) {
-  try {
-    fn();
-    ADD_FAILURE() << "no error thrown";
-  } catch (const Error& e) {
-    EXPECT_EQ(e.errc(), code) << e.what();
-    for (const std::string& f : fragments)
-      EXPECT_NE(std::string(e.what()).find(f), std::string::npos)
-          << "'" << f << "' not in: " << e.what();
-  }
 }
 
 std::function<std::string(int)> numbered(const testing::TestDir& dir, const std::string& stem,

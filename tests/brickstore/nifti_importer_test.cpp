@@ -18,24 +18,13 @@
 #include <volstream/brickstore/volume_stats.h>
 
 #include "nifti_header.h"
+#include "brickstore_testing.h"
 #include "test_dir.h"
 
 namespace volstream::brickstore {
 namespace {
 
-void expectError(const std::function<void()>& fn, Errc code, const std::string& fragment,
-                 const std::string& context = "") {
-  try {
-    fn();
-    ADD_FAILURE() << "no error; expected '" << fragment << "' " << context;
-  } catch (const Error& e) {
-    const std::string what = e.what();
-    EXPECT_EQ(e.errc(), code) << what << " " << context;
-    EXPECT_NE(what.find(fragment), std::string::npos)
-        << "'" << what << "' lacks '" << fragment << "' " << context;
-    EXPECT_EQ(what.find('\n'), std::string::npos) << "message is not one line: " << what;
-  }
-}
+using testing::expectError;
 
 const bool kHostLittle = std::endian::native == std::endian::little;
 

@@ -15,30 +15,19 @@
 #include <volstream/brickstore/importer.h>
 
 #include "sidecar_header.h"
+#include "brickstore_testing.h"
 #include "test_dir.h"
 
 namespace volstream::brickstore {
 namespace {
+
+using testing::expectError;
 
 using detail::SidecarEncoding;
 using detail::SidecarKind;
 using detail::StoredType;
 
 // Calls fn, which must throw Error with `code` and a message containing `fragment`.
-void expectError(const std::function<void()>& fn, Errc code, const std::string& fragment,
-                 const std::string& context = "") {
-  try {
-    fn();
-    ADD_FAILURE() << "no error; expected '" << fragment << "' " << context;
-  } catch (const Error& e) {
-    const std::string what = e.what();
-    EXPECT_EQ(e.errc(), code) << what << " " << context;
-    EXPECT_NE(what.find(fragment), std::string::npos)
-        << "'" << what << "' lacks '" << fragment << "' " << context;
-    EXPECT_EQ(what.find('\n'), std::string::npos) << "message is not one line: " << what;
-  }
-}
-
 // Deterministic values that use each type's range (negative, large, fractional).
 template <typename T>
 std::vector<T> testValues(std::uint64_t count, std::uint32_t seed = 1) {

@@ -14,10 +14,13 @@
 #include <volstream/brickstore/errc.h>
 #include <volstream/brickstore/importer.h>
 
+#include "brickstore_testing.h"
 #include "test_dir.h"
 
 namespace volstream::brickstore {
 namespace {
+
+using testing::expectError;
 
 using openvdb::Coord;
 
@@ -71,19 +74,6 @@ std::vector<float> asFloats(const std::vector<std::byte>& bytes) {
   std::vector<float> out(bytes.size() / sizeof(float));
   std::memcpy(out.data(), bytes.data(), out.size() * sizeof(float));
   return out;
-}
-
-void expectError(const std::function<void()>& fn, Errc code,
-                 std::initializer_list<std::string> fragments) {
-  try {
-    fn();
-    ADD_FAILURE() << "no error thrown";
-  } catch (const Error& e) {
-    EXPECT_EQ(e.errc(), code) << e.what();
-    for (const std::string& f : fragments)
-      EXPECT_NE(std::string(e.what()).find(f), std::string::npos)
-          << "'" << f << "' not in: " << e.what();
-  }
 }
 
 TEST(VdbImporter, ImportsTheActiveBoxOfTheFirstFloatGridVoxelForVoxel) {

@@ -7,31 +7,12 @@
 
 #include <gtest/gtest.h>
 
-#include <volstream/codec/check.h>
+#include "brickstore_testing.h"
 
 namespace volstream::brickstore {
 namespace {
 
-// A source over voxels held in memory, for tests of code that consumes sources.
-template <typename T>
-class MemorySource final : public VolumeSource {
- public:
-  MemorySource(Dims dims, VoxelType type, std::vector<T> values) : values_(std::move(values)) {
-    desc_.dims = dims;
-    desc_.type = type;
-    desc_.source = "memory";
-    desc_.format = "memory";
-  }
-  const VolumeDesc& desc() const override { return desc_; }
-  void readSlab(std::uint64_t z0, std::uint64_t count, std::span<std::byte> out) override {
-    VS_CHECK_EQ(out.size(), count * desc_.sliceBytes());
-    std::memcpy(out.data(), values_.data() + z0 * desc_.sliceVoxels(), out.size());
-  }
-
- private:
-  VolumeDesc desc_;
-  std::vector<T> values_;
-};
+using testing::MemorySource;
 
 TEST(VolumeStats, CountsNanAndInfSeparatelyFromFiniteValues) {
   const float nan = std::numeric_limits<float>::quiet_NaN();

@@ -82,12 +82,17 @@ class CodecRegistry {
     std::string summary;     ///< one line for --help
     std::string parameters;  ///< "level: 1..19 (default 3)" etc.
     Factory factory;
+    /// factory({}), made once by add(): decoders need no encoder parameters (all
+    /// they need is in the payload) and Codec is thread-safe, so one instance
+    /// serves every reader.
+    std::shared_ptr<const Codec> decoder{};
   };
 
   /// A registry with every built-in codec (raw, zstd, and those added later).
   static CodecRegistry withBuiltins();
 
-  /// Adds a codec; VS_CHECKs that neither id is taken.
+  /// Adds a codec and creates its shared decoder; VS_CHECKs that neither id is
+  /// taken and that the default parameters are valid.
   void add(Entry entry);
   const Entry* find(std::string_view id) const;
   const Entry* findNumeric(std::uint8_t numericId) const;

@@ -1,0 +1,51 @@
+// The CPU reference renderer: the ground truth every error is measured against
+// (DESIGN.md "Rendering model"), not a fallback. Full-resolution level-0 data,
+// double precision, trilinear reconstruction, fine steps, exact front-to-back
+// compositing with opacity correction; the same camera and transfer function
+// as the GPU ray caster.
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+#include <volstream/brickstore/store.h>
+#include <volstream/codec/codec.h>
+#include <volstream/render/camera.h>
+#include <volstream/render/image.h>
+#include <volstream/render/render_settings.h>
+#include <volstream/render/transfer_function.h>
+
+namespace volstream::render {
+
+struct ReferenceSettings {
+  int width = 128, height = 128;
+  RenderMode mode = RenderMode::kDvr;
+  /// Step along the ray in level-0 voxels of the smallest spacing (ch. 20: at
+  /// least two samples per voxel; the default is four).
+  double stepVoxels = 0.25;
+  int threads = 0;  ///< 0: hardware concurrency
+};
+
+class ReferenceRenderer {
+ public:
+  /// Reads every level-0 voxel of `store` into memory (4 bytes per voxel) through
+  /// brickstore::readRegion. Throws Error(kInvalidArgument) when that exceeds
+  /// `maxBytes`, and brickstore::Error naming the brick when one cannot be read.
+  ReferenceRenderer(const brickstore::Store& store, const codec::CodecRegistry& codecs,
+                    std::uint64_t maxBytes = std::uint64_t{4} << 30);
+
+  /// Renders one image. Throws Error(kBadCamera) / Error(kInvalidArgument) for a
+  /// bad camera, size or step. Thread-safe (const; threads share the voxels).
+  Image render(const Camera& camera, const TransferFunction& tf,
+               const ReferenceSettings& settings) const;
+
+  /// Trilinear value at voxel-space position c (voxel centre i at c = i), with
+  /// clamp-to-edge outside: what the bricks' clamped aprons also hold.
+  double sample(double cx, double cy, double cz) const;
+
+ private:
+  brickstore::StoreHeader header_;
+  std::vector<float> voxels_;
+};
+
+}  // namespace volstream::render

@@ -1,0 +1,142 @@
+#include <volstream/render/reference_renderer.h>
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <cstring>
+#include <thread>
+
+#include <fmt/format.h>
+
+#include <volstream/brickstore/store_access.h>
+#include <volstream/render/errc.h>
+
+namespace volstream::render {
+
+ReferenceRenderer::ReferenceRenderer(const brickstore::Store& store,
+                                     const codec::CodecRegistry& codecs, std::uint64_t maxBytes)
+    : header_(store.header()) {
+  const auto& d = header_.dims;
+  const std::uint64_t bytes = d.voxelCount() * sizeof(float);
+  if (bytes > maxBytes)
+    throw Error(Errc::kInvalidArgument,
+                fmt::format("{}: the reference renderer needs {} bytes for {} voxels (limit {})",
+                            store.path(), bytes, d.toString(), maxBytes));
+  voxels_.resize(d.voxelCount());
+  const std::uint64_t slice = d.x * d.y;
+  brickstore::readRegion(
+      store, codecs, 0, brickstore::VoxelBox{{0, 0, 0}, {d.x, d.y, d.z}},
+      [&](std::uint64_t z0, std::uint64_t count, std::span<const std::byte> bytesIn) {
+        float* out = voxels_.data() + z0 * slice;
+        const std::uint64_t n = count * slice;
+        codec::visitVoxelType(header_.type, [&]<typename T>() {
+          for (std::uint64_t i = 0; i < n; ++i) {
+            T v;
+            std::memcpy(&v, bytesIn.data() + i * sizeof(T), sizeof(T));
+            out[i] = float(v);
+          }
+        });
+      });
+}
+
+double ReferenceRenderer::sample(double cx, double cy, double cz) const {
+  const auto& d = header_.dims;
+  const double c[3] = {cx, cy, cz};
+  const std::int64_t n[3] = {std::int64_t(d.x), std::int64_t(d.y), std::int64_t(d.z)};
+  std::int64_t i0[3], i1[3];
+  double f[3];
+  for (int a = 0; a < 3; ++a) {
+    const double fl = std::floor(c[a]);
+    f[a] = c[a] - fl;
+    const std::int64_t i = std::int64_t(fl);
+    i0[a] = std::clamp<std::int64_t>(i, 0, n[a] - 1);
+    i1[a] = std::clamp<std::int64_t>(i + 1, 0, n[a] - 1);
+  }
+  auto at = [&](std::int64_t x, std::int64_t y, std::int64_t z) {
+    return double(voxels_[std::size_t((z * n[1] + y) * n[0] + x)]);
+  };
+  const double c00 = at(i0[0], i0[1], i0[2]) * (1 - f[0]) + at(i1[0], i0[1], i0[2]) * f[0];
+  const double c10 = at(i0[0], i1[1], i0[2]) * (1 - f[0]) + at(i1[0], i1[1], i0[2]) * f[0];
+  const double c01 = at(i0[0], i0[1], i1[2]) * (1 - f[0]) + at(i1[0], i0[1], i1[2]) * f[0];
+  const double c11 = at(i0[0], i1[1], i1[2]) * (1 - f[0]) + at(i1[0], i1[1], i1[2]) * f[0];
+  const double c0 = c00 * (1 - f[1]) + c10 * f[1];
+  const double c1 = c01 * (1 - f[1]) + c11 * f[1];
+  return c0 * (1 - f[2]) + c1 * f[2];
+}
+
+Image ReferenceRenderer::render(const Camera& camera, const TransferFunction& tfIn,
+                                const ReferenceSettings& settings) const {
+  const CameraFrame frame(camera, settings.width, settings.height);
+  if (!(settings.stepVoxels > 0) || !std::isfinite(settings.stepVoxels))
+    throw Error(Errc::kInvalidArgument,
+                fmt::format("reference step {} voxels must be positive", settings.stepVoxels));
+  const TransferFunction tf = bindToStore(tfIn, header_);
+  const Box3 box = worldBox(header_);
+  const double dx0 = referenceStep(header_);
+  const double step = settings.stepVoxels * dx0;
+  const Vec3 invSpacing{1.0 / header_.spacing[0], 1.0 / header_.spacing[1], 1.0 / header_.spacing[2]};
+  Image image(settings.width, settings.height);
+
+  auto renderPixel = [&](int px, int py) {
+    const Ray ray = frame.ray(px + 0.5, py + 0.5);
+    double t0, t1;
+    intersectBox(box, ray.origin, ray.dir, t0, t1);
+    t0 = std::max(t0, 0.0);
+    float* out = image.pixel(px, py);
+    if (!(t1 > t0)) return;
+    // Midpoint rule over [t0, t1] with the step shrunk so that a whole number of
+    // steps fits; each sample stands for dt of ray length (ch. 5, eq. 5.1).
+    const double len = t1 - t0;
+    const double n = std::ceil(len / step);
+    const double dt = len / n;
+    const double exponent = dt / dx0;  // opacity correction, ch. 20
+    double r = 0, g = 0, b = 0, a = 0, maxT = -INFINITY;
+    for (std::int64_t k = 0; k < std::int64_t(n); ++k) {
+      const Vec3 p = ray.origin + ray.dir * (t0 + (double(k) + 0.5) * dt);
+      const Vec3 c = p * invSpacing;
+      const double v = sample(c.x - 0.5, c.y - 0.5, c.z - 0.5);
+      if (std::isnan(v)) continue;
+      const double t = tf.normalise(v);
+      if (settings.mode == RenderMode::kMip) {
+        maxT = std::max(maxT, t);
+        continue;
+      }
+      const auto s = tf.sample(t);
+      if (s[3] <= 0) continue;
+      const double alpha = 1.0 - std::pow(1.0 - s[3], exponent);
+      const double w = (1.0 - a) * alpha;
+      r += w * s[0];
+      g += w * s[1];
+      b += w * s[2];
+      a += w;
+    }
+    if (settings.mode == RenderMode::kMip) {
+      if (maxT == -INFINITY) return;
+      const auto s = tf.sample(maxT);
+      r = s[0] * s[3];
+      g = s[1] * s[3];
+      b = s[2] * s[3];
+      a = s[3];
+    }
+    out[0] = float(r);
+    out[1] = float(g);
+    out[2] = float(b);
+    out[3] = float(a);
+  };
+
+  const int threads = settings.threads > 0
+                          ? settings.threads
+                          : int(std::max(1u, std::thread::hardware_concurrency()));
+  std::atomic<int> nextRow{0};
+  auto worker = [&] {
+    for (int y; (y = nextRow.fetch_add(1)) < settings.height;)
+      for (int x = 0; x < settings.width; ++x) renderPixel(x, y);
+  };
+  std::vector<std::thread> pool;
+  for (int i = 1; i < threads; ++i) pool.emplace_back(worker);
+  worker();
+  for (auto& t : pool) t.join();
+  return image;
+}
+
+}  // namespace volstream::render

@@ -1,0 +1,478 @@
+#include <volstream/render/renderer.h>
+
+#include "gl_program.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstring>
+#include <unordered_set>
+
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
+
+#include <volstream/codec/check.h>
+#include <volstream/render/errc.h>
+#include <volstream/render/lod_selection.h>
+
+namespace volstream::render {
+
+using brickstore::BrickKey;
+
+std::string FrameStats::toString() const {
+  std::string levels;
+  for (std::size_t L = 0; L < bricksDrawnPerLevel.size(); ++L)
+    if (bricksDrawnPerLevel[L] > 0) levels += fmt::format(" L{} {}", L, bricksDrawnPerLevel[L]);
+  if (levels.empty()) levels = " none";
+  return fmt::format(
+      "frame {}: {:.1f} ms, drawn{} ({} empty skipped), uploaded {} bricks / {:.2f} MiB, "
+      "hit rate {:.3f}, completeness {:.3f} ({}/{}), samples/ray {:.1f}, resident {}/{}, "
+      "evictions {}, load errors {}",
+      frame, ms, levels, emptyNodes, uploads, double(bytesUploaded) / (1024.0 * 1024.0),
+      cacheHitRate, completeness, bricksResident, bricksWanted, samplesPerRay, residentSlots,
+      slotCount, evictions, loadErrors);
+}
+
+namespace {
+
+// GPU-side node record; the layout of `Node` in raycast.frag.glsl (std430).
+struct GpuNode {
+  float lo[4];
+  float hi[4];
+  float scale[4];
+  float offset[4];
+};
+static_assert(sizeof(GpuNode) == 64);
+
+struct TexelFormat {
+  GLenum internal, format, type;
+  double valueScale;  // texel value (normalised for integer formats) -> store value
+};
+
+TexelFormat texelFormat(codec::VoxelType type) {
+  switch (type) {
+    case codec::VoxelType::kU8: return {GL_R8, GL_RED, GL_UNSIGNED_BYTE, 255.0};
+    case codec::VoxelType::kU16: return {GL_R16, GL_RED, GL_UNSIGNED_SHORT, 65535.0};
+    // SNORM maps -32768 and -32767 both to -1: one value of 65536 is off by one.
+    case codec::VoxelType::kI16: return {GL_R16_SNORM, GL_RED, GL_SHORT, 32767.0};
+    case codec::VoxelType::kF32: return {GL_R32F, GL_RED, GL_FLOAT, 1.0};
+  }
+  return {GL_R8, GL_RED, GL_UNSIGNED_BYTE, 255.0};
+}
+
+}  // namespace
+
+struct Renderer::Impl {
+  GlContext& context;
+  std::shared_ptr<const brickstore::Store> store;
+  const codec::CodecRegistry& codecs;
+  RendererOptions options;
+  LodSelector selector;
+  TexelFormat texel;
+  std::uint32_t edge = 0;             // stored brick edge E = B + 2A
+  std::size_t brickBytes = 0;
+  std::array<std::uint32_t, 3> slotGrid{};  // slots per atlas axis
+  PageTable pageTable{1};
+  std::unordered_set<BrickKey, brickstore::BrickKeyHash> failed;  // not retried
+  std::uint64_t totalLoadErrors = 0;
+  std::uint64_t frame = 0;
+  std::vector<std::byte> scratch;
+  std::array<std::uint32_t, 3> cellGrid{};
+  std::vector<std::int32_t> cells;
+  std::vector<GpuNode> gpuNodes;
+
+  GLuint program = 0, vao = 0, atlas = 0, lookup = 0, tfTexture = 0, nodeBuffer = 0,
+         counterBuffer = 0, fbo = 0, colour = 0;
+  int fboWidth = 0, fboHeight = 0;
+  int tfResolution = 0;
+  std::uint64_t tfRevision = 0;
+  std::uint64_t nodeBufferBytes = 0;
+
+  Impl(GlContext& ctx, std::shared_ptr<const brickstore::Store> s, const codec::CodecRegistry& c,
+       const RendererOptions& o)
+      : context(ctx), store(std::move(s)), codecs(c), options(o), selector(*store) {}
+
+  ~Impl() {
+    const GLuint textures[] = {atlas, lookup, tfTexture, colour};
+    glDeleteTextures(4, textures);
+    const GLuint buffers[] = {nodeBuffer, counterBuffer};
+    glDeleteBuffers(2, buffers);
+    glDeleteFramebuffers(1, &fbo);
+    glDeleteVertexArrays(1, &vao);
+    glDeleteProgram(program);
+  }
+
+  GLint uniform(const char* name) const { return glGetUniformLocation(program, name); }
+
+  void createAtlas() {
+    const auto& layout = store->layout();
+    edge = layout.storedEdge();
+    brickBytes = store->brickShape().byteSize();
+    texel = texelFormat(store->header().type);
+    const std::uint64_t wanted = options.gpuBudgetBytes / brickBytes;
+    if (wanted < 1)
+      throw Error(Errc::kInvalidArgument,
+                  fmt::format("GPU budget of {} bytes holds no brick of {} bytes ({}^3 {})",
+                              options.gpuBudgetBytes, brickBytes, edge,
+                              codec::toString(store->header().type)));
+    GLint maxSize = 0;
+    glGetIntegerv(GL_MAX_3D_TEXTURE_SIZE, &maxSize);
+    const std::uint64_t perAxis = std::max<std::uint64_t>(1, std::uint64_t(maxSize) / edge);
+    // A near-cubic grid of whole slots whose product never exceeds the budget.
+    std::uint64_t nx = 1;
+    while ((nx + 1) * (nx + 1) * (nx + 1) <= wanted) ++nx;
+    nx = std::min(nx, perAxis);
+    std::uint64_t ny = 1;
+    while (nx * (ny + 1) * (ny + 1) <= wanted) ++ny;
+    ny = std::min(ny, perAxis);
+    const std::uint64_t nz = std::min(perAxis, std::max<std::uint64_t>(1, wanted / (nx * ny)));
+    slotGrid = {std::uint32_t(nx), std::uint32_t(ny), std::uint32_t(nz)};
+    pageTable = PageTable(std::uint32_t(nx * ny * nz));
+    glCreateTextures(GL_TEXTURE_3D, 1, &atlas);
+    glTextureStorage3D(atlas, 1, texel.internal, GLsizei(nx * edge), GLsizei(ny * edge),
+                       GLsizei(nz * edge));
+    glTextureParameteri(atlas, GL_TEXTURE_MIN_FILTER, GL_LINEAR);
+    glTextureParameteri(atlas, GL_TEXTURE_MAG_FILTER, GL_LINEAR);
+    for (GLenum wrap : {GL_TEXTURE_WRAP_S, GL_TEXTURE_WRAP_T, GL_TEXTURE_WRAP_R})
+      glTextureParameteri(atlas, wrap, GL_CLAMP_TO_EDGE);
+    scratch.resize(brickBytes);
+
+    const auto& n0 = layout.bricksPerAxis(0);
+    cellGrid = {n0[0], n0[1], n0[2]};
+    cells.resize(std::size_t(n0[0]) * n0[1] * n0[2]);
+    glCreateTextures(GL_TEXTURE_3D, 1, &lookup);
+    glTextureStorage3D(lookup, 1, GL_R32I, GLsizei(n0[0]), GLsizei(n0[1]), GLsizei(n0[2]));
+    glTextureParameteri(lookup, GL_TEXTURE_MIN_FILTER, GL_NEAREST);
+    glTextureParameteri(lookup, GL_TEXTURE_MAG_FILTER, GL_NEAREST);
+    spdlog::info("GPU brick atlas: {} slots ({}x{}x{}) of {}^3 {}, {:.1f} MiB of a {:.1f} MiB budget",
+                 pageTable.slotCount(), nx, ny, nz, edge, codec::toString(store->header().type),
+                 double(atlasBytes()) / 1048576.0, double(options.gpuBudgetBytes) / 1048576.0);
+  }
+
+  std::uint64_t atlasBytes() const { return std::uint64_t(pageTable.slotCount()) * brickBytes; }
+
+  std::array<std::uint32_t, 3> slotOrigin(std::uint32_t slot) const {
+    return {slot % slotGrid[0] * edge, slot / slotGrid[0] % slotGrid[1] * edge,
+            slot / (slotGrid[0] * slotGrid[1]) * edge};
+  }
+
+  void createPipeline() {
+    program = detail::buildProgram(
+        "raycast", {{"fullscreen.vert.glsl", GL_VERTEX_SHADER, detail::embeddedShader("fullscreen.vert.glsl")},
+                    {"raycast.frag.glsl", GL_FRAGMENT_SHADER, detail::embeddedShader("raycast.frag.glsl")}});
+    glCreateVertexArrays(1, &vao);
+    glCreateBuffers(1, &counterBuffer);
+    glNamedBufferStorage(counterBuffer, 2 * sizeof(GLuint), nullptr,
+                         GL_DYNAMIC_STORAGE_BIT | GL_MAP_READ_BIT);
+    glCreateBuffers(1, &nodeBuffer);
+    glCreateTextures(GL_TEXTURE_1D, 1, &tfTexture);
+    glCreateFramebuffers(1, &fbo);
+  }
+
+  void uploadTransferFunction(const TransferFunction& tf) {
+    if (tf.revision() == tfRevision && tfResolution == tf.resolution()) return;
+    if (tf.resolution() != tfResolution) {
+      glDeleteTextures(1, &tfTexture);
+      glCreateTextures(GL_TEXTURE_1D, 1, &tfTexture);
+      glTextureStorage1D(tfTexture, 1, GL_RGBA32F, tf.resolution());
+      glTextureParameteri(tfTexture, GL_TEXTURE_MIN_FILTER, GL_LINEAR);
+      glTextureParameteri(tfTexture, GL_TEXTURE_MAG_FILTER, GL_LINEAR);
+      glTextureParameteri(tfTexture, GL_TEXTURE_WRAP_S, GL_CLAMP_TO_EDGE);
+      tfResolution = tf.resolution();
+    }
+    glTextureSubImage1D(tfTexture, 0, 0, tf.resolution(), GL_RGBA, GL_FLOAT, tf.table().data());
+    tfRevision = tf.revision();
+  }
+
+  void ensureFramebuffer(int width, int height) {
+    if (width == fboWidth && height == fboHeight) return;
+    if (colour) glDeleteTextures(1, &colour);
+    glCreateTextures(GL_TEXTURE_2D, 1, &colour);
+    glTextureStorage2D(colour, 1, GL_RGBA32F, width, height);
+    glNamedFramebufferTexture(fbo, GL_COLOR_ATTACHMENT0, colour, 0);
+    if (glCheckNamedFramebufferStatus(fbo, GL_FRAMEBUFFER) != GL_FRAMEBUFFER_COMPLETE)
+      throw Error(Errc::kGlError, fmt::format("{}x{} RGBA32F framebuffer incomplete", width, height));
+    fboWidth = width;
+    fboHeight = height;
+  }
+
+  // Reads, decodes and uploads `key` into a fresh slot. Returns the slot, or
+  // nullopt when no slot is free of pins or the brick is unreadable (counted).
+  std::optional<std::uint32_t> load(const BrickKey& key, FrameStats& stats) {
+    if (failed.count(key)) return std::nullopt;
+    const auto insertion = pageTable.insert(key);
+    if (!insertion) return std::nullopt;
+    if (const std::error_code ec = store->readBrick(key, codecs, scratch)) {
+      pageTable.erase(key);
+      failed.insert(key);
+      ++stats.loadErrors;
+      ++totalLoadErrors;
+      spdlog::warn("{}: brick {} unreadable ({}); its ancestor is drawn instead", store->path(),
+                   key.toString(), ec.message());
+      return std::nullopt;
+    }
+    const auto o = slotOrigin(insertion->slot);
+    glTextureSubImage3D(atlas, 0, GLint(o[0]), GLint(o[1]), GLint(o[2]), GLsizei(edge),
+                        GLsizei(edge), GLsizei(edge), texel.format, texel.type, scratch.data());
+    stats.bytesUploaded += brickBytes;
+    return insertion->slot;
+  }
+
+  Frame render(const Camera& camera, const TransferFunction& tfIn, const RenderSettings& settings);
+};
+
+Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
+                             const RenderSettings& settings) {
+  const auto start = std::chrono::steady_clock::now();
+  const CameraFrame view(camera, settings.width, settings.height);
+  if (!(settings.stepFactor > 0) || !std::isfinite(settings.stepFactor) ||
+      !(settings.lodTolerancePx >= 0) || std::isnan(settings.errorBudget) ||
+      !(settings.ertThreshold > 0))
+    throw Error(Errc::kInvalidArgument,
+                fmt::format("render settings out of range: step factor {} (> 0), LOD tolerance {} "
+                            "(>= 0), ERT threshold {} (> 0)",
+                            settings.stepFactor, settings.lodTolerancePx, settings.ertThreshold));
+  const auto& header = store->header();
+  const auto& layout = store->layout();
+  const TransferFunction tf = bindToStore(tfIn, header);
+  uploadTransferFunction(tf);
+  ++frame;
+  pageTable.beginFrame();
+  const PageTableCounters before = pageTable.counters();
+  FrameStats stats;
+  stats.frame = frame;
+  stats.bricksDrawnPerLevel.assign(std::size_t(layout.levelCount()), 0);
+
+  // 1. Which nodes the view needs. One slot stays free of the wanted set, so
+  // that pins (wanted + fallback ancestors <= wanted) never fill the atlas and
+  // every frame can load at least one missing brick: a static view converges.
+  SelectionSettings sel;
+  sel.lodTolerancePx = settings.lodTolerancePx;
+  sel.errorBudget = settings.errorBudget;
+  sel.emptySpaceCulling = settings.emptySpaceSkipping && settings.mode == RenderMode::kDvr;
+  sel.maxBricks = std::max<std::size_t>(1, pageTable.slotCount() - 1);
+  const Selection selection = selector.select(view, tf, sel);
+  stats.budgetLimited = selection.budgetLimited;
+
+  // 2. Pin what is resident; find a stand-in for what is not.
+  struct Draw {
+    std::size_t node;
+    std::optional<BrickKey> source;  // the brick sampled (the node's own or an ancestor)
+    std::uint32_t slot = 0;
+  };
+  std::vector<Draw> draws;
+  std::vector<std::size_t> missing;  // indices into draws
+  for (std::size_t n = 0; n < selection.nodes.size(); ++n) {
+    const SelectedNode& node = selection.nodes[n];
+    if (node.empty) continue;
+    Draw d{n, std::nullopt, 0};
+    if (const auto slot = pageTable.acquire(node.key)) {
+      d.source = node.key;
+      d.slot = *slot;
+    } else {
+      missing.push_back(draws.size());
+    }
+    draws.push_back(d);
+  }
+  const BrickKey root{std::uint32_t(layout.levelCount() - 1), 0, 0, 0};
+  auto fallback = [&](Draw& d) {
+    for (auto key = layout.parent(selection.nodes[d.node].key); key; key = layout.parent(*key))
+      if (const auto slot = pageTable.touch(*key)) {
+        d.source = *key;
+        d.slot = *slot;
+        return true;
+      }
+    return false;
+  };
+  for (std::size_t m : missing)
+    if (!fallback(draws[m]) && !pageTable.find(root) && !failed.count(root)) {
+      // Nothing resident above this node: the root is loaded now, whatever the
+      // upload budget, because otherwise the frame would have a hole.
+      load(root, stats);
+      fallback(draws[m]);
+    }
+
+  // 3. Load missing bricks, largest screen error first, within the per-frame
+  // byte budget (always at least one).
+  std::sort(missing.begin(), missing.end(), [&](std::size_t a, std::size_t b) {
+    const auto& na = selection.nodes[draws[a].node];
+    const auto& nb = selection.nodes[draws[b].node];
+    if (na.projectedVoxelPx != nb.projectedVoxelPx) return na.projectedVoxelPx > nb.projectedVoxelPx;
+    return na.key < nb.key;
+  });
+  for (std::size_t m : missing) {
+    Draw& d = draws[m];
+    const BrickKey& key = selection.nodes[d.node].key;
+    if (const auto slot = pageTable.touch(key)) {  // the root, loaded above
+      d.source = key;
+      d.slot = *slot;
+      continue;
+    }
+    if (stats.bytesUploaded > 0 && stats.bytesUploaded + brickBytes > options.uploadBytesPerFrame)
+      break;
+    const std::uint64_t bytesBefore = stats.bytesUploaded;
+    if (const auto slot = load(key, stats)) {
+      d.source = key;
+      d.slot = *slot;
+    } else if (stats.bytesUploaded == bytesBefore && !failed.count(key)) {
+      break;  // every slot pinned (cannot happen while wanted < slots; defensive)
+    }
+  }
+
+  // 4. The per-frame lookup grid (level-0 brick cells -> node) and node records.
+  std::fill(cells.begin(), cells.end(), -1);
+  gpuNodes.clear();
+  const std::uint32_t B = layout.brickSize(), A = layout.apron();
+  const std::array<double, 3> atlasSize{double(slotGrid[0] * edge), double(slotGrid[1] * edge),
+                                        double(slotGrid[2] * edge)};
+  const double minSpacing = referenceStep(header);
+  auto addNode = [&](const SelectedNode& node, const Draw* d) {
+    const std::int32_t index = std::int32_t(gpuNodes.size());
+    const auto fp = layout.footprint(node.key);
+    const Box3 box = selector.nodeBox(node.key);
+    GpuNode g{};
+    g.lo[0] = float(box.lo.x), g.lo[1] = float(box.lo.y), g.lo[2] = float(box.lo.z);
+    g.hi[0] = float(box.hi.x), g.hi[1] = float(box.hi.y), g.hi[2] = float(box.hi.z);
+    if (d && d->source) {
+      const BrickKey& s = *d->source;
+      const double levelScale = std::ldexp(1.0, int(s.level));
+      const auto origin = slotOrigin(d->slot);
+      const std::uint32_t brickOrigin[3] = {s.i * B, s.j * B, s.k * B};
+      for (int a = 0; a < 3; ++a) {
+        g.scale[a] = float(1.0 / (header.spacing[std::size_t(a)] * levelScale * atlasSize[std::size_t(a)]));
+        g.offset[a] = float((double(origin[std::size_t(a)]) + double(A) - double(brickOrigin[a])) /
+                            atlasSize[std::size_t(a)]);
+      }
+      g.lo[3] = 1.0f;
+      g.hi[3] = float(settings.stepFactor * levelScale * minSpacing);
+      ++stats.bricksDrawnPerLevel[s.level];
+      ++stats.bricksDrawn;
+    }
+    gpuNodes.push_back(g);
+    for (std::uint64_t k = fp.lo[2] / B; k < (fp.hi[2] + B - 1) / B; ++k)
+      for (std::uint64_t j = fp.lo[1] / B; j < (fp.hi[1] + B - 1) / B; ++j)
+        for (std::uint64_t i = fp.lo[0] / B; i < (fp.hi[0] + B - 1) / B; ++i)
+          cells[std::size_t((k * cellGrid[1] + j) * cellGrid[0] + i)] = index;
+  };
+  for (const SelectedNode& node : selection.nodes)
+    if (node.empty) {
+      addNode(node, nullptr);
+      ++stats.emptyNodes;
+    }
+  for (const Draw& d : draws) {
+    addNode(selection.nodes[d.node], &d);
+    ++stats.bricksWanted;
+    if (d.source == selection.nodes[d.node].key) ++stats.bricksResident;
+    if (!d.source) ++stats.holes;
+  }
+  if (gpuNodes.empty()) gpuNodes.push_back(GpuNode{});  // a zero-sized SSBO cannot be bound
+  glTextureSubImage3D(lookup, 0, 0, 0, 0, GLsizei(cellGrid[0]), GLsizei(cellGrid[1]),
+                      GLsizei(cellGrid[2]), GL_RED_INTEGER, GL_INT, cells.data());
+  const std::uint64_t nodeBytes = gpuNodes.size() * sizeof(GpuNode);
+  if (nodeBytes > nodeBufferBytes) {
+    glDeleteBuffers(1, &nodeBuffer);
+    glCreateBuffers(1, &nodeBuffer);
+    nodeBufferBytes = std::max<std::uint64_t>(nodeBytes, 2 * nodeBufferBytes);
+    glNamedBufferStorage(nodeBuffer, GLsizeiptr(nodeBufferBytes), nullptr, GL_DYNAMIC_STORAGE_BIT);
+  }
+  glNamedBufferSubData(nodeBuffer, 0, GLsizeiptr(nodeBytes), gpuNodes.data());
+  const GLuint zeros[2] = {0, 0};
+  glNamedBufferSubData(counterBuffer, 0, sizeof(zeros), zeros);
+
+  // 5. Ray cast.
+  ensureFramebuffer(settings.width, settings.height);
+  glBindFramebuffer(GL_FRAMEBUFFER, fbo);
+  glViewport(0, 0, settings.width, settings.height);
+  glDisable(GL_DEPTH_TEST);
+  glDisable(GL_BLEND);
+  glUseProgram(program);
+  const Box3 volume = worldBox(header);
+  auto vec3 = [&](const char* name, const Vec3& v) {
+    glProgramUniform3f(program, uniform(name), float(v.x), float(v.y), float(v.z));
+  };
+  glProgramUniform2f(program, uniform("uViewport"), float(settings.width), float(settings.height));
+  vec3("uEye", view.eye());
+  vec3("uForward", view.forward());
+  vec3("uRight", view.rightScaled());
+  vec3("uUp", view.upScaled());
+  glProgramUniform1i(program, uniform("uOrtho"), view.orthographic() ? 1 : 0);
+  vec3("uBoxLo", volume.lo);
+  vec3("uBoxHi", volume.hi);
+  vec3("uCellSize", Vec3{header.spacing[0] * B, header.spacing[1] * B, header.spacing[2] * B});
+  glProgramUniform3i(program, uniform("uCellCount"), GLint(cellGrid[0]), GLint(cellGrid[1]),
+                     GLint(cellGrid[2]));
+  glProgramUniform1f(program, uniform("uRefStep"), float(minSpacing));
+  // A nudge well above float rounding of t at this scene's distances, far
+  // below a voxel.
+  const double sceneScale = length(view.eye() - volume.centre()) + length(volume.extent());
+  glProgramUniform1f(program, uniform("uEpsilon"), float(std::max(sceneScale * 4e-6, minSpacing * 1e-5)));
+  glProgramUniform1f(program, uniform("uErt"), float(std::min(settings.ertThreshold, 1.0)));
+  glProgramUniform1i(program, uniform("uMode"), settings.mode == RenderMode::kMip ? 1 : 0);
+  const auto [lo, hi] = tf.resolvedDomain();
+  glProgramUniform2f(program, uniform("uTfMap"), float(texel.valueScale / (hi - lo)),
+                     float(-lo / (hi - lo)));
+  glProgramUniform1f(program, uniform("uTfResolution"), float(tf.resolution()));
+  glBindTextureUnit(0, atlas);
+  glBindTextureUnit(1, lookup);
+  glBindTextureUnit(2, tfTexture);
+  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 0, nodeBuffer);
+  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 1, counterBuffer);
+  glBindVertexArray(vao);
+  glDrawArrays(GL_TRIANGLES, 0, 3);
+  glMemoryBarrier(GL_BUFFER_UPDATE_BARRIER_BIT | GL_FRAMEBUFFER_BARRIER_BIT);
+
+  Frame out;
+  out.image = Image(settings.width, settings.height);
+  std::vector<float> rows(out.image.rgba.size());
+  glPixelStorei(GL_PACK_ALIGNMENT, 4);
+  glReadPixels(0, 0, settings.width, settings.height, GL_RGBA, GL_FLOAT, rows.data());
+  const std::size_t rowFloats = std::size_t(settings.width) * 4;
+  for (int y = 0; y < settings.height; ++y)  // GL rows start at the bottom
+    std::memcpy(out.image.rgba.data() + std::size_t(y) * rowFloats,
+                rows.data() + std::size_t(settings.height - 1 - y) * rowFloats, rowFloats * sizeof(float));
+  GLuint counters[2] = {0, 0};
+  glGetNamedBufferSubData(counterBuffer, 0, sizeof(counters), counters);
+  glBindFramebuffer(GL_FRAMEBUFFER, 0);
+
+  const PageTableCounters after = pageTable.counters();
+  stats.hits = after.hits - before.hits;
+  stats.misses = after.misses - before.misses;
+  stats.uploads = after.uploads - before.uploads;
+  stats.evictions = after.evictions - before.evictions;
+  stats.residentSlots = after.resident;
+  stats.slotCount = pageTable.slotCount();
+  stats.cacheHitRate = stats.hits + stats.misses > 0
+                           ? double(stats.hits) / double(stats.hits + stats.misses)
+                           : 1.0;
+  stats.completeness = stats.bricksWanted > 0
+                           ? double(stats.bricksResident) / double(stats.bricksWanted)
+                           : 1.0;
+  stats.totalLoadErrors = totalLoadErrors;
+  stats.samples = counters[0];
+  stats.rays = counters[1];
+  stats.samplesPerRay = stats.rays > 0 ? double(stats.samples) / double(stats.rays) : 0.0;
+  stats.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+  out.stats = std::move(stats);
+  return out;
+}
+
+Renderer::Renderer(GlContext& context, std::shared_ptr<const brickstore::Store> store,
+                   const codec::CodecRegistry& codecs, const RendererOptions& options)
+    : impl_(std::make_unique<Impl>(context, std::move(store), codecs, options)) {
+  context.makeCurrent();
+  glPixelStorei(GL_UNPACK_ALIGNMENT, 1);
+  impl_->createAtlas();
+  impl_->createPipeline();
+}
+
+Renderer::~Renderer() = default;
+
+Frame Renderer::render(const Camera& camera, const TransferFunction& tf, const RenderSettings& settings) {
+  return impl_->render(camera, tf, settings);
+}
+
+const PageTable& Renderer::pageTable() const { return impl_->pageTable; }
+std::uint32_t Renderer::slotCount() const { return impl_->pageTable.slotCount(); }
+std::uint64_t Renderer::atlasBytes() const { return impl_->atlasBytes(); }
+
+}  // namespace volstream::render
