@@ -286,8 +286,11 @@ class Builder {
     auto clampTo = [](std::int64_t v, std::uint64_t size) {
       return std::uint64_t(std::clamp<std::int64_t>(v, 0, std::int64_t(size) - 1));
     };
-    std::vector<std::uint64_t> xs(n);
-    for (std::uint32_t u = 0; u < n; ++u) xs[u] = clampTo(std::int64_t(key.i) * B - A + u, d.x);
+    // Gather rows: the x range inside the level is one memcpy, the clamped
+    // apron columns outside it are copies of the border voxel.
+    const std::int64_t x0 = std::int64_t(key.i) * B - A;
+    const std::uint64_t uIn0 = std::uint64_t(std::clamp<std::int64_t>(-x0, 0, n));
+    const std::uint64_t uIn1 = std::uint64_t(std::clamp<std::int64_t>(std::int64_t(d.x) - x0, 0, n));
     const std::uint64_t windowZ0 = st.window.front().z;
     for (std::uint32_t w = 0; w < n; ++w) {
       const std::uint64_t z = clampTo(std::int64_t(key.k) * B - A + w, d.z);
@@ -296,7 +299,9 @@ class Builder {
       for (std::uint32_t v = 0; v < n; ++v) {
         const T* row = slice + clampTo(std::int64_t(key.j) * B - A + v, d.y) * d.x;
         T* dst = out + (std::size_t(w) * n + v) * n;
-        for (std::uint32_t u = 0; u < n; ++u) dst[u] = row[xs[u]];
+        std::fill(dst, dst + uIn0, row[0]);
+        if (uIn1 > uIn0) std::memcpy(dst + uIn0, row + (x0 + std::int64_t(uIn0)), (uIn1 - uIn0) * sizeof(T));
+        std::fill(dst + std::max(uIn0, uIn1), dst + n, row[d.x - 1]);
       }
     }
 
@@ -304,32 +309,38 @@ class Builder {
     BrickInfo& info = r.info;
     // Range over every stored voxel (what a sampler may touch), mean over the
     // interior voxels inside the volume.
-    double lo = std::numeric_limits<double>::infinity(), hi = -lo, sum = 0;
-    std::uint64_t finite = 0;
+    const std::size_t count = shape.voxelCount();
     bool allBackground = true;
-    const VoxelBox interior = layout_.interiorBox(key);
-    for (std::uint32_t w = 0; w < n; ++w)
-      for (std::uint32_t v = 0; v < n; ++v)
-        for (std::uint32_t u = 0; u < n; ++u) {
-          const T x = out[(std::size_t(w) * n + v) * n + u];
-          allBackground &= std::memcmp(&x, &background_, sizeof(T)) == 0;
-          if (!isFiniteValue(x)) continue;
-          lo = std::min(lo, double(x));
-          hi = std::max(hi, double(x));
-          const std::uint64_t gx = key.i * B - A + u, gy = key.j * B - A + v, gz = key.k * B - A + w;
-          if (u >= A && v >= A && w >= A && gx < interior.hi[0] && gy < interior.hi[1] &&
-              gz < interior.hi[2] && u < A + B && v < A + B && w < A + B) {
-            sum += double(x);
-            ++finite;
-          }
-        }
+    for (std::size_t i = 0; i < count; ++i)
+      allBackground &= std::memcmp(&out[i], &background_, sizeof(T)) == 0;
     if (allBackground) {
       info.codecId = kEmptyCodecId;
       info.min = info.max = info.mean = float(background_);
       return r;
     }
-    info.min = std::isfinite(lo) ? float(lo) : 0.f;
-    info.max = std::isfinite(hi) ? float(hi) : 0.f;
+    T lo = std::numeric_limits<T>::max(), hi = std::numeric_limits<T>::lowest();
+    for (std::size_t i = 0; i < count; ++i) {
+      if (!isFiniteValue(out[i])) continue;
+      lo = std::min(lo, out[i]);
+      hi = std::max(hi, out[i]);
+    }
+    const bool anyFinite = lo <= hi;
+    double sum = 0;
+    std::uint64_t finite = 0;
+    const VoxelBox interior = layout_.interiorBox(key);
+    for (std::uint64_t z = interior.lo[2]; z < interior.hi[2]; ++z)
+      for (std::uint64_t y = interior.lo[1]; y < interior.hi[1]; ++y) {
+        const T* src = out + ((z - interior.lo[2] + A) * n + (y - interior.lo[1] + A)) * n + A;
+        double rowSum = 0;
+        for (std::uint64_t x = 0; x < interior.hi[0] - interior.lo[0]; ++x)
+          if (isFiniteValue(src[x])) {
+            rowSum += double(src[x]);
+            ++finite;
+          }
+        sum += rowSum;
+      }
+    info.min = anyFinite ? float(lo) : 0.f;
+    info.max = anyFinite ? float(hi) : 0.f;
     info.mean = finite ? float(sum / double(finite)) : 0.f;
     info.codecId = codecId_;
     r.payload = codec_.encode(shape, bytes);

@@ -197,8 +197,10 @@ T quantise(double v) {
   if constexpr (std::is_same_v<T, float>) {
     return float(v);
   } else {
+    // v is in [0,1], so floor(v * top + 0.5) is round-half-away-from-zero
+    // (std::lround) without its libm call, which showed up in profiles.
     const double top = double(std::numeric_limits<T>::max());
-    return T(std::lround(std::clamp(v, 0.0, 1.0) * top));
+    return T(std::clamp(v, 0.0, 1.0) * top + 0.5);
   }
 }
 
