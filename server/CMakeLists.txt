@@ -14,7 +14,9 @@ add_executable(volstream
   app/command_build.cpp
   app/command_phantom.cpp
   app/command_store.cpp
+  app/command_render.cpp
 )
-target_link_libraries(volstream PRIVATE volstream::server volstream::brickstore volstream::options
-                      CLI11::CLI11 fmt::fmt nlohmann_json::nlohmann_json)
+target_link_libraries(volstream PRIVATE volstream::server volstream::render volstream::brickstore
+                      volstream::options CLI11::CLI11 fmt::fmt nlohmann_json::nlohmann_json
+                      OpenImageIO::OpenImageIO spdlog::spdlog)
 target_compile_definitions(volstream PRIVATE VS_VERSION="${PROJECT_VERSION}")

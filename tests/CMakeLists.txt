@@ -48,6 +48,21 @@ if(VS_BUILD_TESTS)
       LIBS nlohmann_json::nlohmann_json)
     add_dependencies(cli_tests volstream)
     target_compile_definitions(cli_tests PRIVATE VS_CLI_PATH="$<TARGET_FILE:volstream>")
+
+    # GL tests run on whatever EGL gives (llvmpipe without a GPU).
+    vs_add_test_binary(render_tests LABEL render
+      SOURCES
+        render/camera_test.cpp
+        render/gl_context_test.cpp
+        render/lod_selection_test.cpp
+        render/page_table_test.cpp
+        render/reference_renderer_test.cpp
+        render/renderer_test.cpp
+        render/transfer_function_test.cpp
+      LIBS volstream::render volstream::brickstore volstream::codec OpenGL::OpenGL)
+    # Private headers of render (shader building) are tested directly.
+    target_include_directories(render_tests PRIVATE ${PROJECT_SOURCE_DIR}/render/src)
+    target_compile_definitions(render_tests PRIVATE GL_GLEXT_PROTOTYPES=1)
   endif()
 endif()
 

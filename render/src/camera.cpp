@@ -13,7 +13,9 @@
 
 namespace volstream::render {
 
-std::string Vec3::toString() const { return fmt::format("({:g}, {:g}, {:g})", x, y, z); }
+std::string Vec3::toString() const {
+  return fmt::format("({:g}, {:g}, {:g})", x, y, z);
+}
 
 std::string Camera::toString() const {
   if (projection == Projection::kOrthographic)
@@ -26,9 +28,11 @@ std::string Camera::toString() const {
 CameraFrame::CameraFrame(const Camera& camera, int width, int height)
     : camera_(camera), width_(width), height_(height) {
   if (width <= 0 || height <= 0)
-    throw Error(Errc::kInvalidArgument, fmt::format("image size {}x{} must be positive", width, height));
+    throw Error(Errc::kInvalidArgument,
+                fmt::format("image size {}x{} must be positive", width, height));
   if (!camera.eye.finite() || !camera.target.finite() || !camera.up.finite())
-    throw Error(Errc::kBadCamera, "camera has a non-finite eye, target or up vector: " + camera.toString());
+    throw Error(Errc::kBadCamera,
+                "camera has a non-finite eye, target or up vector: " + camera.toString());
   const Vec3 view = camera.target - camera.eye;
   const double viewLength = length(view);
   if (!(viewLength > 0) || !std::isfinite(viewLength))
@@ -40,12 +44,14 @@ CameraFrame::CameraFrame(const Camera& camera, int width, int height)
   const Vec3 side = cross(forward_, camera.up * (1.0 / upLength));
   // An up vector (anti)parallel to the view direction leaves the roll undefined.
   if (length(side) < 1e-9)
-    throw Error(Errc::kBadCamera, "camera up vector is parallel to the view direction: " + camera.toString());
+    throw Error(Errc::kBadCamera,
+                "camera up vector is parallel to the view direction: " + camera.toString());
   right_ = normalize(side);
   up_ = cross(right_, forward_);
   const double aspect = double(width) / double(height);
   if (camera.projection == Projection::kPerspective) {
-    if (!std::isfinite(camera.fovYDegrees) || !(camera.fovYDegrees > 0) || !(camera.fovYDegrees < 180))
+    if (!std::isfinite(camera.fovYDegrees) || !(camera.fovYDegrees > 0) ||
+        !(camera.fovYDegrees < 180))
       throw Error(Errc::kBadCamera,
                   fmt::format("camera fov_y_deg {} is outside (0, 180)", camera.fovYDegrees));
     const double tanHalf = std::tan(camera.fovYDegrees * std::numbers::pi / 360.0);
@@ -88,7 +94,8 @@ bool CameraFrame::mayBeVisible(const Box3& box) const {
   const Vec3 r = normalize(rightScaled_), u = normalize(upScaled_);
   if (orthographic()) {
     const double hw = length(rightScaled_), hh = length(upScaled_);
-    return !(outside(r * -1.0, -hw) || outside(r, -hw) || outside(u * -1.0, -hh) || outside(u, -hh));
+    return !(outside(r * -1.0, -hw) || outside(r, -hw) || outside(u * -1.0, -hh) ||
+             outside(u, -hh));
   }
   // Side planes through the eye, normals pointing into the frustum.
   const Vec3 edges[4] = {forward_ + rightScaled_, forward_ - rightScaled_, forward_ + upScaled_,
@@ -104,7 +111,8 @@ namespace {
 
 Vec3 readVec3(const nlohmann::json& j, const char* key, const std::string& what) {
   if (!j.is_array() || j.size() != 3 || !j[0].is_number() || !j[1].is_number() || !j[2].is_number())
-    throw Error(Errc::kBadCamera, fmt::format("{}: \"{}\" must be an array of 3 numbers", what, key));
+    throw Error(Errc::kBadCamera,
+                fmt::format("{}: \"{}\" must be an array of 3 numbers", what, key));
   return {j[0].get<double>(), j[1].get<double>(), j[2].get<double>()};
 }
 
@@ -125,8 +133,10 @@ Camera parseCameraJson(std::string_view text, const std::string& what) {
   for (const auto& [key, value] : j.items()) {
     if (key == "projection") {
       const std::string p = value.is_string() ? value.get<std::string>() : "";
-      if (p == "perspective") c.projection = Projection::kPerspective;
-      else if (p == "orthographic") c.projection = Projection::kOrthographic;
+      if (p == "perspective")
+        c.projection = Projection::kPerspective;
+      else if (p == "orthographic")
+        c.projection = Projection::kOrthographic;
       else
         throw Error(Errc::kBadCamera, fmt::format("{}: \"projection\" is {}; accepted: "
                                                   "\"perspective\", \"orthographic\"",

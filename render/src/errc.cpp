@@ -8,15 +8,24 @@ class Category final : public std::error_category {
   const char* name() const noexcept override { return "volstream.render"; }
   std::string message(int value) const override {
     switch (static_cast<Errc>(value)) {
-      case Errc::kNoDisplay: return "no EGL display available";
-      case Errc::kNoGl45: return "no OpenGL 4.5 core context available";
-      case Errc::kShaderCompile: return "GLSL shader failed to compile or link";
-      case Errc::kBadCamera: return "invalid camera";
-      case Errc::kBadTransferFunction: return "invalid transfer function";
-      case Errc::kUnknownPreset: return "unknown transfer-function preset";
-      case Errc::kInvalidArgument: return "invalid argument";
-      case Errc::kGlError: return "OpenGL error";
-      case Errc::kImageMismatch: return "images differ in size";
+      case Errc::kNoDisplay:
+        return "no EGL display available";
+      case Errc::kNoGl45:
+        return "no OpenGL 4.5 core context available";
+      case Errc::kShaderCompile:
+        return "GLSL shader failed to compile or link";
+      case Errc::kBadCamera:
+        return "invalid camera";
+      case Errc::kBadTransferFunction:
+        return "invalid transfer function";
+      case Errc::kUnknownPreset:
+        return "unknown transfer-function preset";
+      case Errc::kInvalidArgument:
+        return "invalid argument";
+      case Errc::kGlError:
+        return "OpenGL error";
+      case Errc::kImageMismatch:
+        return "images differ in size";
     }
     return "unknown render error";
   }

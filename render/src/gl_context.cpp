@@ -17,9 +17,12 @@ namespace volstream::render {
 
 std::string_view toString(EglPlatform platform) {
   switch (platform) {
-    case EglPlatform::kAuto: return "auto";
-    case EglPlatform::kSurfaceless: return "surfaceless";
-    case EglPlatform::kDevice: return "device";
+    case EglPlatform::kAuto:
+      return "auto";
+    case EglPlatform::kSurfaceless:
+      return "surfaceless";
+    case EglPlatform::kDevice:
+      return "device";
   }
   return "?";
 }
@@ -41,7 +44,7 @@ struct GlContext::Impl {
   std::size_t errorCount = 0;
 
   static void APIENTRY onDebugMessage(GLenum source, GLenum type, GLuint id, GLenum severity,
-                                        GLsizei length, const GLchar* message, const void* user) {
+                                      GLsizei length, const GLchar* message, const void* user) {
     (void)source;
     (void)length;
     auto* self = static_cast<Impl*>(const_cast<void*>(user));
@@ -68,17 +71,28 @@ bool hasExtension(const char* list, const char* name) {
 
 std::string eglErrorName(EGLint e) {
   switch (e) {
-    case EGL_SUCCESS: return "EGL_SUCCESS";
-    case EGL_NOT_INITIALIZED: return "EGL_NOT_INITIALIZED";
-    case EGL_BAD_ACCESS: return "EGL_BAD_ACCESS";
-    case EGL_BAD_ALLOC: return "EGL_BAD_ALLOC";
-    case EGL_BAD_ATTRIBUTE: return "EGL_BAD_ATTRIBUTE";
-    case EGL_BAD_CONFIG: return "EGL_BAD_CONFIG";
-    case EGL_BAD_CONTEXT: return "EGL_BAD_CONTEXT";
-    case EGL_BAD_DISPLAY: return "EGL_BAD_DISPLAY";
-    case EGL_BAD_MATCH: return "EGL_BAD_MATCH";
-    case EGL_BAD_PARAMETER: return "EGL_BAD_PARAMETER";
-    default: return fmt::format("EGL error 0x{:x}", e);
+    case EGL_SUCCESS:
+      return "EGL_SUCCESS";
+    case EGL_NOT_INITIALIZED:
+      return "EGL_NOT_INITIALIZED";
+    case EGL_BAD_ACCESS:
+      return "EGL_BAD_ACCESS";
+    case EGL_BAD_ALLOC:
+      return "EGL_BAD_ALLOC";
+    case EGL_BAD_ATTRIBUTE:
+      return "EGL_BAD_ATTRIBUTE";
+    case EGL_BAD_CONFIG:
+      return "EGL_BAD_CONFIG";
+    case EGL_BAD_CONTEXT:
+      return "EGL_BAD_CONTEXT";
+    case EGL_BAD_DISPLAY:
+      return "EGL_BAD_DISPLAY";
+    case EGL_BAD_MATCH:
+      return "EGL_BAD_MATCH";
+    case EGL_BAD_PARAMETER:
+      return "EGL_BAD_PARAMETER";
+    default:
+      return fmt::format("EGL error 0x{:x}", e);
   }
 }
 
@@ -152,8 +166,10 @@ DisplayChoice openDevice(int index, bool hardwareOnly, std::string& tried) {
     const std::string what = fmt::format("device {}", i);
     if (initialise(d, what, tried)) return {d, what + (software ? " (software)" : "")};
   }
-  if (index >= count) tried += fmt::format("device: index {} of {} devices; ", index, count);
-  else if (hardwareOnly) tried += "device: no hardware EGL device; ";
+  if (index >= count)
+    tried += fmt::format("device: index {} of {} devices; ", index, count);
+  else if (hardwareOnly)
+    tried += "device: no hardware EGL device; ";
   return {};
 }
 
@@ -165,16 +181,21 @@ GlContext::GlContext(const GlContextOptions& options) : impl_(std::make_unique<I
     if (const char* env = std::getenv("VOLSTREAM_EGL_PLATFORM")) {
       const auto parsed = parseEglPlatform(env);
       if (!parsed)
-        throw Error(Errc::kInvalidArgument,
-                    fmt::format("VOLSTREAM_EGL_PLATFORM={} (accepted: auto, surfaceless, device)", env));
+        throw Error(
+            Errc::kInvalidArgument,
+            fmt::format("VOLSTREAM_EGL_PLATFORM={} (accepted: auto, surfaceless, device)", env));
       platform = *parsed;
     }
   }
   std::string tried;
   DisplayChoice choice;
   switch (platform) {
-    case EglPlatform::kSurfaceless: choice = openSurfaceless(tried); break;
-    case EglPlatform::kDevice: choice = openDevice(options.deviceIndex, false, tried); break;
+    case EglPlatform::kSurfaceless:
+      choice = openSurfaceless(tried);
+      break;
+    case EglPlatform::kDevice:
+      choice = openDevice(options.deviceIndex, false, tried);
+      break;
     case EglPlatform::kAuto:
       // A hardware device first: on a machine with both Mesa and NVIDIA, Mesa's
       // surfaceless platform would otherwise give llvmpipe.
@@ -184,20 +205,22 @@ GlContext::GlContext(const GlContextOptions& options) : impl_(std::make_unique<I
       break;
   }
   if (choice.display == EGL_NO_DISPLAY)
-    throw Error(Errc::kNoDisplay,
-                fmt::format("no EGL display for OpenGL (platform {}): {}install Mesa's libegl1-mesa "
-                            "(surfaceless, llvmpipe) or a GPU driver with EGL",
-                            toString(platform), tried));
+    throw Error(
+        Errc::kNoDisplay,
+        fmt::format("no EGL display for OpenGL (platform {}): {}install Mesa's libegl1-mesa "
+                    "(surfaceless, llvmpipe) or a GPU driver with EGL",
+                    toString(platform), tried));
   impl_->display = choice.display;
   impl_->platform = choice.description;
 
   auto fail = [&](const std::string& why) {
     impl_->display = EGL_NO_DISPLAY;
-    throw Error(Errc::kNoGl45, fmt::format("no OpenGL 4.5 core context on EGL {} ({}): {}",
-                                           choice.description,
-                                           eglQueryString(choice.display, EGL_VENDOR), why));
+    throw Error(Errc::kNoGl45,
+                fmt::format("no OpenGL 4.5 core context on EGL {} ({}): {}", choice.description,
+                            eglQueryString(choice.display, EGL_VENDOR), why));
   };
-  if (!eglBindAPI(EGL_OPENGL_API)) fail("eglBindAPI(EGL_OPENGL_API) failed: " + eglErrorName(eglGetError()));
+  if (!eglBindAPI(EGL_OPENGL_API))
+    fail("eglBindAPI(EGL_OPENGL_API) failed: " + eglErrorName(eglGetError()));
   const char* displayExt = eglQueryString(impl_->display, EGL_EXTENSIONS);
   EGLConfig config = EGL_NO_CONFIG_KHR;
   if (!hasExtension(displayExt, "EGL_KHR_no_config_context")) {
@@ -266,10 +289,18 @@ void GlContext::makeCurrent() {
     throw Error(Errc::kGlError, "eglMakeCurrent failed: " + eglErrorName(eglGetError()));
 }
 
-const std::string& GlContext::renderer() const { return impl_->renderer; }
-const std::string& GlContext::version() const { return impl_->version; }
-const std::string& GlContext::platformDescription() const { return impl_->platform; }
-bool GlContext::debugEnabled() const { return impl_->debug; }
+const std::string& GlContext::renderer() const {
+  return impl_->renderer;
+}
+const std::string& GlContext::version() const {
+  return impl_->version;
+}
+const std::string& GlContext::platformDescription() const {
+  return impl_->platform;
+}
+bool GlContext::debugEnabled() const {
+  return impl_->debug;
+}
 
 std::vector<std::string> GlContext::takeDebugErrors() {
   std::lock_guard lock(impl_->mutex);

@@ -18,13 +18,14 @@ std::vector<std::uint8_t> Image::toRgba8() const {
 }
 
 std::string ImageDiff::toString() const {
-  return fmt::format("PSNR {:.2f} dB, max error {:.4f} ({:.1f}/255)", psnr, maxError, maxError * 255.0);
+  return fmt::format("PSNR {:.2f} dB, max error {:.4f} ({:.1f}/255)", psnr, maxError,
+                     maxError * 255.0);
 }
 
 ImageDiff compareImages(const Image& a, const Image& b) {
   if (a.width != b.width || a.height != b.height)
-    throw Error(Errc::kImageMismatch,
-                fmt::format("cannot compare a {}x{} image with a {}x{} one", a.width, a.height, b.width, b.height));
+    throw Error(Errc::kImageMismatch, fmt::format("cannot compare a {}x{} image with a {}x{} one",
+                                                  a.width, a.height, b.width, b.height));
   double sum = 0, maxErr = 0;
   for (std::size_t i = 0; i < a.rgba.size(); ++i) {
     const double d = double(a.rgba[i]) - double(b.rgba[i]);

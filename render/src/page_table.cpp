@@ -9,8 +9,8 @@ namespace volstream::render {
 using brickstore::BrickKey;
 
 std::string PageTableCounters::toString() const {
-  return fmt::format("resident {} hits {} misses {} uploads {} evictions {}", resident, hits, misses,
-                     uploads, evictions);
+  return fmt::format("resident {} hits {} misses {} uploads {} evictions {}", resident, hits,
+                     misses, uploads, evictions);
 }
 
 PageTable::PageTable(std::uint32_t slotCount) : slots_(slotCount) {
@@ -98,18 +98,20 @@ std::string PageTable::checkConsistency() const {
   if (lru_.size() != map_.size())
     return fmt::format("LRU list has {} entries for {} resident bricks", lru_.size(), map_.size());
   for (const auto& [key, slot] : map_) {
-    if (slot >= slots_.size()) return fmt::format("{} maps to slot {} out of range", key.toString(), slot);
+    if (slot >= slots_.size())
+      return fmt::format("{} maps to slot {} out of range", key.toString(), slot);
     if (slots_[slot].key != key)
       return fmt::format("{} maps to slot {} which holds another brick", key.toString(), slot);
   }
   std::vector<bool> seen(slots_.size(), false);
   std::uint64_t previous = 0;
-  for (const std::uint32_t slot : lru_) {
+  for (auto it = lru_.begin(); it != lru_.end(); ++it) {
+    const std::uint32_t slot = *it;
     if (seen[slot]) return fmt::format("slot {} twice in the LRU list", slot);
     seen[slot] = true;
     const Slot& s = slots_[slot];
     if (!s.key) return fmt::format("free slot {} in the LRU list", slot);
-    if (&*s.lruPos != &slot) return fmt::format("slot {} has a stale LRU position", slot);
+    if (s.lruPos != it) return fmt::format("slot {} has a stale LRU position", slot);
     if (s.lastUsed < previous) return fmt::format("LRU list out of order at slot {}", slot);
     if (s.lastUsed > frame_) return fmt::format("slot {} used in a future frame", slot);
     previous = s.lastUsed;

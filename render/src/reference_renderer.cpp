@@ -74,7 +74,8 @@ Image ReferenceRenderer::render(const Camera& camera, const TransferFunction& tf
   const Box3 box = worldBox(header_);
   const double dx0 = referenceStep(header_);
   const double step = settings.stepVoxels * dx0;
-  const Vec3 invSpacing{1.0 / header_.spacing[0], 1.0 / header_.spacing[1], 1.0 / header_.spacing[2]};
+  const Vec3 invSpacing{1.0 / header_.spacing[0], 1.0 / header_.spacing[1],
+                        1.0 / header_.spacing[2]};
   Image image(settings.width, settings.height);
 
   auto renderPixel = [&](int px, int py) {
@@ -124,9 +125,8 @@ Image ReferenceRenderer::render(const Camera& camera, const TransferFunction& tf
     out[3] = float(a);
   };
 
-  const int threads = settings.threads > 0
-                          ? settings.threads
-                          : int(std::max(1u, std::thread::hardware_concurrency()));
+  const int threads = settings.threads > 0 ? settings.threads
+                                           : int(std::max(1u, std::thread::hardware_concurrency()));
   std::atomic<int> nextRow{0};
   auto worker = [&] {
     for (int y; (y = nextRow.fetch_add(1)) < settings.height;)

@@ -4,7 +4,9 @@
 
 namespace volstream::render {
 
-std::string_view toString(RenderMode mode) { return mode == RenderMode::kMip ? "mip" : "dvr"; }
+std::string_view toString(RenderMode mode) {
+  return mode == RenderMode::kMip ? "mip" : "dvr";
+}
 
 std::optional<RenderMode> parseRenderMode(std::string_view s) {
   if (s == "dvr") return RenderMode::kDvr;

@@ -27,10 +27,10 @@ std::string FrameStats::toString() const {
   return fmt::format(
       "frame {}: {:.1f} ms, drawn{} ({} empty skipped), uploaded {} bricks / {:.2f} MiB, "
       "hit rate {:.3f}, completeness {:.3f} ({}/{}), samples/ray {:.1f}, resident {}/{}, "
-      "evictions {}, load errors {}",
+      "evictions {}, load errors {}{}",
       frame, ms, levels, emptyNodes, uploads, double(bytesUploaded) / (1024.0 * 1024.0),
       cacheHitRate, completeness, bricksResident, bricksWanted, samplesPerRay, residentSlots,
-      slotCount, evictions, loadErrors);
+      slotCount, evictions, loadErrors, budgetLimited ? ", capped by the GPU cache" : "");
 }
 
 namespace {
@@ -51,11 +51,15 @@ struct TexelFormat {
 
 TexelFormat texelFormat(codec::VoxelType type) {
   switch (type) {
-    case codec::VoxelType::kU8: return {GL_R8, GL_RED, GL_UNSIGNED_BYTE, 255.0};
-    case codec::VoxelType::kU16: return {GL_R16, GL_RED, GL_UNSIGNED_SHORT, 65535.0};
+    case codec::VoxelType::kU8:
+      return {GL_R8, GL_RED, GL_UNSIGNED_BYTE, 255.0};
+    case codec::VoxelType::kU16:
+      return {GL_R16, GL_RED, GL_UNSIGNED_SHORT, 65535.0};
     // SNORM maps -32768 and -32767 both to -1: one value of 65536 is off by one.
-    case codec::VoxelType::kI16: return {GL_R16_SNORM, GL_RED, GL_SHORT, 32767.0};
-    case codec::VoxelType::kF32: return {GL_R32F, GL_RED, GL_FLOAT, 1.0};
+    case codec::VoxelType::kI16:
+      return {GL_R16_SNORM, GL_RED, GL_SHORT, 32767.0};
+    case codec::VoxelType::kF32:
+      return {GL_R32F, GL_RED, GL_FLOAT, 1.0};
   }
   return {GL_R8, GL_RED, GL_UNSIGNED_BYTE, 255.0};
 }
@@ -69,7 +73,7 @@ struct Renderer::Impl {
   RendererOptions options;
   LodSelector selector;
   TexelFormat texel;
-  std::uint32_t edge = 0;             // stored brick edge E = B + 2A
+  std::uint32_t edge = 0;  // stored brick edge E = B + 2A
   std::size_t brickBytes = 0;
   std::array<std::uint32_t, 3> slotGrid{};  // slots per atlas axis
   PageTable pageTable{1};
@@ -144,9 +148,10 @@ struct Renderer::Impl {
     glTextureStorage3D(lookup, 1, GL_R32I, GLsizei(n0[0]), GLsizei(n0[1]), GLsizei(n0[2]));
     glTextureParameteri(lookup, GL_TEXTURE_MIN_FILTER, GL_NEAREST);
     glTextureParameteri(lookup, GL_TEXTURE_MAG_FILTER, GL_NEAREST);
-    spdlog::info("GPU brick atlas: {} slots ({}x{}x{}) of {}^3 {}, {:.1f} MiB of a {:.1f} MiB budget",
-                 pageTable.slotCount(), nx, ny, nz, edge, codec::toString(store->header().type),
-                 double(atlasBytes()) / 1048576.0, double(options.gpuBudgetBytes) / 1048576.0);
+    spdlog::info(
+        "GPU brick atlas: {} slots ({}x{}x{}) of {}^3 {}, {:.1f} MiB of a {:.1f} MiB budget",
+        pageTable.slotCount(), nx, ny, nz, edge, codec::toString(store->header().type),
+        double(atlasBytes()) / 1048576.0, double(options.gpuBudgetBytes) / 1048576.0);
   }
 
   std::uint64_t atlasBytes() const { return std::uint64_t(pageTable.slotCount()) * brickBytes; }
@@ -158,8 +163,9 @@ struct Renderer::Impl {
 
   void createPipeline() {
     program = detail::buildProgram(
-        "raycast", {{"fullscreen.vert.glsl", GL_VERTEX_SHADER, detail::embeddedShader("fullscreen.vert.glsl")},
-                    {"raycast.frag.glsl", GL_FRAGMENT_SHADER, detail::embeddedShader("raycast.frag.glsl")}});
+        "raycast",
+        {{"fullscreen.vert.glsl", GL_VERTEX_SHADER, detail::embeddedShader("fullscreen.vert.glsl")},
+         {"raycast.frag.glsl", GL_FRAGMENT_SHADER, detail::embeddedShader("raycast.frag.glsl")}});
     glCreateVertexArrays(1, &vao);
     glCreateBuffers(1, &counterBuffer);
     glNamedBufferStorage(counterBuffer, 2 * sizeof(GLuint), nullptr,
@@ -191,7 +197,8 @@ struct Renderer::Impl {
     glTextureStorage2D(colour, 1, GL_RGBA32F, width, height);
     glNamedFramebufferTexture(fbo, GL_COLOR_ATTACHMENT0, colour, 0);
     if (glCheckNamedFramebufferStatus(fbo, GL_FRAMEBUFFER) != GL_FRAMEBUFFER_COMPLETE)
-      throw Error(Errc::kGlError, fmt::format("{}x{} RGBA32F framebuffer incomplete", width, height));
+      throw Error(Errc::kGlError,
+                  fmt::format("{}x{} RGBA32F framebuffer incomplete", width, height));
     fboWidth = width;
     fboHeight = height;
   }
@@ -297,7 +304,8 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
   std::sort(missing.begin(), missing.end(), [&](std::size_t a, std::size_t b) {
     const auto& na = selection.nodes[draws[a].node];
     const auto& nb = selection.nodes[draws[b].node];
-    if (na.projectedVoxelPx != nb.projectedVoxelPx) return na.projectedVoxelPx > nb.projectedVoxelPx;
+    if (na.projectedVoxelPx != nb.projectedVoxelPx)
+      return na.projectedVoxelPx > nb.projectedVoxelPx;
     return na.key < nb.key;
   });
   for (std::size_t m : missing) {
@@ -316,6 +324,30 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
       d.slot = *slot;
     } else if (stats.bytesUploaded == bytesBefore && !failed.count(key)) {
       break;  // every slot pinned (cannot happen while wanted < slots; defensive)
+    }
+  }
+
+  // A wanted brick that cannot be read is replaced by its nearest readable
+  // ancestor, loaded now if need be, rather than by whatever coarser brick
+  // happens to be resident.
+  for (std::size_t m : missing) {
+    Draw& d = draws[m];
+    const BrickKey& key = selection.nodes[d.node].key;
+    if (!failed.count(key)) continue;
+    for (auto a = layout.parent(key); a; a = layout.parent(*a)) {
+      if (d.source && (*d.source == *a)) break;  // already the nearest
+      if (const auto slot = pageTable.touch(*a)) {
+        d.source = *a;
+        d.slot = *slot;
+        break;
+      }
+      if (failed.count(*a)) continue;
+      if (const auto slot = load(*a, stats)) {
+        d.source = *a;
+        d.slot = *slot;
+        break;
+      }
+      if (!failed.count(*a)) break;  // no slot free of pins
     }
   }
 
@@ -339,7 +371,8 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
       const auto origin = slotOrigin(d->slot);
       const std::uint32_t brickOrigin[3] = {s.i * B, s.j * B, s.k * B};
       for (int a = 0; a < 3; ++a) {
-        g.scale[a] = float(1.0 / (header.spacing[std::size_t(a)] * levelScale * atlasSize[std::size_t(a)]));
+        g.scale[a] =
+            float(1.0 / (header.spacing[std::size_t(a)] * levelScale * atlasSize[std::size_t(a)]));
         g.offset[a] = float((double(origin[std::size_t(a)]) + double(A) - double(brickOrigin[a])) /
                             atlasSize[std::size_t(a)]);
       }
@@ -405,7 +438,8 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
   // A nudge well above float rounding of t at this scene's distances, far
   // below a voxel.
   const double sceneScale = length(view.eye() - volume.centre()) + length(volume.extent());
-  glProgramUniform1f(program, uniform("uEpsilon"), float(std::max(sceneScale * 4e-6, minSpacing * 1e-5)));
+  glProgramUniform1f(program, uniform("uEpsilon"),
+                     float(std::max(sceneScale * 4e-6, minSpacing * 1e-5)));
   glProgramUniform1f(program, uniform("uErt"), float(std::min(settings.ertThreshold, 1.0)));
   glProgramUniform1i(program, uniform("uMode"), settings.mode == RenderMode::kMip ? 1 : 0);
   const auto [lo, hi] = tf.resolvedDomain();
@@ -429,7 +463,8 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
   const std::size_t rowFloats = std::size_t(settings.width) * 4;
   for (int y = 0; y < settings.height; ++y)  // GL rows start at the bottom
     std::memcpy(out.image.rgba.data() + std::size_t(y) * rowFloats,
-                rows.data() + std::size_t(settings.height - 1 - y) * rowFloats, rowFloats * sizeof(float));
+                rows.data() + std::size_t(settings.height - 1 - y) * rowFloats,
+                rowFloats * sizeof(float));
   GLuint counters[2] = {0, 0};
   glGetNamedBufferSubData(counterBuffer, 0, sizeof(counters), counters);
   glBindFramebuffer(GL_FRAMEBUFFER, 0);
@@ -441,17 +476,16 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
   stats.evictions = after.evictions - before.evictions;
   stats.residentSlots = after.resident;
   stats.slotCount = pageTable.slotCount();
-  stats.cacheHitRate = stats.hits + stats.misses > 0
-                           ? double(stats.hits) / double(stats.hits + stats.misses)
-                           : 1.0;
-  stats.completeness = stats.bricksWanted > 0
-                           ? double(stats.bricksResident) / double(stats.bricksWanted)
-                           : 1.0;
+  stats.cacheHitRate =
+      stats.hits + stats.misses > 0 ? double(stats.hits) / double(stats.hits + stats.misses) : 1.0;
+  stats.completeness =
+      stats.bricksWanted > 0 ? double(stats.bricksResident) / double(stats.bricksWanted) : 1.0;
   stats.totalLoadErrors = totalLoadErrors;
   stats.samples = counters[0];
   stats.rays = counters[1];
   stats.samplesPerRay = stats.rays > 0 ? double(stats.samples) / double(stats.rays) : 0.0;
-  stats.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+  stats.ms =
+      std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
   out.stats = std::move(stats);
   return out;
 }
@@ -467,12 +501,19 @@ Renderer::Renderer(GlContext& context, std::shared_ptr<const brickstore::Store> 
 
 Renderer::~Renderer() = default;
 
-Frame Renderer::render(const Camera& camera, const TransferFunction& tf, const RenderSettings& settings) {
+Frame Renderer::render(const Camera& camera, const TransferFunction& tf,
+                       const RenderSettings& settings) {
   return impl_->render(camera, tf, settings);
 }
 
-const PageTable& Renderer::pageTable() const { return impl_->pageTable; }
-std::uint32_t Renderer::slotCount() const { return impl_->pageTable.slotCount(); }
-std::uint64_t Renderer::atlasBytes() const { return impl_->atlasBytes(); }
+const PageTable& Renderer::pageTable() const {
+  return impl_->pageTable;
+}
+std::uint32_t Renderer::slotCount() const {
+  return impl_->pageTable.slotCount();
+}
+std::uint64_t Renderer::atlasBytes() const {
+  return impl_->atlasBytes();
+}
 
 }  // namespace volstream::render

@@ -34,7 +34,8 @@ TransferFunction TransferFunction::fromPoints(std::vector<TfPoint> points, int r
                                               std::optional<std::pair<double, double>> domain) {
   if (points.empty()) fail("a transfer function needs at least one point");
   if (resolution < kMinResolution || resolution > kMaxResolution)
-    fail(fmt::format("resolution {} is outside [{}, {}]", resolution, kMinResolution, kMaxResolution));
+    fail(fmt::format("resolution {} is outside [{}, {}]", resolution, kMinResolution,
+                     kMaxResolution));
   if (domain && !(std::isfinite(domain->first) && std::isfinite(domain->second) &&
                   domain->first < domain->second))
     fail(fmt::format("domain [{}, {}] must be finite with lo < hi", domain->first, domain->second));
@@ -44,7 +45,8 @@ TransferFunction TransferFunction::fromPoints(std::vector<TfPoint> points, int r
     if (i > 0 && p.x < points[i - 1].x)
       fail(fmt::format("point {}: x = {} is smaller than the previous point's", i, p.x));
     for (double c : p.rgba)
-      if (!(c >= 0 && c <= 1)) fail(fmt::format("point {}: rgba component {} is outside [0, 1]", i, c));
+      if (!(c >= 0 && c <= 1))
+        fail(fmt::format("point {}: rgba component {} is outside [0, 1]", i, c));
   }
   TransferFunction tf;
   tf.domain_ = domain;
@@ -54,8 +56,10 @@ TransferFunction TransferFunction::fromPoints(std::vector<TfPoint> points, int r
     const double x = double(i) / double(resolution - 1);
     while (seg + 1 < points.size() && points[seg + 1].x <= x) ++seg;
     std::array<double, 4> v;
-    if (x <= points.front().x) v = points.front().rgba;
-    else if (seg + 1 >= points.size()) v = points.back().rgba;
+    if (x <= points.front().x)
+      v = points.front().rgba;
+    else if (seg + 1 >= points.size())
+      v = points.back().rgba;
     else {
       const TfPoint &a = points[seg], &b = points[seg + 1];
       const double w = b.x > a.x ? (x - a.x) / (b.x - a.x) : 1.0;
@@ -139,7 +143,8 @@ TransferFunction TransferFunction::parseJson(std::string_view text, const std::s
     if (key == "description") {
       if (!value.is_string()) fail(fmt::format("{}: \"description\" must be a string", what));
     } else if (key == "resolution") {
-      if (!value.is_number_integer()) fail(fmt::format("{}: \"resolution\" must be an integer", what));
+      if (!value.is_number_integer())
+        fail(fmt::format("{}: \"resolution\" must be an integer", what));
       resolution = value.get<int>();
     } else if (key == "domain") {
       if (!value.is_array() || value.size() != 2 || !value[0].is_number() || !value[1].is_number())
@@ -168,10 +173,12 @@ TransferFunction TransferFunction::parseJson(std::string_view text, const std::s
             }
             haveRgba = true;
           } else {
-            fail(fmt::format("{}: points[{}]: unknown key \"{}\" (accepted: x, rgba)", what, i, pk));
+            fail(
+                fmt::format("{}: points[{}]: unknown key \"{}\" (accepted: x, rgba)", what, i, pk));
           }
         }
-        if (!haveX || !haveRgba) fail(fmt::format("{}: points[{}] needs \"x\" and \"rgba\"", what, i));
+        if (!haveX || !haveRgba)
+          fail(fmt::format("{}: points[{}] needs \"x\" and \"rgba\"", what, i));
         points.push_back(tp);
       }
     } else {
@@ -226,8 +233,9 @@ TransferFunction loadTransferFunction(const std::string& presetOrPath,
   if (!std::filesystem::is_regular_file(presetOrPath, ec)) {
     std::string list;
     for (const auto& n : presets.names()) list += (list.empty() ? "" : ", ") + n;
-    throw Error(Errc::kUnknownPreset,
-                fmt::format("--tf {}: neither a preset ({}) nor a readable file", presetOrPath, list));
+    throw Error(
+        Errc::kUnknownPreset,
+        fmt::format("--tf {}: neither a preset ({}) nor a readable file", presetOrPath, list));
   }
   std::ifstream in(presetOrPath);
   std::stringstream s;

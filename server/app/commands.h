@@ -20,5 +20,6 @@ Command addBuildCommand(CLI::App& app);
 Command addInfoCommand(CLI::App& app);
 Command addVerifyCommand(CLI::App& app);
 Command addExtractCommand(CLI::App& app);
+Command addRenderCommand(CLI::App& app);
 
 }  // namespace volstream::app

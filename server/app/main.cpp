@@ -26,6 +26,7 @@ int main(int argc, char** argv) {
       volstream::app::addInfoCommand(app),
       volstream::app::addVerifyCommand(app),
       volstream::app::addExtractCommand(app),
+      volstream::app::addRenderCommand(app),
   };
 
   try {

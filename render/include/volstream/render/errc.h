@@ -11,15 +11,15 @@ namespace volstream::render {
 /// Why a render operation failed. Values are never renumbered; each has a
 /// distinct message (errorCategory().message(value)).
 enum class Errc : int {
-  kNoDisplay = 1,             ///< no EGL display could be opened or initialised
-  kNoGl45 = 2,                ///< no OpenGL 4.5 core context could be created
-  kShaderCompile = 3,         ///< a GLSL shader failed to compile or link
-  kBadCamera = 4,             ///< camera with NaN/Inf, zero up, eye == target, bad fov
-  kBadTransferFunction = 5,   ///< malformed transfer function (file or JSON)
-  kUnknownPreset = 6,         ///< a transfer-function preset name that does not exist
-  kInvalidArgument = 7,       ///< an option the caller gave is out of range
-  kGlError = 8,               ///< the GL reported an error (debug output or glGetError)
-  kImageMismatch = 9,         ///< two images compared have different sizes
+  kNoDisplay = 1,            ///< no EGL display could be opened or initialised
+  kNoGl45 = 2,               ///< no OpenGL 4.5 core context could be created
+  kShaderCompile = 3,        ///< a GLSL shader failed to compile or link
+  kBadCamera = 4,            ///< camera with NaN/Inf, zero up, eye == target, bad fov
+  kBadTransferFunction = 5,  ///< malformed transfer function (file or JSON)
+  kUnknownPreset = 6,        ///< a transfer-function preset name that does not exist
+  kInvalidArgument = 7,      ///< an option the caller gave is out of range
+  kGlError = 8,              ///< the GL reported an error (debug output or glGetError)
+  kImageMismatch = 9,        ///< two images compared have different sizes
 };
 
 /// The category behind Errc; name() is "volstream.render".

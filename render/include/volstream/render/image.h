@@ -15,7 +15,9 @@ struct Image {
 
   Image() = default;
   Image(int w, int h) : width(w), height(h), rgba(std::size_t(w) * std::size_t(h) * 4, 0.0f) {}
-  float* pixel(int x, int y) { return &rgba[(std::size_t(y) * std::size_t(width) + std::size_t(x)) * 4]; }
+  float* pixel(int x, int y) {
+    return &rgba[(std::size_t(y) * std::size_t(width) + std::size_t(x)) * 4];
+  }
   const float* pixel(int x, int y) const {
     return &rgba[(std::size_t(y) * std::size_t(width) + std::size_t(x)) * 4];
   }

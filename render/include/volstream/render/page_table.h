@@ -75,7 +75,7 @@ class PageTable {
 
   std::vector<Slot> slots_;
   std::unordered_map<brickstore::BrickKey, std::uint32_t, brickstore::BrickKeyHash> map_;
-  std::list<std::uint32_t> lru_;   // occupied slots; front = least recently used
+  std::list<std::uint32_t> lru_;     // occupied slots; front = least recently used
   std::vector<std::uint32_t> free_;  // unoccupied slots
   std::uint64_t frame_ = 1;
   PageTableCounters counters_;

@@ -48,7 +48,7 @@ struct RenderSettings {
 /// What one frame did; every field is for this frame alone unless it says so.
 struct FrameStats {
   std::uint64_t frame = 0;
-  double ms = 0;              ///< wall time of render(), read-back included
+  double ms = 0;                                   ///< wall time of render(), read-back included
   std::vector<std::uint32_t> bricksDrawnPerLevel;  ///< by the level actually sampled
   std::uint32_t bricksDrawn = 0;
   std::uint32_t bricksWanted = 0;    ///< non-empty nodes the selection chose
@@ -57,8 +57,8 @@ struct FrameStats {
   double completeness = 1;           ///< bricksResident / bricksWanted (1 when none wanted)
   std::uint64_t bytesUploaded = 0, uploads = 0, hits = 0, misses = 0, evictions = 0;
   std::uint64_t residentSlots = 0, slotCount = 0;
-  double cacheHitRate = 1;  ///< hits / (hits + misses) of the wanted bricks
-  std::uint32_t loadErrors = 0;  ///< bricks that failed to read or decode this frame
+  double cacheHitRate = 1;            ///< hits / (hits + misses) of the wanted bricks
+  std::uint32_t loadErrors = 0;       ///< bricks that failed to read or decode this frame
   std::uint64_t totalLoadErrors = 0;  ///< since construction (failed bricks are not retried)
   std::uint32_t holes = 0;  ///< wanted nodes with no resident brick at any level (root unreadable)
   std::uint64_t rays = 0, samples = 0;  ///< rays that hit the volume, samples they took

@@ -1,0 +1,230 @@
+// volstream render STORE [--size W H] [--camera FILE.json | --orbit N] [--tf PRESET|FILE]
+//   [--mode dvr|mip] [--gpu-budget MB] [--lod-tolerance PX] [--reference] [--stats FILE.json] -o
+//   OUT
+//
+// One frame to OUT (PNG or EXR), or an orbit of N frames into the folder OUT.
+// Each frame prints its time, bricks drawn per level, bytes uploaded, cache hit
+// rate, completeness and samples per ray; with --reference also the PSNR and
+// max pixel error against the CPU reference renderer.
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <memory>
+#include <optional>
+#include <vector>
+
+#include <OpenImageIO/imageio.h>
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
+#include <nlohmann/json.hpp>
+
+#include <volstream/brickstore/errc.h>
+#include <volstream/brickstore/store.h>
+#include <volstream/codec/codec.h>
+#include <volstream/render/camera.h>
+#include <volstream/render/errc.h>
+#include <volstream/render/gl_context.h>
+#include <volstream/render/reference_renderer.h>
+#include <volstream/render/renderer.h>
+#include <volstream/render/transfer_function.h>
+
+#include "cli_support.h"
+#include "commands.h"
+
+namespace volstream::app {
+namespace {
+
+struct RenderArgs {
+  std::string store;
+  std::vector<int> size{512, 512};
+  std::string camera;
+  int orbit = 0;
+  std::string tf = "grayscale";
+  std::string mode = "dvr";
+  double gpuBudgetMb = 256;
+  double uploadBudgetMb = 64;
+  double lodTolerance = 1.0;
+  double errorBudget = 0.0;
+  double step = 0.5;
+  double ert = 0.99;
+  bool noEss = false;
+  bool reference = false;
+  double referenceStep = 0.25;
+  int maxPasses = 16;
+  std::string eglPlatform = "auto";
+  std::string stats;
+  std::string output;
+};
+
+nlohmann::json number(double v) {
+  return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json();
+}
+
+// PNG/EXR through OpenImageIO. The image is premultiplied (associated alpha),
+// which is what OIIO expects; its PNG writer un-premultiplies.
+void writeImage(const render::Image& image, const std::string& path) {
+  auto out = OIIO::ImageOutput::create(path);
+  if (!out)
+    throw brickstore::Error(
+        brickstore::Errc::kIo,
+        fmt::format("{}: no image writer for this extension ({})", path, OIIO::geterror()));
+  const bool isFloat = path.ends_with(".exr");
+  OIIO::ImageSpec spec(image.width, image.height, 4,
+                       isFloat ? OIIO::TypeDesc::HALF : OIIO::TypeDesc::UINT8);
+  if (!out->open(path, spec) || !out->write_image(OIIO::TypeDesc::FLOAT, image.rgba.data()) ||
+      !out->close())
+    throw brickstore::Error(brickstore::Errc::kIo, fmt::format("{}: {}", path, out->geterror()));
+}
+
+int runRender(const RenderArgs& args) {
+  const auto mode = render::parseRenderMode(args.mode);
+  const auto platform = render::parseEglPlatform(args.eglPlatform);
+  if (!mode || !platform || args.size.size() != 2 || args.size[0] <= 0 || args.size[1] <= 0 ||
+      args.orbit < 0 || !(args.gpuBudgetMb > 0) || !(args.uploadBudgetMb > 0) || args.maxPasses < 1)
+    throw render::Error(
+        render::Errc::kInvalidArgument,
+        "bad option: --mode dvr|mip, --egl-platform auto|surfaceless|device, --size W H "
+        "> 0, --orbit >= 0, budgets > 0, --max-passes >= 1");
+  if (!args.camera.empty() && args.orbit > 0)
+    throw render::Error(render::Errc::kInvalidArgument, "--camera and --orbit exclude each other");
+
+  const auto store = brickstore::Store::open(args.store);
+  const auto codecs = codec::CodecRegistry::withBuiltins();
+  const auto presets = render::TransferFunctionPresets::builtin();
+  const render::TransferFunction tf = render::loadTransferFunction(args.tf, presets);
+  const render::Box3 box = render::worldBox(store->header());
+
+  std::vector<render::Camera> cameras;
+  if (!args.camera.empty())
+    cameras.push_back(render::loadCameraFile(args.camera));
+  else if (args.orbit > 0)
+    for (int i = 0; i < args.orbit; ++i) cameras.push_back(render::orbitCamera(box, i, args.orbit));
+  else
+    cameras.push_back(render::orbitCamera(box, 0, 1));
+  const bool orbit = args.orbit > 0;
+  if (orbit) std::filesystem::create_directories(args.output);
+
+  spdlog::set_level(spdlog::level::warn);  // the GL renderer line goes to our own output
+  render::GlContext context(render::GlContextOptions{*platform, -1, false});
+  fmt::print("GL        {} | {} | EGL {}\n", context.renderer(), context.version(),
+             context.platformDescription());
+  render::RendererOptions options;
+  options.gpuBudgetBytes = std::uint64_t(args.gpuBudgetMb * 1048576.0);
+  options.uploadBytesPerFrame = std::uint64_t(args.uploadBudgetMb * 1048576.0);
+  render::Renderer renderer(context, store, codecs, options);
+  fmt::print("store     {} {} {}, {} levels; GPU cache {} slots ({})\n", args.store,
+             store->header().dims.toString(), codec::toString(store->header().type),
+             store->layout().levelCount(), renderer.slotCount(),
+             formatBytes(double(renderer.atlasBytes())));
+  std::unique_ptr<render::ReferenceRenderer> reference;
+  if (args.reference) reference = std::make_unique<render::ReferenceRenderer>(*store, codecs);
+
+  render::RenderSettings settings;
+  settings.width = args.size[0];
+  settings.height = args.size[1];
+  settings.mode = *mode;
+  settings.lodTolerancePx = args.lodTolerance;
+  settings.errorBudget = args.errorBudget;
+  settings.stepFactor = args.step;
+  settings.ertThreshold = args.ert;
+  settings.emptySpaceSkipping = !args.noEss;
+
+  nlohmann::json records = nlohmann::json::array();
+  for (std::size_t v = 0; v < cameras.size(); ++v) {
+    // One frame per orbit view; a single view is refined until every wanted
+    // brick is resident (or --max-passes), each pass printed.
+    const int passes = orbit ? 1 : args.maxPasses;
+    render::Frame frame;
+    for (int pass = 0; pass < passes; ++pass) {
+      frame = renderer.render(cameras[v], tf, settings);
+      const auto& s = frame.stats;
+      std::string line = s.toString();
+      nlohmann::json r = {{"frame", s.frame},
+                          {"view", v},
+                          {"ms", s.ms},
+                          {"bricks_drawn", s.bricksDrawn},
+                          {"bricks_drawn_per_level", s.bricksDrawnPerLevel},
+                          {"bricks_wanted", s.bricksWanted},
+                          {"bytes_uploaded", s.bytesUploaded},
+                          {"uploads", s.uploads},
+                          {"evictions", s.evictions},
+                          {"cache_hit_rate", s.cacheHitRate},
+                          {"completeness", s.completeness},
+                          {"samples_per_ray", s.samplesPerRay},
+                          {"load_errors", s.loadErrors}};
+      const bool last = orbit || s.completeness >= 1.0 || pass + 1 == passes;
+      if (reference && last) {
+        render::ReferenceSettings rs;
+        rs.width = settings.width;
+        rs.height = settings.height;
+        rs.mode = settings.mode;
+        rs.stepVoxels = args.referenceStep;
+        const render::ImageDiff diff =
+            render::compareImages(frame.image, reference->render(cameras[v], tf, rs));
+        line += fmt::format(", vs reference: PSNR {:.2f} dB, max pixel error {:.4f} ({:.1f}/255)",
+                            diff.psnr, diff.maxError, diff.maxError * 255.0);
+        r["psnr"] = number(diff.psnr);
+        r["max_pixel_error"] = diff.maxError;
+      }
+      fmt::print("{}\n", line);
+      records.push_back(std::move(r));
+      if (last) break;
+    }
+    const std::string path =
+        orbit ? (std::filesystem::path(args.output) / fmt::format("frame_{:04}.png", v)).string()
+              : args.output;
+    writeImage(frame.image, path);
+  }
+  if (!args.stats.empty()) {
+    std::ofstream out(args.stats);
+    out << records.dump(2) << "\n";
+    if (!out)
+      throw brickstore::Error(brickstore::Errc::kIo,
+                              fmt::format("{}: cannot write stats", args.stats));
+  }
+  fmt::print("wrote {}{}\n", args.output,
+             orbit ? fmt::format(" ({} frames)", cameras.size()) : std::string());
+  return 0;
+}
+
+}  // namespace
+
+Command addRenderCommand(CLI::App& app) {
+  auto args = std::make_shared<RenderArgs>();
+  CLI::App* cmd = app.add_subcommand(
+      "render", "Render a store on the GPU (headless EGL) to PNG/EXR: one frame or an orbit");
+  cmd->add_option("STORE", args->store, "Store file (.vbs)")->required();
+  cmd->add_option("--size", args->size, "Image width and height (default 512 512)")->expected(2);
+  cmd->add_option("--camera", args->camera,
+                  "Camera JSON file (eye, target, up, projection, fov_y_deg, ortho_height)");
+  cmd->add_option("--orbit", args->orbit, "Render N views around the volume into the folder OUT");
+  cmd->add_option("--tf", args->tf, "Transfer-function preset or JSON file (default grayscale)");
+  cmd->add_option("--mode", args->mode, "dvr | mip (default dvr)");
+  cmd->add_option("--gpu-budget", args->gpuBudgetMb, "GPU brick cache in MB (default 256)");
+  cmd->add_option("--upload-budget", args->uploadBudgetMb,
+                  "Bricks uploaded per frame, in MB (default 64)");
+  cmd->add_option(
+      "--lod-tolerance", args->lodTolerance,
+      "Refine while a voxel projects to more than PX pixels (default 1; 0 = full resolution)");
+  cmd->add_option(
+      "--error-budget", args->errorBudget,
+      "Refine only bricks whose stored max error exceeds this (default 0; negative: ignore)");
+  cmd->add_option("--step", args->step,
+                  "Ray step as a fraction of the sampled level's voxel (default 0.5)");
+  cmd->add_option("--ert", args->ert, "Early ray termination opacity (default 0.99; 1 = off)");
+  cmd->add_flag("--no-ess", args->noEss, "Disable empty-space culling and skipping");
+  cmd->add_flag("--reference", args->reference,
+                "Also render the CPU reference and print PSNR / max error");
+  cmd->add_option("--reference-step", args->referenceStep,
+                  "Reference step in voxels (default 0.25)");
+  cmd->add_option("--max-passes", args->maxPasses,
+                  "Single frame: render until complete or this many passes (default 16)");
+  cmd->add_option("--egl-platform", args->eglPlatform,
+                  "auto | surfaceless | device (default auto)");
+  cmd->add_option("--stats", args->stats, "Write per-frame statistics as JSON");
+  cmd->add_option("-o,--output", args->output, "Output image (PNG/EXR), or folder with --orbit")
+      ->required();
+  return {cmd, [args] { return runRender(*args); }};
+}
+
+}  // namespace volstream::app

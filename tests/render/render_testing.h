@@ -1,0 +1,53 @@
+// Shared pieces of the render tests: one GL context for the whole binary (debug
+// output on, errors collected), and small phantom stores built per test.
+#pragma once
+
+#include <memory>
+#include <string>
+
+#include <gtest/gtest.h>
+
+#include <volstream/brickstore/builder.h>
+#include <volstream/brickstore/phantom.h>
+#include <volstream/brickstore/store.h>
+#include <volstream/codec/codec.h>
+#include <volstream/render/gl_context.h>
+
+#include "test_dir.h"
+
+namespace volstream::render::testing {
+
+/// The process-wide debug GL context (created on first use; GL tests run on
+/// whatever EGL gives, llvmpipe here). Every GL test ends with expectNoGlErrors().
+inline GlContext& glContext() {
+  static GlContext context(GlContextOptions{EglPlatform::kAuto, -1, true});
+  return context;
+}
+
+/// Fails the test with the collected KHR_debug error messages, if any.
+inline void expectNoGlErrors() {
+  for (const auto& e : glContext().takeDebugErrors()) ADD_FAILURE() << e;
+}
+
+inline const codec::CodecRegistry& codecs() {
+  static const codec::CodecRegistry registry = codec::CodecRegistry::withBuiltins();
+  return registry;
+}
+
+/// Builds `spec` (e.g. "phantom:shepp-logan:48x48x48:u8") into dir/name.vbs.
+inline std::shared_ptr<const brickstore::Store> buildPhantomStore(
+    const volstream::testing::TestDir& dir, const std::string& name, const std::string& spec,
+    std::uint32_t brickSize, std::uint32_t apron = 1, const std::string& codecId = "zstd") {
+  auto parsed = brickstore::parsePhantomSpec(spec);
+  auto source = brickstore::makePhantomSource(*parsed);
+  brickstore::BuildOptions options;
+  options.brickSize = brickSize;
+  options.apron = apron;
+  options.codec = codecId;
+  options.threads = 2;
+  const std::string path = dir.file(name + ".vbs");
+  brickstore::buildStore(*source, path, options, codecs());
+  return brickstore::Store::open(path);
+}
+
+}  // namespace volstream::render::testing

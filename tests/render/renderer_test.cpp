@@ -1,0 +1,372 @@
+// The GPU renderer against the CPU reference renderer (DESIGN.md "Accuracy is a
+// first-class output"): images compared within stated tolerances on phantoms.
+#include <volstream/render/renderer.h>
+
+#include <cmath>
+#include <fstream>
+
+#include <fmt/format.h>
+#include <gtest/gtest.h>
+
+#include <volstream/render/errc.h>
+#include <volstream/render/reference_renderer.h>
+
+#include "render_testing.h"
+
+namespace volstream::render {
+namespace {
+
+using testing::buildPhantomStore;
+using testing::codecs;
+using testing::expectNoGlErrors;
+using testing::glContext;
+using volstream::testing::TestDir;
+
+constexpr int kSize = 96;
+
+TransferFunction sheppTf() {
+  return *TransferFunctionPresets::builtin().find("shepp-logan");
+}
+
+Camera obliqueCamera(const brickstore::Store& store) {
+  return orbitCamera(worldBox(store.header()), 1, 8, 40, 25);
+}
+
+RenderSettings fullResolution(RenderMode mode = RenderMode::kDvr) {
+  RenderSettings s;
+  s.width = s.height = kSize;
+  s.mode = mode;
+  s.lodTolerancePx = 0;
+  s.errorBudget = -1;
+  s.ertThreshold = 1.0;
+  return s;
+}
+
+// Renders until every wanted brick is resident (a static view converges).
+Frame renderConverged(Renderer& r, const Camera& c, const TransferFunction& tf,
+                      const RenderSettings& s, int maxFrames = 64) {
+  Frame f = r.render(c, tf, s);
+  for (int i = 1; i < maxFrames && f.stats.completeness < 1.0; ++i) f = r.render(c, tf, s);
+  return f;
+}
+
+TEST(Renderer, MatchesReferenceAtFullResolution) {
+  TestDir dir;
+  auto store = buildPhantomStore(dir, "shepp", "phantom:shepp-logan:48x48x48:u8", 16);
+  Renderer renderer(glContext(), store, codecs());
+  const ReferenceRenderer reference(*store, codecs());
+  const TransferFunction tf = sheppTf();
+  const Camera camera = obliqueCamera(*store);
+  const Frame gpu = renderConverged(renderer, camera, tf, fullResolution());
+  const Image ref = reference.render(camera, tf, {kSize, kSize});
+  const ImageDiff diff = compareImages(gpu.image, ref);
+  RecordProperty("psnr", fmt::format("{:.2f}", diff.psnr));
+  std::printf("  GPU vs reference (shepp-logan 48^3 u8, brick 16, tolerance 0): %s, %s\n",
+              diff.toString().c_str(), gpu.stats.toString().c_str());
+  EXPECT_EQ(gpu.stats.completeness, 1.0);
+  EXPECT_GT(coverage(ref), 0.1);
+  // Stated threshold: 40 dB at the default step (half a voxel, ch. 20's
+  // Nyquist rate) against the reference's quarter-voxel steps...
+  EXPECT_GT(diff.psnr, 40.0);
+  // ... and 50 dB when the GPU takes the reference's step too.
+  RenderSettings fine = fullResolution();
+  fine.stepFactor = 0.25;
+  const ImageDiff fineDiff = compareImages(renderer.render(camera, tf, fine).image, ref);
+  std::printf("  ... at quarter-voxel steps: %s\n", fineDiff.toString().c_str());
+  EXPECT_GT(fineDiff.psnr, 50.0);
+  expectNoGlErrors();
+}
+
+TEST(Renderer, MatchesReferenceForOrthographicAndInsideCameras) {
+  TestDir dir;
+  auto store = buildPhantomStore(dir, "ml", "phantom:marschner-lobb:40x40x40:u16", 16);
+  Renderer renderer(glContext(), store, codecs());
+  const ReferenceRenderer reference(*store, codecs());
+  const TransferFunction tf = *TransferFunctionPresets::builtin().find("grayscale");
+  Camera ortho;
+  ortho.projection = Projection::kOrthographic;
+  ortho.eye = {-30, 55, 70};
+  ortho.target = {20, 20, 20};
+  ortho.up = {0, 0, 1};
+  ortho.orthoHeight = 70;
+  Camera inside;  // eye inside the volume, looking at a corner
+  inside.eye = {22, 18, 20};
+  inside.target = {40, 40, 30};
+  inside.up = {0, 0, 1};
+  inside.fovYDegrees = 70;
+  for (const Camera& camera : {ortho, inside}) {
+    const Frame gpu = renderConverged(renderer, camera, tf, fullResolution());
+    const ImageDiff diff = compareImages(gpu.image, reference.render(camera, tf, {kSize, kSize}));
+    std::printf("  %s: %s\n", camera.toString().c_str(), diff.toString().c_str());
+    EXPECT_GT(diff.psnr, 40.0) << camera.toString();
+  }
+  expectNoGlErrors();
+}
+
+// Every voxel type maps to its atlas format (u16 R16, i16 R16_SNORM, f32 R32F)
+// with the same values the reference sees.
+TEST(Renderer, MatchesReferenceForEveryVoxelType) {
+  for (const char* type : {"u8", "u16", "i16", "f32"}) {
+    TestDir dir;
+    auto store =
+        buildPhantomStore(dir, type, fmt::format("phantom:marschner-lobb:32x32x32:{}", type), 8);
+    Renderer renderer(glContext(), store, codecs());
+    const ReferenceRenderer reference(*store, codecs());
+    const TransferFunction tf = *TransferFunctionPresets::builtin().find("grayscale");
+    const Camera camera = obliqueCamera(*store);
+    RenderSettings s = fullResolution();
+    s.width = s.height = 48;
+    const Frame gpu = renderConverged(renderer, camera, tf, s);
+    const ImageDiff diff = compareImages(gpu.image, reference.render(camera, tf, {48, 48}));
+    std::printf("  %s: %s\n", type, diff.toString().c_str());
+    EXPECT_GT(diff.psnr, 40.0) << type;
+  }
+  expectNoGlErrors();
+}
+
+TEST(Renderer, MipMatchesReference) {
+  TestDir dir;
+  auto store = buildPhantomStore(dir, "ml", "phantom:marschner-lobb:40x40x40:u8", 8);
+  Renderer renderer(glContext(), store, codecs());
+  const ReferenceRenderer reference(*store, codecs());
+  const TransferFunction tf =
+      TransferFunction::fromPoints({{0, {0, 0, 0, 0}}, {1, {1, 0.8, 0.6, 1}}});
+  const Camera camera = obliqueCamera(*store);
+  const Frame gpu = renderConverged(renderer, camera, tf, fullResolution(RenderMode::kMip));
+  ReferenceSettings rs{kSize, kSize, RenderMode::kMip};
+  const ImageDiff diff = compareImages(gpu.image, reference.render(camera, tf, rs));
+  std::printf("  MIP: %s\n", diff.toString().c_str());
+  EXPECT_GT(diff.psnr, 40.0);
+  expectNoGlErrors();
+}
+
+// Coarser levels cost accuracy: against the reference the error never shrinks
+// as the tolerance grows, and fewer bricks are drawn.
+TEST(Renderer, ErrorGrowsWithLodTolerance) {
+  TestDir dir;
+  auto store = buildPhantomStore(dir, "ml", "phantom:marschner-lobb:64x64x64:u8", 8);
+  Renderer renderer(glContext(), store, codecs());
+  const ReferenceRenderer reference(*store, codecs());
+  const TransferFunction tf = *TransferFunctionPresets::builtin().find("grayscale");
+  const Camera camera = obliqueCamera(*store);
+  constexpr int kSmall = 64;
+  const Image ref = reference.render(camera, tf, {kSmall, kSmall});
+  double previousRmse = -1;
+  std::uint32_t previousBricks = ~0u;
+  for (double tol : {0.0, 1.5, 3.0, 6.0, 12.0}) {
+    RenderSettings s = fullResolution();
+    s.width = s.height = kSmall;
+    s.lodTolerancePx = tol;
+    const Frame f = renderConverged(renderer, camera, tf, s);
+    const ImageDiff diff = compareImages(f.image, ref);
+    std::printf("  tolerance %4.1f px: %s, %u bricks\n", tol, diff.toString().c_str(),
+                f.stats.bricksDrawn);
+    EXPECT_GE(diff.rmse, previousRmse * 0.999)
+        << "tolerance " << tol;  // 0.1% slack for float noise
+    EXPECT_LE(f.stats.bricksDrawn, previousBricks);
+    previousRmse = diff.rmse;
+    previousBricks = f.stats.bricksDrawn;
+  }
+  EXPECT_EQ(previousBricks, 1u);
+  expectNoGlErrors();
+}
+
+// The same data as one brick and as 216 bricks, with rays lying exactly in
+// brick boundary planes (orthographic pixel rows and columns on multiples of 8)
+// and a perspective eye on two boundary planes: aprons make them agree.
+TEST(Renderer, OneBrickAndManyBricksAgreeOnBoundaryPlanes) {
+  TestDir dir;
+  const std::string spec = "phantom:shepp-logan:48x48x48:u8";
+  auto one = buildPhantomStore(dir, "one", spec, 64);
+  auto many = buildPhantomStore(dir, "many", spec, 8);
+  ASSERT_EQ(one->layout().totalBricks(), 1u);
+  ASSERT_EQ(many->layout().brickCount(0), 216u);
+  Renderer rOne(glContext(), one, codecs());
+  Renderer rMany(glContext(), many, codecs());
+  const TransferFunction tf = sheppTf();
+  Camera grazing;
+  grazing.projection = Projection::kOrthographic;
+  grazing.eye = {-10, 24.5, 24.5};  // pixel centres at integer y and z
+  grazing.target = {48, 24.5, 24.5};
+  grazing.up = {0, 0, 1};
+  grazing.orthoHeight = 48;
+  Camera onPlanes;
+  onPlanes.eye = {16, -40, 16};
+  onPlanes.target = {16, 24, 16};
+  onPlanes.up = {0, 0, 1};
+  onPlanes.fovYDegrees = 50;
+  Camera inside = onPlanes;  // inside the volume, eye on three planes
+  inside.eye = {24, 8, 24};
+  for (const Camera& camera : {grazing, onPlanes, inside}) {
+    // Fine steps: what remains of the difference is the per-brick restart of
+    // the sampling (it shrinks with the step: 50 dB at 1/4 voxel, 62 at 1/8).
+    RenderSettings s = fullResolution();
+    s.width = s.height = 48;
+    s.stepFactor = 1.0 / 16.0;
+    const Frame a = renderConverged(rOne, camera, tf, s);
+    const Frame b = renderConverged(rMany, camera, tf, s);
+    const ImageDiff diff = compareImages(a.image, b.image);
+    std::printf("  one vs many bricks, %s: %s\n", camera.toString().c_str(),
+                diff.toString().c_str());
+    // Stated tolerance; a missing or wrong apron shows as errors of tens of levels.
+    EXPECT_GT(diff.psnr, 60.0) << camera.toString();
+    EXPECT_LT(diff.maxError, 2.0 / 255.0) << camera.toString();
+    EXPECT_GT(coverage(a.image), 0.05);
+  }
+  expectNoGlErrors();
+}
+
+// Level-0 data 8x the GPU budget: an orbit never has holes and never exceeds the
+// budget; a static close view converges to the image of an unlimited cache.
+TEST(Renderer, OutOfCoreRendersWithoutHolesAndConverges) {
+  TestDir dir;
+  auto store = buildPhantomStore(dir, "big", "phantom:shepp-logan:96x96x96:u8", 16);
+  const std::uint64_t level0Bytes = store->header().dims.voxelCount();
+  RendererOptions small;
+  small.gpuBudgetBytes = level0Bytes / 8;
+  small.uploadBytesPerFrame = 1;  // one brick per frame: convergence takes frames
+  Renderer renderer(glContext(), store, codecs(), small);
+  ASSERT_LE(renderer.atlasBytes(), small.gpuBudgetBytes);
+  ASSERT_GE(level0Bytes, 8 * renderer.atlasBytes());
+  const ReferenceRenderer reference(*store, codecs());
+  const TransferFunction tf = sheppTf();
+  RenderSettings s = fullResolution();
+  s.width = s.height = 64;
+  s.stepFactor = 0.25;  // the close view below resolves fine detail
+  for (int view = 0; view < 6; ++view) {
+    const Camera camera = orbitCamera(worldBox(store->header()), view, 6, 40, 20);
+    const Frame f = renderer.render(camera, tf, s);
+    const Image ref = reference.render(camera, tf, {64, 64});
+    EXPECT_EQ(f.stats.holes, 0u);
+    EXPECT_LE(f.stats.residentSlots, renderer.slotCount());
+    // No holes: every pixel the reference covers is covered (coarse or not).
+    std::size_t uncovered = 0;
+    for (int y = 0; y < 64; ++y)
+      for (int x = 0; x < 64; ++x)
+        if (ref.pixel(x, y)[3] > 0.05f && f.image.pixel(x, y)[3] < 0.01f) ++uncovered;
+    EXPECT_EQ(uncovered, 0u) << "view " << view << ": " << f.stats.toString();
+  }
+  // A close static view whose bricks fit the cache.
+  Camera close;
+  close.projection = Projection::kOrthographic;
+  close.eye = {40, 40, 140};
+  close.target = {40, 40, 0};
+  close.up = {0, 1, 0};
+  close.orthoHeight = 12;
+  Frame f = renderer.render(close, tf, s);
+  EXPECT_LT(f.stats.completeness, 1.0);
+  int frames = 1;
+  for (; frames < 100 && f.stats.completeness < 1.0; ++frames) {
+    f = renderer.render(close, tf, s);
+    ASSERT_EQ(f.stats.holes, 0u);
+  }
+  std::printf("  converged after %d frames: %s\n", frames, f.stats.toString().c_str());
+  ASSERT_EQ(f.stats.completeness, 1.0);
+  EXPECT_FALSE(f.stats.budgetLimited);
+  Renderer unlimited(glContext(), store, codecs());
+  const Frame full = renderConverged(unlimited, close, tf, s);
+  EXPECT_LT(compareImages(f.image, full.image).maxError, 1e-6);
+  EXPECT_GT(compareImages(f.image, reference.render(close, tf, {64, 64})).psnr, 40.0);
+  expectNoGlErrors();
+}
+
+// Empty-space skipping is exact; early ray termination at 0.99 changes no
+// channel by more than the 1% of transmittance it gives up. Both cut samples.
+TEST(Renderer, EmptySpaceSkippingAndEarlyTerminationKeepTheImageAndCutSamples) {
+  TestDir dir;
+  auto cloud = buildPhantomStore(dir, "cloud", "phantom:cloud:64x64x64:u8", 8);
+  {
+    Renderer renderer(glContext(), cloud, codecs());
+    const TransferFunction tf = *TransferFunctionPresets::builtin().find("cloud");
+    const Camera camera = obliqueCamera(*cloud);
+    RenderSettings off = fullResolution();
+    off.emptySpaceSkipping = false;
+    RenderSettings on = fullResolution();
+    const Frame a = renderConverged(renderer, camera, tf, off);
+    const Frame b = renderConverged(renderer, camera, tf, on);
+    const ImageDiff diff = compareImages(a.image, b.image);
+    std::printf("  ESS off %.1f samples/ray, on %.1f: %s\n", a.stats.samplesPerRay,
+                b.stats.samplesPerRay, diff.toString().c_str());
+    EXPECT_LT(diff.maxError, 1e-5);
+    EXPECT_LT(double(b.stats.samples), 0.7 * double(a.stats.samples));
+    EXPECT_GT(b.stats.emptyNodes, 0u);
+  }
+  auto head = buildPhantomStore(dir, "head", "phantom:shepp-logan:48x48x48:u8", 16);
+  Renderer renderer(glContext(), head, codecs());
+  const TransferFunction opaque = TransferFunction::fromPoints(
+      {{0, {0, 0, 0, 0}}, {0.15, {0.5, 0.6, 0.9, 0.5}}, {1, {1, 1, 1, 0.9}}});
+  const Camera camera = obliqueCamera(*head);
+  RenderSettings off = fullResolution();
+  RenderSettings on = fullResolution();
+  on.ertThreshold = 0.99;
+  const Frame a = renderConverged(renderer, camera, opaque, off);
+  const Frame b = renderConverged(renderer, camera, opaque, on);
+  const ImageDiff diff = compareImages(a.image, b.image);
+  std::printf("  ERT off %.1f samples/ray, on %.1f: %s\n", a.stats.samplesPerRay,
+              b.stats.samplesPerRay, diff.toString().c_str());
+  EXPECT_LE(diff.maxError, 0.0101);
+  EXPECT_LT(double(b.stats.samples), 0.7 * double(a.stats.samples));
+  expectNoGlErrors();
+}
+
+// A brick whose payload is corrupt is drawn from its parent, counted once, and
+// not retried; the frame has no hole.
+TEST(Renderer, CorruptBrickDrawsItsAncestorAndCountsAnError) {
+  TestDir dir;
+  auto store = buildPhantomStore(dir, "head", "phantom:shepp-logan:48x48x48:u8", 16);
+  const brickstore::BrickKey victim{0, 1, 1, 1};
+  const auto* info = store->find(victim);
+  ASSERT_FALSE(info->empty());
+  {
+    std::fstream file(store->path(), std::ios::in | std::ios::out | std::ios::binary);
+    file.seekp(std::streamoff(info->payloadOffset + info->payloadSize / 2));
+    const char garbage = '\x5A';
+    file.write(&garbage, 1);
+  }
+  auto corrupt = brickstore::Store::open(store->path());
+  Renderer renderer(glContext(), corrupt, codecs());
+  const TransferFunction tf = sheppTf();
+  const Camera camera = obliqueCamera(*corrupt);
+  const Frame first = renderer.render(camera, tf, fullResolution());
+  EXPECT_EQ(first.stats.loadErrors, 1u);
+  EXPECT_EQ(first.stats.holes, 0u);
+  EXPECT_LT(first.stats.completeness, 1.0);
+  const Frame second = renderer.render(camera, tf, fullResolution());
+  EXPECT_EQ(second.stats.loadErrors, 0u);
+  EXPECT_EQ(second.stats.totalLoadErrors, 1u);
+  EXPECT_EQ(second.stats.bricksDrawnPerLevel[1], 1u);  // the parent stands in
+  EXPECT_NEAR(coverage(second.image), coverage(first.image), 0.02);
+  EXPECT_GT(coverage(second.image), 0.1);
+  expectNoGlErrors();
+}
+
+TEST(Renderer, RejectsImpossibleCamerasAndBudgets) {
+  TestDir dir;
+  auto store = buildPhantomStore(dir, "s", "phantom:shepp-logan:16x16x16:u8", 8);
+  Renderer renderer(glContext(), store, codecs());
+  const TransferFunction tf = sheppTf();
+  Camera nan = obliqueCamera(*store);
+  nan.eye.z = NAN;
+  try {
+    renderer.render(nan, tf, fullResolution());
+    ADD_FAILURE() << "NaN camera accepted";
+  } catch (const Error& e) {
+    EXPECT_EQ(e.errc(), Errc::kBadCamera);
+    EXPECT_NE(std::string(e.what()).find("non-finite"), std::string::npos) << e.what();
+  }
+  Camera zeroUp = obliqueCamera(*store);
+  zeroUp.up = {0, 0, 0};
+  EXPECT_THROW(renderer.render(zeroUp, tf, fullResolution()), Error);
+  RendererOptions tiny;
+  tiny.gpuBudgetBytes = 100;
+  try {
+    Renderer r(glContext(), store, codecs(), tiny);
+    ADD_FAILURE() << "budget below one brick accepted";
+  } catch (const Error& e) {
+    EXPECT_EQ(e.errc(), Errc::kInvalidArgument);
+  }
+  expectNoGlErrors();
+}
+
+}  // namespace
+}  // namespace volstream::render
