@@ -13,6 +13,7 @@ set(VS_RENDER_TF_PRESETS
   ${PROJECT_SOURCE_DIR}/config/tf/cloud.json
   ${PROJECT_SOURCE_DIR}/config/tf/grayscale.json
   ${PROJECT_SOURCE_DIR}/config/tf/shepp-logan.json
+  ${PROJECT_SOURCE_DIR}/config/tf/vtk-mri.json
 )
 set(_vs_embed_script ${CMAKE_CURRENT_SOURCE_DIR}/cmake/embed_files.cmake)
 set(_vs_shaders_cpp ${CMAKE_CURRENT_BINARY_DIR}/embedded_shaders.cpp)

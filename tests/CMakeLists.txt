@@ -22,7 +22,16 @@ if(VS_BUILD_TESTS)
     SOURCES
       codec/codec_conformance_test.cpp
       codec/codec_registry_test.cpp
-    LIBS volstream::codec)
+      codec/vq_codec_test.cpp
+      codec/wavelet_codec_test.cpp
+      codec/zfp_codec_test.cpp
+    LIBS volstream::codec zfp::zfp)
+
+  # Codec bounds on real MRI data: needs brickstore's importers, so it is its own
+  # binary (codec_tests link only what codec may use); skips without mricron-data.
+  vs_add_test_binary(codec_realdata_tests LABEL codec
+    SOURCES codec/codec_realdata_test.cpp
+    LIBS volstream::codec volstream::brickstore)
 
   vs_add_test_binary(brickstore_tests LABEL brickstore
     SOURCES
@@ -38,6 +47,7 @@ if(VS_BUILD_TESTS)
       brickstore/vdb_importer_test.cpp
       brickstore/volume_source_test.cpp
       brickstore/volume_stats_test.cpp
+      brickstore/vq_store_test.cpp
     LIBS volstream::brickstore OpenVDB::openvdb OpenImageIO::OpenImageIO ZLIB::ZLIB)
   # Private headers of brickstore (format parsers) are tested directly.
   target_include_directories(brickstore_tests PRIVATE ${PROJECT_SOURCE_DIR}/brickstore/src)

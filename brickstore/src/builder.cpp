@@ -1,9 +1,14 @@
 // The streaming brick builder (course notes ch. 46 "Bricking" with overlap,
 // ch. 47 octree multi-resolution built bottom-up by merging 2x2x2 voxels).
 //
-// Three passes over the source, each slab by slab in ascending z:
+// Three passes over the source, each slab by slab in ascending z (four for a
+// trainable codec):
 //   1. scan   - the volume minimum, the default background (skipped when the
 //               background is given or the source defines one);
+//   1b. train - only for a codec that needs training (vq, course ch. 48.3): a
+//               reservoir sample of the level-0 blocks it asks for trains it;
+//               the trained codec encodes every level and its state goes into
+//               the store's codec-state section (FORMAT.md "Codec state");
 //   2. build  - level-0 slices flow into a chain of LevelStages. Each stage keeps
 //               a window of B + 2A slices of its level, cuts a row of bricks
 //               (with aprons, clamped at the volume border) as soon as the window
@@ -17,11 +22,15 @@
 #include <volstream/brickstore/builder.h>
 
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
+#include <cstring>
 #include <deque>
 #include <limits>
 #include <memory>
+#include <optional>
+#include <span>
 #include <thread>
 #include <vector>
 
@@ -411,11 +420,18 @@ void Builder<T>::measureErrors(std::uint64_t slabSlices,
 
   // Per level >= 1: the decoded interiors of the current brick row, laid out as
   // B slices of the level, and running error sums for that row's bricks.
+  // The comparison runs in kBands bands of level-0 rows in parallel. Each band
+  // sums into its own arrays, merged in band order when the row is flushed, so
+  // the result does not depend on the number of threads or their timing.
+  constexpr std::size_t kBands = 8;
+  struct ErrorSums {
+    std::vector<double> maxAbs, sumSq;
+    std::vector<std::uint64_t> count;
+  };
   struct RowState {
     std::int64_t row = -1;
     std::vector<T> voxels;  // B * dims.y * dims.x
-    std::vector<double> maxAbs, sumSq;
-    std::vector<std::uint64_t> count;
+    std::array<ErrorSums, kBands> bands;
     double levelSumSq = 0;
     std::uint64_t levelCount = 0;
   };
@@ -426,15 +442,22 @@ void Builder<T>::measureErrors(std::uint64_t slabSlices,
     RowState& rs = rows[std::size_t(L)];
     if (rs.row < 0) return;
     const auto& nb = layout_.bricksPerAxis(L);
-    for (std::size_t b = 0; b < rs.maxAbs.size(); ++b) {
+    for (std::size_t b = 0; b < std::size_t(nb[0]) * nb[1]; ++b) {
+      double maxAbs = 0, sumSq = 0;
+      std::uint64_t count = 0;
+      for (const ErrorSums& band : rs.bands) {
+        maxAbs = std::max(maxAbs, band.maxAbs[b]);
+        sumSq += band.sumSq[b];
+        count += band.count[b];
+      }
       BrickInfo& info = entries[layout_.linearIndex(
           {std::uint32_t(L), std::uint32_t(b % nb[0]), std::uint32_t(b / nb[0]), std::uint32_t(rs.row)})];
-      info.maxError = float(rs.maxAbs[b]);
-      info.rmsError = rs.count[b] ? float(std::sqrt(rs.sumSq[b] / double(rs.count[b]))) : 0.f;
+      info.maxError = float(maxAbs);
+      info.rmsError = count ? float(std::sqrt(sumSq / double(count))) : 0.f;
       LevelInfo& le = levelErrors_[std::size_t(L)];
       le.maxError = std::max(le.maxError, info.maxError);
-      rs.levelSumSq += rs.sumSq[b];
-      rs.levelCount += rs.count[b];
+      rs.levelSumSq += sumSq;
+      rs.levelCount += count;
     }
   };
 
@@ -445,9 +468,11 @@ void Builder<T>::measureErrors(std::uint64_t slabSlices,
     const auto& nb = layout_.bricksPerAxis(L);
     rs.row = k;
     rs.voxels.assign(std::size_t(B) * d.y * d.x, T{});
-    rs.maxAbs.assign(std::size_t(nb[0]) * nb[1], 0.0);
-    rs.sumSq.assign(rs.maxAbs.size(), 0.0);
-    rs.count.assign(rs.maxAbs.size(), 0);
+    for (ErrorSums& band : rs.bands) {
+      band.maxAbs.assign(std::size_t(nb[0]) * nb[1], 0.0);
+      band.sumSq.assign(band.maxAbs.size(), 0.0);
+      band.count.assign(band.maxAbs.size(), 0);
+    }
     for (std::uint32_t j = 0; j < nb[1]; ++j)
       for (std::uint32_t i = 0; i < nb[0]; ++i) {
         const BrickKey key{std::uint32_t(L), i, j, k};
@@ -457,9 +482,12 @@ void Builder<T>::measureErrors(std::uint64_t slabSlices,
         } else {
           payload.resize(info.payloadSize);
           temp.readAt(info.payloadOffset, payload);
+          // Bricks of this build's codec decode with the (possibly trained)
+          // encoder itself; a stateful codec's shared decoder has no state.
           const codec::CodecRegistry::Entry* entry = codecs.findNumeric(info.codecId);
           VS_CHECK(entry != nullptr);
-          if (auto ec = entry->decoder->decode(shape, payload, decoded))
+          const codec::Codec& dec = info.codecId == codecId_ ? codec_ : *entry->decoder;
+          if (auto ec = dec.decode(shape, payload, decoded))
             throw Error(Errc::kDecodeFailed, fmt::format("brick {} does not decode: {}",
                                                          key.toString(), ec.message()));
         }
@@ -482,30 +510,37 @@ void Builder<T>::measureErrors(std::uint64_t slabSlices,
     for (std::uint64_t s = 0; s < count; ++s) {
       const std::uint64_t z = z0 + s;
       const T* v0 = reinterpret_cast<const T*>(slab.data() + s * desc.sliceBytes());
-      for (int L = 1; L < levels; ++L) {
-        const std::uint64_t zL = z >> L;
-        const std::uint32_t k = std::uint32_t(zL / B);
-        RowState& rs = rows[std::size_t(L)];
-        if (rs.row != std::int64_t(k)) loadRow(L, k);
-        const Dims& d = layout_.levelDims(L);
-        const std::uint32_t nbx = layout_.bricksPerAxis(L)[0];
-        const T* plane = rs.voxels.data() + (zL - std::uint64_t(k) * B) * d.y * d.x;
-        for (std::uint64_t y = 0; y < desc.dims.y; ++y) {
-          const std::uint64_t yL = y >> L;
-          const T* dl = plane + yL * d.x;
-          const T* src = v0 + y * desc.dims.x;
-          const std::size_t rowBrick = std::size_t(yL / B) * nbx;
-          for (std::uint64_t x = 0; x < desc.dims.x; ++x) {
-            const T a = src[x], b = dl[x >> L];
-            if (!isFiniteValue(a) || !isFiniteValue(b)) continue;
-            const double e = std::abs(double(a) - double(b));
-            const std::size_t bi = rowBrick + std::size_t((x >> L) / B);
-            rs.maxAbs[bi] = std::max(rs.maxAbs[bi], e);
-            rs.sumSq[bi] += e * e;
-            ++rs.count[bi];
+      for (int L = 1; L < levels; ++L) {  // decode a level's row as z enters it
+        const std::uint32_t k = std::uint32_t((z >> L) / B);
+        if (rows[std::size_t(L)].row != std::int64_t(k)) loadRow(L, k);
+      }
+      pool_.parallelFor(kBands, [&](std::size_t band) {
+        const std::uint64_t yBegin = desc.dims.y * band / kBands;
+        const std::uint64_t yEnd = desc.dims.y * (band + 1) / kBands;
+        for (int L = 1; L < levels; ++L) {
+          RowState& rs = rows[std::size_t(L)];
+          ErrorSums& acc = rs.bands[band];
+          const std::uint64_t zL = z >> L;
+          const Dims& d = layout_.levelDims(L);
+          const std::uint32_t nbx = layout_.bricksPerAxis(L)[0];
+          const T* plane = rs.voxels.data() + (zL - std::uint64_t(rs.row) * B) * d.y * d.x;
+          for (std::uint64_t y = yBegin; y < yEnd; ++y) {
+            const std::uint64_t yL = y >> L;
+            const T* dl = plane + yL * d.x;
+            const T* src = v0 + y * desc.dims.x;
+            const std::size_t rowBrick = std::size_t(yL / B) * nbx;
+            for (std::uint64_t x = 0; x < desc.dims.x; ++x) {
+              const T a = src[x], b = dl[x >> L];
+              if (!isFiniteValue(a) || !isFiniteValue(b)) continue;
+              const double e = std::abs(double(a) - double(b));
+              const std::size_t bi = rowBrick + std::size_t((x >> L) / B);
+              acc.maxAbs[bi] = std::max(acc.maxAbs[bi], e);
+              acc.sumSq[bi] += e * e;
+              ++acc.count[bi];
+            }
           }
         }
-      }
+      });
     }
     if (progress) progress((z0 + count) * desc.sliceVoxels());
   }
@@ -515,6 +550,71 @@ void Builder<T>::measureErrors(std::uint64_t slabSlices,
     levelErrors_[std::size_t(L)].rmsError =
         rs.levelCount ? float(std::sqrt(rs.levelSumSq / double(rs.levelCount))) : 0.f;
   }
+}
+
+/// SplitMix64 (Steele et al. 2014): a tiny generator whose sequence is fixed by
+/// its definition, unlike std::uniform_int_distribution's.
+struct SplitMix64 {
+  std::uint64_t state;
+  std::uint64_t next() {
+    std::uint64_t z = (state += 0x9E3779B97F4A7C15ull);
+    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
+    z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
+    return z ^ (z >> 31);
+  }
+};
+
+/// The training pass: a uniform sample of at most `maxBlocks` cubic blocks of
+/// `edge`^3 level-0 voxels, drawn by reservoir sampling (Vitter's algorithm R,
+/// fixed seed) over the blocks of the grid `[edge*a, edge*(a+1)) x ...` in
+/// streaming order, so memory is the sample plus `edge` slices whatever the
+/// volume's size. Blocks at the volume's far faces are completed by clamping
+/// coordinates (as the codec pads bricks). Blocks whose voxels all equal the
+/// background are skipped: they become empty bricks and teach nothing.
+template <typename T>
+std::vector<std::byte> sampleTrainingBlocks(VolumeSource& source, std::uint32_t edge,
+                                            std::size_t maxBlocks, T background,
+                                            const std::function<void(std::uint64_t)>& progress,
+                                            const std::atomic<bool>* cancel) {
+  const VolumeDesc& desc = source.desc();
+  const Dims& d = desc.dims;
+  const std::size_t blockVoxels = std::size_t(edge) * edge * edge;
+  std::vector<T> sample;
+  sample.reserve(std::min<std::uint64_t>(maxBlocks, 1u << 16) * blockVoxels);
+  std::vector<T> slab(std::size_t(edge) * desc.sliceVoxels()), block(blockVoxels);
+  SplitMix64 rng{0x5657534256514231ull};  // fixed seed: the build is deterministic
+  std::uint64_t seen = 0;
+  for (std::uint64_t z0 = 0; z0 < d.z; z0 += edge) {
+    if (cancel && cancel->load()) throw Error(Errc::kCancelled, "build cancelled");
+    const std::uint64_t count = std::min<std::uint64_t>(edge, d.z - z0);
+    source.readSlab(z0, count,
+                    std::as_writable_bytes(std::span(slab.data(), count * desc.sliceVoxels())));
+    for (std::uint64_t y0 = 0; y0 < d.y; y0 += edge)
+      for (std::uint64_t x0 = 0; x0 < d.x; x0 += edge) {
+        bool allBackground = true;
+        for (std::size_t v = 0; v < blockVoxels; ++v) {
+          const std::uint64_t x = std::min<std::uint64_t>(x0 + v % edge, d.x - 1);
+          const std::uint64_t y = std::min<std::uint64_t>(y0 + (v / edge) % edge, d.y - 1);
+          const std::uint64_t z =
+              std::min<std::uint64_t>(v / (std::size_t(edge) * edge), count - 1);
+          block[v] = slab[(z * d.y + y) * d.x + x];
+          allBackground &= std::memcmp(&block[v], &background, sizeof(T)) == 0;
+        }
+        if (allBackground) continue;
+        ++seen;
+        if (sample.size() < maxBlocks * blockVoxels) {
+          sample.insert(sample.end(), block.begin(), block.end());
+        } else {
+          const std::uint64_t j = rng.next() % seen;
+          if (j < maxBlocks)
+            std::copy(block.begin(), block.end(), sample.begin() + std::ptrdiff_t(j * blockVoxels));
+        }
+      }
+    if (progress) progress((z0 + count) * desc.sliceVoxels());
+  }
+  std::vector<std::byte> bytes(sample.size() * sizeof(T));
+  std::memcpy(bytes.data(), sample.data(), bytes.size());
+  return bytes;
 }
 
 }  // namespace
@@ -527,7 +627,7 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
   const VolumeDesc& desc = source.desc();
   const OctreeLayout layout(desc.dims, options.brickSize, options.apron);
   const codec::CodecRegistry::Entry* entry = codecs.find(options.codec);
-  const std::unique_ptr<codec::Codec> codec = codecs.create(options.codec, options.codecParams);
+  std::unique_ptr<codec::Codec> codec = codecs.create(options.codec, options.codecParams);
   const std::uint64_t total = desc.dims.voxelCount();
 
   // Memory plan: each level keeps B + 2A window slices, one pending slice and one
@@ -572,6 +672,30 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
     background = stats.min;
   }
 
+  // Pass 1b: training. The codebooks are per volume: learnt from level 0 and
+  // used for every level (FORMAT.md "Codec state").
+  std::vector<format::CodecStateRecord> codecStates;
+  if (const std::optional<codec::TrainingRequest> request = codec->trainingRequest()) {
+    // The sample and the trainer's working copy (about 4 bytes per voxel plus
+    // 32 per block) stay within half the memory budget.
+    const std::uint64_t perBlock = std::uint64_t(request->blockEdge) * request->blockEdge *
+                                       request->blockEdge * (codec::bytesPerVoxel(desc.type) + 4) +
+                                   32;
+    const std::size_t maxBlocks = std::size_t(
+        std::clamp<std::uint64_t>(options.memoryLimitBytes / 2 / perBlock, 1, request->maxBlocks));
+    std::vector<std::byte> blocks;
+    codec::visitVoxelType(desc.type, [&]<typename T>() {
+      blocks = sampleTrainingBlocks<T>(
+          source, request->blockEdge, maxBlocks, fromDouble<T>(background),
+          [&](std::uint64_t done) {
+            if (progress) progress({"train", done, total});
+          },
+          cancel);
+    });
+    codec = codec->trained({desc.type, request->blockEdge, blocks, threads});
+    codecStates.push_back({entry->numericId, codec->state()});
+  }
+
   detail::StoreWriter writer(outPath, layout);
   WorkerPool pool(threads);
   BuildSummary summary;
@@ -610,12 +734,13 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
     meta["codec"] = options.codec;
     meta["codec_params"] = options.codecParams;
     meta["errors_measured"] = options.measureErrors;
-    writer.finish(header, b.levelErrors(), meta.dump());
+    writer.finish(header, b.levelErrors(), meta.dump(), codecStates);
   });
 
   summary.inputBytes = desc.totalBytes();
   summary.fileBytes = writer.fileBytes();
-  summary.payloadBytes = writer.payloadBytes();
+  // Summed from the index: after finish() the file also holds the sections.
+  for (const BrickInfo& e : writer.entries()) summary.payloadBytes += e.payloadSize;
   summary.bricksTotal = layout.totalBricks();
   for (const BrickInfo& e : writer.entries()) (e.empty() ? summary.bricksEmpty : summary.bricksStored)++;
   summary.levels = layout.levelCount();

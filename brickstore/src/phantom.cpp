@@ -212,6 +212,9 @@ class PhantomSource final : public VolumeSource {
     desc_.type = spec.type;
     desc_.source = spec.toString();
     desc_.format = "phantom";
+    // Outside the head and between the blobs the phantoms are exactly 0: that
+    // is their empty space, so a build needs no scan pass to find it.
+    if (spec.kind != PhantomKind::kMarschnerLobb) desc_.background = 0.0;
     if (spec.kind == PhantomKind::kMarschnerLobb &&
         spec.dims.x * spec.dims.y <= kRadialTableLimit) {
       radial_.resize(spec.dims.x * spec.dims.y);

@@ -36,6 +36,12 @@ std::vector<std::byte> readRange(const detail::ReadFile& file, std::uint64_t off
 }  // namespace
 
 std::shared_ptr<const Store> Store::open(const std::string& path) {
+  static const codec::CodecRegistry builtins = codec::CodecRegistry::withBuiltins();
+  return open(path, builtins);
+}
+
+std::shared_ptr<const Store> Store::open(const std::string& path,
+                                         const codec::CodecRegistry& codecs) {
   detail::ReadFile file(path);
   const std::uint64_t size = file.size();
   if (size < format::kHeaderSize + format::kFooterSize) {
@@ -91,6 +97,7 @@ std::shared_ptr<const Store> Store::open(const std::string& path) {
   const format::Section* levelSection = nullptr;
   const format::Section* indexSection = nullptr;
   const format::Section* metadataSection = nullptr;
+  std::vector<const format::Section*> stateSections;
   for (const auto& sec : sections) {
     if (sec.offset < format::kHeaderSize || sec.size > footer.sectionDirOffset ||
         sec.offset > footer.sectionDirOffset - sec.size)
@@ -102,6 +109,7 @@ std::shared_ptr<const Store> Store::open(const std::string& path) {
       case format::SectionType::kLevelTable: levelSection = &sec; break;
       case format::SectionType::kBrickIndex: indexSection = &sec; break;
       case format::SectionType::kMetadata: metadataSection = &sec; break;
+      case format::SectionType::kCodecState: stateSections.push_back(&sec); break;
       default:
         if (sec.flags & format::kSectionRequired)
           throw Error(Errc::kUnsupportedVersion,
@@ -149,6 +157,41 @@ std::shared_ptr<const Store> Store::open(const std::string& path) {
                               "[{}, {})",
                               where(), info.payloadSize, info.payloadOffset, format::kHeaderSize,
                               payloadEnd));
+  }
+  for (const format::Section* sec : stateSections) {
+    format::CodecStateRecord record =
+        format::parseCodecState(loadSection(*sec, "codec state"), path);
+    const codec::CodecRegistry::Entry* entry = codecs.findNumeric(record.codecId);
+    if (!entry || !entry->stateful())
+      throw Error(Errc::kCorruptStore,
+                  fmt::format("{}: codec-state section for codec id {}, which {}", path,
+                              record.codecId, entry ? "has no state" : "is unknown"));
+    for (const CodecState& other : s->codecStates_)
+      if (other.codecId == record.codecId)
+        throw Error(Errc::kCorruptStore,
+                    fmt::format("{}: two codec-state sections for codec {}", path, entry->id));
+    CodecState st;
+    st.codecId = record.codecId;
+    try {
+      st.decoder = codecs.createFromState(record.codecId, record.state);
+    } catch (const codec::CodecError& e) {
+      throw Error(Errc::kCorruptStore,
+                  fmt::format("{}: codec-state section of codec {} is invalid: {}", path, entry->id,
+                              e.what()));
+    }
+    st.state = std::move(record.state);
+    s->codecStates_.push_back(std::move(st));
+  }
+  // A brick of a stateful codec cannot be decoded without the store's state.
+  for (std::uint64_t n = 0; n < total; ++n) {
+    const BrickInfo& info = s->entries_[n];
+    if (info.empty()) continue;
+    const codec::CodecRegistry::Entry* entry = codecs.findNumeric(info.codecId);
+    if (entry && entry->stateful() && s->codecState(info.codecId).empty())
+      throw Error(Errc::kCorruptStore,
+                  fmt::format("{}: brick {} uses codec {} (id {}) but the store has no codec-state "
+                              "section for it",
+                              path, s->layout_.keyAt(n).toString(), entry->id, info.codecId));
   }
   if (metadataSection) {
     auto bytes = loadSection(*metadataSection, "metadata");
@@ -204,11 +247,24 @@ std::error_code Store::readBrick(const BrickKey& key, const codec::CodecRegistry
     fillBrick(shape, header_.background, out);
     return {};
   }
-  const codec::CodecRegistry::Entry* entry = codecs.findNumeric(info->codecId);
-  if (!entry) return Errc::kDecodeFailed;
+  const codec::Codec* dec = decoder(info->codecId, codecs);
+  if (!dec) return Errc::kDecodeFailed;
   thread_local std::vector<std::byte> payload;
   if (auto ec = readPayload(key, payload)) return ec;
-  if (entry->decoder->decode(shape, payload, out)) return Errc::kDecodeFailed;
+  if (dec->decode(shape, payload, out)) return Errc::kDecodeFailed;
+  return {};
+}
+
+const codec::Codec* Store::decoder(std::uint8_t codecId, const codec::CodecRegistry& codecs) const {
+  for (const CodecState& st : codecStates_)
+    if (st.codecId == codecId) return st.decoder.get();
+  const codec::CodecRegistry::Entry* entry = codecs.findNumeric(codecId);
+  return entry ? entry->decoder.get() : nullptr;
+}
+
+std::span<const std::byte> Store::codecState(std::uint8_t codecId) const {
+  for (const CodecState& st : codecStates_)
+    if (st.codecId == codecId) return st.state;
   return {};
 }
 

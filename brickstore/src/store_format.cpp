@@ -199,6 +199,27 @@ std::vector<LevelInfo> parseLevelTable(std::span<const std::byte> b, const std::
   return out;
 }
 
+std::vector<std::byte> encodeCodecState(const CodecStateRecord& record) {
+  std::vector<std::byte> b(kCodecStateHeaderSize + record.state.size());
+  put<std::uint8_t>(b, 0, record.codecId);
+  std::memcpy(b.data() + kCodecStateHeaderSize, record.state.data(), record.state.size());
+  return b;
+}
+
+CodecStateRecord parseCodecState(std::span<const std::byte> b, const std::string& path) {
+  if (b.size() < kCodecStateHeaderSize)
+    throw corrupt(path, fmt::format("codec-state section of {} bytes is shorter than its {}-byte "
+                                    "header",
+                                    b.size(), kCodecStateHeaderSize));
+  CodecStateRecord r;
+  r.codecId = get<std::uint8_t>(b, 0);
+  if (r.codecId == kEmptyCodecId) throw corrupt(path, "codec-state section for codec id 0");
+  if (!allZero(b.subspan(1, kCodecStateHeaderSize - 1)))
+    throw corrupt(path, "codec-state section has reserved bytes 1..7 set");
+  r.state.assign(b.begin() + std::ptrdiff_t(kCodecStateHeaderSize), b.end());
+  return r;
+}
+
 void encodeBrickEntry(const BrickInfo& info, std::span<std::byte, kBrickEntrySize> out) {
   std::memset(out.data(), 0, out.size());
   put<std::uint64_t>(out, 0, info.payloadOffset);

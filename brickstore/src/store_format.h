@@ -20,11 +20,13 @@ inline constexpr std::size_t kSectionEntrySize = 32;
 inline constexpr std::size_t kLevelRecordSize = 64;
 inline constexpr std::size_t kBrickEntrySize = 48;
 inline constexpr std::uint32_t kMaxSections = 64;
+inline constexpr std::size_t kCodecStateHeaderSize = 8;
 
 enum class SectionType : std::uint32_t {
   kLevelTable = 1,
   kBrickIndex = 2,
   kMetadata = 3,
+  kCodecState = 4,  ///< trained state of one codec (vq codebooks), required
 };
 inline constexpr std::uint32_t kSectionRequired = 1u;
 
@@ -59,6 +61,16 @@ std::vector<Section> parseSections(std::span<const std::byte> bytes, const std::
 
 std::vector<std::byte> encodeLevelTable(const std::vector<LevelInfo>& levels);
 std::vector<LevelInfo> parseLevelTable(std::span<const std::byte> bytes, const std::string& path);
+
+/// A codec-state section (FORMAT.md "Codec state"): the codec's numeric id and
+/// the bytes of codec::Codec::state().
+struct CodecStateRecord {
+  std::uint8_t codecId = 0;
+  std::vector<std::byte> state;
+};
+std::vector<std::byte> encodeCodecState(const CodecStateRecord& record);
+/// Throws Error(kCorruptStore) for a short section, codec id 0 or reserved bytes set.
+CodecStateRecord parseCodecState(std::span<const std::byte> bytes, const std::string& path);
 
 void encodeBrickEntry(const BrickInfo& info, std::span<std::byte, kBrickEntrySize> out);
 /// Parses one entry; `where` names it in messages ("store.vbs: brick L0(1,2,3)").

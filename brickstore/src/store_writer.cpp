@@ -33,7 +33,8 @@ void StoreWriter::writePayload(const BrickKey& key, std::span<const std::byte> p
 }
 
 void StoreWriter::finish(const StoreHeader& header, const std::vector<LevelInfo>& levelErrors,
-                         const std::string& metadata) {
+                         const std::string& metadata,
+                         const std::vector<format::CodecStateRecord>& codecStates) {
   std::vector<LevelInfo> levels(std::size_t(layout_.levelCount()));
   for (int L = 0; L < layout_.levelCount(); ++L) {
     LevelInfo& l = levels[std::size_t(L)];
@@ -64,6 +65,9 @@ void StoreWriter::finish(const StoreHeader& header, const std::vector<LevelInfo>
                                               index.data() + n * format::kBrickEntrySize,
                                               format::kBrickEntrySize));
   addSection(format::SectionType::kBrickIndex, format::kSectionRequired, index);
+  for (const format::CodecStateRecord& record : codecStates)
+    addSection(format::SectionType::kCodecState, format::kSectionRequired,
+               format::encodeCodecState(record));
   addSection(format::SectionType::kMetadata, 0, std::as_bytes(std::span(metadata)));
 
   const auto dir = format::encodeSections(sections);

@@ -10,6 +10,8 @@
 #include <volstream/brickstore/atomic_file.h>
 #include <volstream/brickstore/store.h>
 
+#include "store_format.h"
+
 namespace volstream::brickstore::detail {
 
 class StoreWriter {
@@ -25,10 +27,12 @@ class StoreWriter {
   std::uint64_t payloadBytes() const { return file_.size() - kPayloadStart; }
 
   /// Writes level table (stored counts and bytes recomputed from the entries;
-  /// errors from `levelErrors`), index, metadata, directory, footer and header;
-  /// then fsyncs and renames into place.
+  /// errors from `levelErrors`), index, one codec-state section per record of
+  /// `codecStates`, metadata, directory, footer and header; then fsyncs and
+  /// renames into place.
   void finish(const StoreHeader& header, const std::vector<LevelInfo>& levelErrors,
-              const std::string& metadata);
+              const std::string& metadata,
+              const std::vector<format::CodecStateRecord>& codecStates = {});
   std::uint64_t fileBytes() const { return file_.size(); }
 
  private:

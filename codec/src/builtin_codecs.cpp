@@ -9,6 +9,9 @@ namespace detail {
 // Each codec's entry (ids, parameter table, factory) lives beside its code.
 CodecRegistry::Entry rawCodecEntry();
 CodecRegistry::Entry zstdCodecEntry();
+CodecRegistry::Entry waveletCodecEntry();
+CodecRegistry::Entry zfpCodecEntry();
+CodecRegistry::Entry vqCodecEntry();
 
 }  // namespace detail
 
@@ -16,6 +19,9 @@ CodecRegistry CodecRegistry::withBuiltins() {
   CodecRegistry registry;
   registry.add(detail::rawCodecEntry());
   registry.add(detail::zstdCodecEntry());
+  registry.add(detail::waveletCodecEntry());
+  registry.add(detail::zfpCodecEntry());
+  registry.add(detail::vqCodecEntry());
   return registry;
 }
 

@@ -18,6 +18,8 @@ class Category final : public std::error_category {
       case Errc::kUnknownCodec: return "unknown codec";
       case Errc::kBadParameter: return "bad codec parameter";
       case Errc::kLimitExceeded: return "decoding exceeds the allocation limit";
+      case Errc::kBadCodecState: return "codec state is invalid";
+      case Errc::kMissingCodecState: return "codec has no trained state";
     }
     return "unknown codec error";
   }

@@ -7,6 +7,10 @@
 
 namespace volstream::codec {
 
+std::unique_ptr<Codec> Codec::trained(const TrainingSample&) const {
+  throw CodecError(Errc::kBadParameter, std::string(id()) + ": this codec is not trainable");
+}
+
 std::string BrickShape::toString() const {
   return std::to_string(nx) + "x" + std::to_string(ny) + "x" + std::to_string(nz) + " " +
          std::string(codec::toString(type));
@@ -47,6 +51,20 @@ std::unique_ptr<Codec> CodecRegistry::create(std::string_view id, const CodecPar
                      "unknown codec '" + std::string(id) + "' (known: " + known + ")");
   }
   return e->factory(params);
+}
+
+std::unique_ptr<Codec> CodecRegistry::createFromState(std::uint8_t numericId,
+                                                      std::span<const std::byte> state) const {
+  const Entry* e = findNumeric(numericId);
+  if (!e)
+    throw CodecError(Errc::kUnknownCodec,
+                     "no codec with numeric id " + std::to_string(numericId) + " is registered");
+  if (!e->stateful())
+    throw CodecError(Errc::kBadCodecState,
+                     "codec " + e->id + " (id " + std::to_string(numericId) + ") has no state");
+  std::unique_ptr<Codec> codec = e->stateFactory(state);
+  VS_CHECK(codec != nullptr);
+  return codec;
 }
 
 }  // namespace volstream::codec

@@ -19,6 +19,7 @@
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
+#include <type_traits>
 #include <vector>
 
 namespace volstream::codec::detail {
@@ -32,12 +33,13 @@ inline constexpr float kLiftAlpha = -1.586134342059924f;
 inline constexpr float kLiftBeta = -0.052980118572961f;
 inline constexpr float kLiftGamma = 0.882911075530934f;
 inline constexpr float kLiftDelta = 0.443506852043971f;
-/// Band scales after lifting: low *= kScaleLow, high *= kScaleHigh. With
-/// K = 1.230174104914001 these are sqrt(2)/K and K/sqrt(2), which make both
-/// one-level synthesis filters (nearly) unit-norm, so a uniform quantiser step
-/// costs the same squared error in every subband.
-inline constexpr float kScaleLow = 1.149604398860242f;
-inline constexpr float kScaleHigh = 0.869864451624781f;
+/// The lifting steps are not followed by a scaling step: the normalisation that
+/// makes the transform nearly orthonormal (low band times sqrt(2)/K, high band
+/// times K/sqrt(2), K = 1.230174104914001, which gives both one-level synthesis
+/// filters unit norm) is folded into each subband's quantiser step instead
+/// (bandGain), which saves a pass over the data per axis and level.
+inline constexpr double kScaleLow = 1.149604398860242;
+inline constexpr double kScaleHigh = 0.869864451624781;
 
 /// Which levels split which axes, and the subband boxes in coding order.
 struct WaveletPlan {
@@ -103,6 +105,26 @@ inline WaveletPlan makeWaveletPlan(const std::array<std::uint32_t, 3>& dims, int
   return plan;
 }
 
+/// The factor by which the normalised transform would scale the coefficients
+/// of `box` relative to the unnormalised lifting: kScaleLow for every low-pass
+/// and kScaleHigh for every high-pass split the band went through, multiplied
+/// in binary64 low factors first (FORMAT.md states this order).
+inline double bandGain(const WaveletPlan& plan, const WaveletPlan::Box& box) {
+  int lows = 0, highs = 0;
+  const int deepest = std::min(box.level, plan.levels);
+  for (int j = 1; j <= deepest; ++j)
+    for (int a = 0; a < 3; ++a) {
+      const auto ua = std::size_t(a);
+      if (plan.extent[std::size_t(j - 1)][ua] < 2) continue;  // axis not split at level j
+      const bool high = j == box.level && box.origin[ua] != 0;
+      high ? ++highs : ++lows;
+    }
+  double gain = 1.0;
+  for (int i = 0; i < lows; ++i) gain *= kScaleLow;
+  for (int i = 0; i < highs; ++i) gain *= kScaleHigh;
+  return gain;
+}
+
 /// Reflection of row index r into [0, n) (whole-sample symmetric extension).
 inline int mirrorIndex(int r, int n) {
   if (r < 0) r = -r;
@@ -117,49 +139,46 @@ inline int mirrorIndex(int r, int n) {
 template <typename T, typename Op>
 inline void liftRows(T* buf, int n, int w, int first, Op op) {
   for (int r = first; r < n; r += 2) {
-    T* dst = buf + std::size_t(r) * std::size_t(w);
+    // dst is never one of its neighbours (a and b may be the same row).
+    T* __restrict dst = buf + std::size_t(r) * std::size_t(w);
     const T* a = buf + std::size_t(mirrorIndex(r - 1, n)) * std::size_t(w);
     const T* b = buf + std::size_t(mirrorIndex(r + 1, n)) * std::size_t(w);
     for (int i = 0; i < w; ++i) dst[i] = op(dst[i], a[i], b[i]);
   }
 }
 
-inline void forward97Rows(float* buf, int n, int w) {
-  liftRows(buf, n, w, 1, [](float d, float a, float b) { return d + kLiftAlpha * (a + b); });
-  liftRows(buf, n, w, 0, [](float s, float a, float b) { return s + kLiftBeta * (a + b); });
-  liftRows(buf, n, w, 1, [](float d, float a, float b) { return d + kLiftGamma * (a + b); });
-  liftRows(buf, n, w, 0, [](float s, float a, float b) { return s + kLiftDelta * (a + b); });
-  for (int r = 0; r < n; ++r) {
-    float* row = buf + std::size_t(r) * std::size_t(w);
-    const float scale = (r & 1) ? kScaleHigh : kScaleLow;
-    for (int i = 0; i < w; ++i) row[i] *= scale;
-  }
-}
-
-inline void inverse97Rows(float* buf, int n, int w) {
-  for (int r = 0; r < n; ++r) {
-    float* row = buf + std::size_t(r) * std::size_t(w);
-    const float scale = (r & 1) ? 1.0f / kScaleHigh : 1.0f / kScaleLow;
-    for (int i = 0; i < w; ++i) row[i] *= scale;
-  }
-  liftRows(buf, n, w, 0, [](float s, float a, float b) { return s - kLiftDelta * (a + b); });
-  liftRows(buf, n, w, 1, [](float d, float a, float b) { return d - kLiftGamma * (a + b); });
-  liftRows(buf, n, w, 0, [](float s, float a, float b) { return s - kLiftBeta * (a + b); });
-  liftRows(buf, n, w, 1, [](float d, float a, float b) { return d - kLiftAlpha * (a + b); });
-}
+/// CDF 9/7 lifting, forward and inverse (wavelet_transform.cpp; vectorised,
+/// with an AVX2 clone where the CPU has it: the results are the same bits).
+void forward97Rows(float* buf, int n, int w);
+void inverse97Rows(float* buf, int n, int w);
+/// The same on one contiguous line of n >= 2 samples, in place: forward takes
+/// natural order to packed (low half, then high half), inverse back.
+/// `tmp` holds n + 3 floats.
+void forward97Line(float* line, int n, float* tmp);
+void inverse97Line(float* line, int n, float* tmp);
 
 // Reversible CDF 5/3 (JPEG 2000 Annex F.3.8.1) on integers; `>>` is the floor
-// division C++20 defines for negative values.
+// division C++20 defines for negative values. Sums wrap (two's complement, as
+// C++20 defines the conversion back from unsigned), so a hostile payload cannot
+// cause signed overflow; valid data never comes near the wrap.
+template <typename I>
+inline I wrapAdd(I a, I b) {
+  using U = std::make_unsigned_t<I>;
+  return I(U(a) + U(b));
+}
+
 template <typename I>
 inline void forward53Rows(I* buf, int n, int w) {
-  liftRows(buf, n, w, 1, [](I d, I a, I b) { return I(d - ((a + b) >> 1)); });
-  liftRows(buf, n, w, 0, [](I s, I a, I b) { return I(s + ((a + b + 2) >> 2)); });
+  liftRows(buf, n, w, 1, [](I d, I a, I b) { return wrapAdd(d, I(-(wrapAdd(a, b) >> 1))); });
+  liftRows(buf, n, w, 0,
+           [](I s, I a, I b) { return wrapAdd(s, I(wrapAdd(wrapAdd(a, b), I(2)) >> 2)); });
 }
 
 template <typename I>
 inline void inverse53Rows(I* buf, int n, int w) {
-  liftRows(buf, n, w, 0, [](I s, I a, I b) { return I(s - ((a + b + 2) >> 2)); });
-  liftRows(buf, n, w, 1, [](I d, I a, I b) { return I(d + ((a + b) >> 1)); });
+  liftRows(buf, n, w, 0,
+           [](I s, I a, I b) { return wrapAdd(s, I(-(wrapAdd(wrapAdd(a, b), I(2)) >> 2))); });
+  liftRows(buf, n, w, 1, [](I d, I a, I b) { return wrapAdd(d, I(wrapAdd(a, b) >> 1)); });
 }
 
 // ---------------------------------------------------------------------------
@@ -168,7 +187,9 @@ inline void inverse53Rows(I* buf, int n, int w) {
 // into an inverse step), lifts them, and scatters them back.
 
 /// Row of natural index r within a band split into ceil(n/2) low and floor(n/2) high.
-inline int packedIndex(int r, int n) { return (r & 1) ? (n + 1) / 2 + r / 2 : r / 2; }
+inline int packedIndex(int r, int n) {
+  return (r & 1) ? (n + 1) / 2 + r / 2 : r / 2;
+}
 
 /// Per-call scratch of the 3D transform; reused across calls to avoid allocation.
 template <typename T>
@@ -195,16 +216,19 @@ void axisPass(T* data, const std::array<std::uint32_t, 3>& dims,
       for (int y0 = 0; y0 < ly; y0 += kTileLanes) {
         const int w = std::min(kTileLanes, ly - y0);
         T* base = data + std::size_t(z) * sz + std::size_t(y0) * sy;
-        for (int r = 0; r < n; ++r) {
-          const std::size_t src = std::size_t(inverse ? packedIndex(r, n) : r) * sx;
-          for (int k = 0; k < w; ++k) buf[std::size_t(r) * std::size_t(w) + std::size_t(k)] =
-              base[std::size_t(k) * sy + src];
+        // Transpose w lines into lanes (row r of buf = sample r of each line).
+        for (int k = 0; k < w; ++k) {
+          const T* line = base + std::size_t(k) * sy;
+          for (int r = 0; r < n; ++r)
+            buf[std::size_t(r) * std::size_t(w) + std::size_t(k)] =
+                line[std::size_t(inverse ? packedIndex(r, n) : r) * sx];
         }
         rowsFn(buf, n, w);
-        for (int r = 0; r < n; ++r) {
-          const std::size_t dst = std::size_t(inverse ? r : packedIndex(r, n)) * sx;
-          for (int k = 0; k < w; ++k)
-            base[std::size_t(k) * sy + dst] = buf[std::size_t(r) * std::size_t(w) + std::size_t(k)];
+        for (int k = 0; k < w; ++k) {
+          T* line = base + std::size_t(k) * sy;
+          for (int r = 0; r < n; ++r)
+            line[std::size_t(inverse ? r : packedIndex(r, n)) * sx] =
+                buf[std::size_t(r) * std::size_t(w) + std::size_t(k)];
         }
       }
     return;
@@ -250,6 +274,41 @@ void inverseTransform(T* data, const WaveletPlan& plan, RowsFn rowsFn,
     for (int axis = 2; axis >= 0; --axis)
       if (region[std::size_t(axis)] >= 2)
         axisPass(data, plan.dims, region, axis, true, rowsFn, scratch);
+  }
+}
+
+/// The x pass of CDF 9/7 over `region`, line by line (forward or inverse).
+inline void xPass97(float* data, const std::array<std::uint32_t, 3>& dims,
+                    const std::array<std::uint32_t, 3>& region, bool inverse,
+                    TransformScratch<float>& scratch) {
+  const int n = int(region[0]);
+  float* tmp = scratch.get(std::size_t(n) + 3);
+  for (std::uint32_t z = 0; z < region[2]; ++z)
+    for (std::uint32_t y = 0; y < region[1]; ++y) {
+      float* line = data + (std::size_t(z) * dims[1] + y) * dims[0];
+      inverse ? inverse97Line(line, n, tmp) : forward97Line(line, n, tmp);
+    }
+}
+
+/// CDF 9/7 over the whole plan: like forwardTransform / inverseTransform with
+/// the 9/7 row kernels, but lifting x lines in place.
+inline void forward97(float* data, const WaveletPlan& plan, TransformScratch<float>& scratch) {
+  for (int j = 1; j <= plan.levels; ++j) {
+    const auto& region = plan.extent[std::size_t(j - 1)];
+    if (region[0] >= 2) xPass97(data, plan.dims, region, false, scratch);
+    for (int axis = 1; axis < 3; ++axis)
+      if (region[std::size_t(axis)] >= 2)
+        axisPass(data, plan.dims, region, axis, false, forward97Rows, scratch);
+  }
+}
+
+inline void inverse97(float* data, const WaveletPlan& plan, TransformScratch<float>& scratch) {
+  for (int j = plan.levels; j >= 1; --j) {
+    const auto& region = plan.extent[std::size_t(j - 1)];
+    for (int axis = 2; axis >= 1; --axis)
+      if (region[std::size_t(axis)] >= 2)
+        axisPass(data, plan.dims, region, axis, true, inverse97Rows, scratch);
+    if (region[0] >= 2) xPass97(data, plan.dims, region, true, scratch);
   }
 }
 

@@ -67,7 +67,11 @@ TEST(CodecRegistry, UnknownCodecErrorListsTheKnownIds) {
   const CodecRegistry registry = CodecRegistry::withBuiltins();
   const std::string message =
       codecErrorMessage([&] { registry.create("lz4"); }, Errc::kUnknownCodec);
-  EXPECT_EQ(message, "unknown codec 'lz4' (known: raw, zstd)");
+  // Every registered id, in registration order (raw and zstd first).
+  std::string known;
+  for (const std::string& id : registry.ids()) known += (known.empty() ? "" : ", ") + id;
+  EXPECT_EQ(known.rfind("raw, zstd", 0), 0u) << known;
+  EXPECT_EQ(message, "unknown codec 'lz4' (known: " + known + ")");
 }
 
 TEST(CodecRegistry, UnknownParameterIsNamedWithTheAcceptedOnes) {

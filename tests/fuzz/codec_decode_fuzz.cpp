@@ -31,14 +31,29 @@ using volstream::codec::VoxelType;
   std::abort();
 }
 
-// Every registered codec with default parameters, plus non-default settings that
-// change the payload layout.
+// Every registered codec with default parameters (trainable ones trained on a
+// fixed sample), plus non-default settings that change the payload layout.
 const std::vector<std::unique_ptr<Codec>>& codecs() {
   static const std::vector<std::unique_ptr<Codec>> all = [] {
     const CodecRegistry registry = CodecRegistry::withBuiltins();
     std::vector<std::unique_ptr<Codec>> out;
-    for (const std::string& id : registry.ids()) out.push_back(registry.create(id));
+    for (const std::string& id : registry.ids()) {
+      std::unique_ptr<Codec> codec = registry.create(id);
+      // A trainable codec (vq) decodes only with trained state: train it on a
+      // fixed small sample (a ramp with a step), the same in every run.
+      if (const auto request = codec->trainingRequest()) {
+        const std::size_t edge = request->blockEdge, blockVoxels = edge * edge * edge;
+        std::vector<std::byte> blocks(64 * blockVoxels);
+        for (std::size_t i = 0; i < blocks.size(); ++i)
+          blocks[i] = std::byte(std::uint8_t((i % blockVoxels) * 3 + (i / blockVoxels) * 7 +
+                                             ((i % edge) >= edge / 2 ? 90 : 0)));
+        codec = codec->trained({VoxelType::kU8, request->blockEdge, blocks, 1});
+      }
+      out.push_back(std::move(codec));
+    }
     if (registry.find("zstd")) out.push_back(registry.create("zstd", {{"shuffle", "0"}}));
+    if (registry.find("wavelet")) out.push_back(registry.create("wavelet", {{"mode", "lossless"}}));
+    if (registry.find("zfp")) out.push_back(registry.create("zfp", {{"rate", "4"}}));
     return out;
   }();
   return all;

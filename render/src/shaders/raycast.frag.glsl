@@ -96,7 +96,12 @@ void main() {
   bool sampled = false;
   uint count = 0u;
   float t = t0;
-  for (int guard = 0; guard < 65536 && t < t1 && acc.a < uErt; ++guard) {
+  // A ray crosses at most cx + cy + cz lookup cells and every iteration leaves
+  // at least one; the bound only stops a ray that cannot advance. (A fixed
+  // 65536 here made llvmpipe run every SIMD group holding one such ray for
+  // 65536 iterations: frames took seconds.)
+  const int maxIterations = 2 * (uCellCount.x + uCellCount.y + uCellCount.z) + 8;
+  for (int guard = 0; guard < maxIterations && t < t1 && acc.a < uErt; ++guard) {
     const vec3 p = o + d * (t + uEpsilon);
     const ivec3 cell = clamp(ivec3(floor((p - uBoxLo) / uCellSize)), ivec3(0), uCellCount - 1);
     const int index = texelFetch(uLookup, cell, 0).r;
@@ -133,7 +138,8 @@ void main() {
         }
       }
     }
-    t = max(tNext, t + uEpsilon);
+    // Always advance, by more than one ulp of t: at large t, t + uEpsilon == t.
+    t = max(tNext, t + max(uEpsilon, abs(t) * 1e-6));
   }
   atomicAdd(samples, count);
   if (uMode == 1) {

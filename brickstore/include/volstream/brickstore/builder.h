@@ -15,6 +15,9 @@ namespace volstream::brickstore {
 struct BuildOptions {
   std::uint32_t brickSize = 32;  ///< interior edge B (power of two)
   std::uint32_t apron = 2;       ///< apron A (2 allows on-the-fly central differences)
+  /// Registry id of the brick codec. A codec that needs training (vq) is
+  /// trained first on a bounded reservoir sample of level-0 blocks; its state
+  /// (one per volume, used for every level) is stored in the file.
   std::string codec = "zstd";
   codec::CodecParams codecParams;
   int threads = 0;                            ///< encoder threads; 0 = hardware concurrency
@@ -28,7 +31,8 @@ struct BuildOptions {
   std::string metadataSource;  ///< recorded in the store's metadata ("source")
 };
 
-/// Progress of a build: `stage` is "scan", "build" or "errors"; done/total in voxels.
+/// Progress of a build: `stage` is "scan", "train" (codecs that need training,
+/// e.g. vq), "build" or "errors"; done/total in voxels.
 struct BuildProgress {
   const char* stage = "";
   std::uint64_t done = 0, total = 0;

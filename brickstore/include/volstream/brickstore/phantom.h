@@ -37,6 +37,7 @@ double phantomValue(PhantomKind kind, double x, double y, double z);
 
 /// A source generating the phantom; values in [0,1] are scaled to the type's
 /// range (u8: 0..255, u16: 0..65535, i16: 0..32767; f32 unscaled) and rounded.
+/// Shepp-Logan and cloud declare background 0 (their empty space).
 std::unique_ptr<VolumeSource> makePhantomSource(const PhantomSpec& spec);
 
 }  // namespace volstream::brickstore

@@ -69,7 +69,18 @@ class Store {
   /// table against the geometry, every index entry in range). Throws Error naming
   /// the file and the first problem: kBadMagic, kUnsupportedVersion, kTruncated,
   /// kChecksumMismatch, kIndexOutOfRange, kCorruptStore, kIo.
+  ///
+  /// A store whose bricks use a codec with trained state (vq) carries that
+  /// state in a codec-state section; open() validates it and builds the
+  /// store's own decoder for that codec with the registry's stateFactory
+  /// (kCorruptStore when the state is invalid, belongs to an unknown or
+  /// stateless codec, appears twice, or is missing for a codec that bricks use).
+  /// This overload uses codec::CodecRegistry::withBuiltins().
   static std::shared_ptr<const Store> open(const std::string& path);
+  /// As open(path), with the stateful codecs taken from `codecs` (only used
+  /// during the call).
+  static std::shared_ptr<const Store> open(const std::string& path,
+                                           const codec::CodecRegistry& codecs);
 
   ~Store();
   const std::string& path() const { return path_; }
@@ -90,9 +101,18 @@ class Store {
   /// checksum. Errors: kNoSuchBrick, kIo, kTruncated, kChecksumMismatch.
   std::error_code readPayload(const BrickKey& key, std::vector<std::byte>& out) const;
 
+  /// The decoder for bricks of codec `codecId`: the store's own (built from
+  /// its codec-state section) for a codec with trained state, else the shared
+  /// decoder of `codecs`; nullptr if neither knows the id. Valid while the
+  /// store and `codecs` live.
+  const codec::Codec* decoder(std::uint8_t codecId, const codec::CodecRegistry& codecs) const;
+  /// The raw Codec::state() bytes the store holds for `codecId` (empty if
+  /// none), e.g. the vq codebooks a GPU decoder uploads (FORMAT.md "vq").
+  std::span<const std::byte> codecState(std::uint8_t codecId) const;
+
   /// Reads, verifies and decodes one brick into `out` (brickShape().byteSize()
-  /// bytes); an empty brick is filled with the background. `codecs` supplies the
-  /// decoders by numeric id. Errors as readPayload plus kDecodeFailed.
+  /// bytes); an empty brick is filled with the background. The decoder is
+  /// decoder(codecId, codecs). Errors as readPayload plus kDecodeFailed.
   std::error_code readBrick(const BrickKey& key, const codec::CodecRegistry& codecs,
                             std::span<std::byte> out) const;
 
@@ -107,6 +127,13 @@ class Store {
   std::vector<BrickInfo> entries_;
   std::string metadata_;
   std::uint64_t payloadEnd_ = 0;
+  /// Codecs with trained state: their state bytes and the decoder made from them.
+  struct CodecState {
+    std::uint8_t codecId = 0;
+    std::vector<std::byte> state;
+    std::shared_ptr<const codec::Codec> decoder;
+  };
+  std::vector<CodecState> codecStates_;
 };
 
 /// Fills `out` (shape.byteSize()) with `value` converted to the shape's type.

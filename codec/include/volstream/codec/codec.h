@@ -8,6 +8,7 @@
 #include <functional>
 #include <map>
 #include <memory>
+#include <optional>
 #include <span>
 #include <string>
 #include <string_view>
@@ -36,8 +37,41 @@ struct BrickShape {
 /// CodecError(kBadParameter) naming the parameter and the accepted values.
 using CodecParams = std::map<std::string, std::string, std::less<>>;
 
-/// A configured codec. Stateless after construction: encode/decode are const
+/// What a trainable codec must see of a volume before it can encode: a uniform
+/// sample of cubic blocks (course notes ch. 48.3: vector quantisation learns its
+/// codebooks from the data). The caller draws at most `maxBlocks` blocks by
+/// reservoir sampling, so training memory does not grow with the volume.
+struct TrainingRequest {
+  std::uint32_t blockEdge = 0;  ///< each sampled block is blockEdge^3 voxels
+  std::size_t maxBlocks = 0;    ///< upper bound on the sample size
+};
+
+/// A training sample: `blockCount()` cubes of blockEdge^3 voxels of `type`, one
+/// after another, each x fastest, voxels in host byte order. Borrowed for the
+/// duration of Codec::trained().
+struct TrainingSample {
+  VoxelType type = VoxelType::kU8;
+  std::uint32_t blockEdge = 0;
+  std::span<const std::byte> voxels;
+  int threads = 1;  ///< worker threads the trainer may use; results do not depend on it
+
+  std::size_t blockBytes() const {
+    return std::size_t(blockEdge) * blockEdge * blockEdge * bytesPerVoxel(type);
+  }
+  std::size_t blockCount() const { return blockBytes() ? voxels.size() / blockBytes() : 0; }
+};
+
+/// A configured codec. Immutable after construction: encode/decode are const
 /// and thread-safe (scratch space is per call).
+///
+/// Most codecs need nothing but their parameters. A *trainable* codec (vq) is
+/// created untrained: trainingRequest() says what sample it needs, trained()
+/// returns a new codec that holds the learnt state (codebooks) and can encode
+/// and decode, and state() exports that state as bytes, which the registry
+/// entry's stateFactory turns back into the same trained codec. The brick
+/// store keeps one state per codec per volume (brickstore/FORMAT.md, "Codec
+/// state"). An untrained codec's encode throws and its decode fails with
+/// Errc::kMissingCodecState. The defaults below describe a stateless codec.
 class Codec {
  public:
   virtual ~Codec() = default;
@@ -57,6 +91,23 @@ class Codec {
   /// beyond shape.byteSize() plus a small constant. Returns an Errc on failure.
   virtual std::error_code decode(const BrickShape& shape, std::span<const std::byte> payload,
                                  std::span<std::byte> out) const = 0;
+
+  /// The sample this codec must be trained on before it can encode; nullopt
+  /// (the default) for codecs that need no training and for trained codecs.
+  virtual std::optional<TrainingRequest> trainingRequest() const { return std::nullopt; }
+  /// True if trained() must be called before encode/decode.
+  bool needsTraining() const { return trainingRequest().has_value(); }
+
+  /// Returns a trained copy of this codec (same parameters) learnt from
+  /// `sample`. Deterministic: the same sample and parameters give the same
+  /// state() whatever sample.threads is. Throws CodecError(kBadParameter) for a
+  /// codec that is not trainable (the default) or a sample whose block edge is
+  /// not the requested one.
+  virtual std::unique_ptr<Codec> trained(const TrainingSample& sample) const;
+
+  /// The trained state as bytes for the registry's stateFactory; empty (the
+  /// default) for codecs without state.
+  virtual std::vector<std::byte> state() const { return {}; }
 };
 
 /// Thrown by factories and encode for bad parameters or impossible inputs (cold path).
@@ -75,6 +126,9 @@ class CodecError : public std::runtime_error {
 class CodecRegistry {
  public:
   using Factory = std::function<std::unique_ptr<Codec>(const CodecParams&)>;
+  /// Rebuilds a trained codec from Codec::state() bytes; throws
+  /// CodecError(kBadCodecState) naming the first problem. The bytes are hostile.
+  using StateFactory = std::function<std::unique_ptr<Codec>(std::span<const std::byte> state)>;
 
   struct Entry {
     std::string id;
@@ -82,10 +136,16 @@ class CodecRegistry {
     std::string summary;     ///< one line for --help
     std::string parameters;  ///< "level: 1..19 (default 3)" etc.
     Factory factory;
+    /// Set only for codecs with trained state (vq): their bricks decode only
+    /// with the state the store carries, so readers build the decoder from it.
+    StateFactory stateFactory{};
     /// factory({}), made once by add(): decoders need no encoder parameters (all
     /// they need is in the payload) and Codec is thread-safe, so one instance
-    /// serves every reader.
+    /// serves every reader. For a stateful codec this instance is untrained and
+    /// rejects every payload with Errc::kMissingCodecState.
     std::shared_ptr<const Codec> decoder{};
+
+    bool stateful() const { return bool(stateFactory); }
   };
 
   /// A registry with every built-in codec (raw, zstd, and those added later).
@@ -101,6 +161,12 @@ class CodecRegistry {
   /// Creates a configured codec. Throws CodecError(kUnknownCodec) listing the known
   /// ids, or the codec's own kBadParameter error.
   std::unique_ptr<Codec> create(std::string_view id, const CodecParams& params = {}) const;
+
+  /// Rebuilds the trained codec with numeric id `numericId` from its state
+  /// bytes. Throws CodecError: kUnknownCodec for an unregistered id,
+  /// kBadCodecState for a codec without state or state bytes it rejects.
+  std::unique_ptr<Codec> createFromState(std::uint8_t numericId,
+                                         std::span<const std::byte> state) const;
 
  private:
   std::vector<Entry> entries_;

@@ -1,0 +1,1062 @@
+// The "wavelet" codec (numeric id 3): a 3D separable lifting wavelet per brick,
+// dead-zone uniform quantisation and zstd over a run-length layout. Wavelet
+// compression of bricked volumes follows the course notes, ch. 48.1 (Nguyen &
+// Saupe's blockwise scheme: each brick is transformed and coded on its own, so
+// any brick decodes alone). Layout, arithmetic and what a decoder rejects:
+// brickstore/FORMAT.md, "Brick payloads", section "wavelet".
+//
+// | parameter | values          | default             | meaning                                |
+// |-----------|-----------------|---------------------|----------------------------------------|
+// | mode      | lossy, lossless | lossy               | lossless: integer CDF 5/3, bit-exact   |
+// | max_error | > 0             | 1 (if no psnr)      | guaranteed max abs error, every voxel  |
+// | psnr      | 1..200 (dB)     | -                   | target PSNR over the brick             |
+// | range     | > 0             | the brick's range   | range in the PSNR definition           |
+// | levels    | 0..8            | min(4, shape allows)| decomposition levels                   |
+//
+// max_error is a guarantee: the encoder decodes what it wrote (with the exact
+// arithmetic the format fixes) and stores a correction for every voxel outside
+// the bound, so every decoded voxel is within E of the original; for integer
+// types the bound holds after rounding, and an E below 1 means lossless. psnr
+// chooses the quantiser step by bisection so the brick's PSNR (20 log10(range /
+// RMSE) over its finite voxels) is at least the target. Non-finite f32 voxels
+// are filled from a neighbour before the transform and restored bit-exact from
+// an exception list; lossless mode keeps every bit of every voxel.
+#include <algorithm>
+#include <array>
+#include <bit>
+#include <cmath>
+#include <cstring>
+#include <limits>
+#include <memory>
+#include <new>
+#include <optional>
+#include <stdexcept>
+
+#include <zstd.h>
+#include <zstd_errors.h>
+
+#include <volstream/codec/check.h>
+#include <volstream/codec/codec.h>
+#include <volstream/codec/errc.h>
+
+#include "params.h"
+#include "payload_io.h"
+#include "wavelet_transform.h"
+
+namespace volstream::codec::detail {
+namespace {
+
+/// Payload kinds (FORMAT.md "wavelet": byte 0).
+enum class Kind : std::uint8_t { kStored = 0, kConstant = 1, kLossy = 2, kLossless = 3 };
+
+constexpr int kDefaultLevels = 4;
+/// zstd level of the final frame; candidates are sized with the faster kTrialZstdLevel.
+constexpr int kZstdLevel = 19;
+constexpr int kTrialZstdLevel = 3;
+/// Largest quantised magnitude (lossy) and coefficient magnitudes (lossless) a
+/// payload may hold; with them no decoder arithmetic can overflow.
+constexpr std::uint64_t kMaxLossyMagnitude = std::uint64_t{1} << 24;
+constexpr std::uint64_t kMaxLosslessMagnitude32 = std::uint64_t{1} << 30;
+constexpr std::uint64_t kMaxLosslessMagnitude64 = std::uint64_t{1} << 40;
+/// Largest |k| of a correction, and largest integer correction step.
+constexpr std::uint64_t kMaxCorrection = std::uint64_t{1} << 31;
+constexpr float kMaxIntegerCorrectionStep = 65535.0f;
+/// A finite f32 brick whose magnitudes reach 2^100 is not transformed lossily:
+/// the binary32 transform could overflow. It is coded lossless (or stored).
+constexpr float kMaxLossyMagnitudeValue = 0x1p100f;
+/// Dead-zone rounding offset of the quantiser (encoder only): q = floor(|c|/step + xi).
+constexpr double kDeadZoneRounding = 0.35;
+/// Steps tried for max_error are multiples kStepGrid^k of kFirstStepFactor times
+/// the pre-rounding tolerance, k in [kMinStepIndex, kMaxStepIndex]: a larger
+/// step costs fewer coefficient bits but more corrections, and where the sum is
+/// smallest depends on the data.
+constexpr double kFirstStepFactor = 1.5;
+constexpr double kStepGrid = 1.25;
+constexpr int kMinStepIndex = -4, kMaxStepIndex = 10;
+constexpr int kPsnrBisections = 8;
+
+/// Bytes the frame's content may decompress to, for a brick of n voxels; checked
+/// before anything is allocated (FORMAT.md "wavelet", "Limits").
+constexpr std::uint64_t contentCap(std::uint64_t n) {
+  return 8 * n + 1024;
+}
+
+/// Largest bytes of one varint holding values <= v.
+constexpr std::uint64_t varintBytes(std::uint64_t v) {
+  std::uint64_t n = 1;
+  while (v >= 0x80) {
+    v >>= 7;
+    ++n;
+  }
+  return n;
+}
+
+// ---------------------------------------------------------------------------
+// Settings.
+
+struct Settings {
+  enum class Mode { kMaxError, kPsnr, kLossless };
+  Mode mode = Mode::kMaxError;
+  double maxError = 1.0;
+  double psnr = 0;
+  std::optional<double> range;
+  int levels = -1;  // -1: min(kDefaultLevels, what the shape allows)
+};
+
+int levelsFor(const Settings& settings, const std::array<std::uint32_t, 3>& dims) {
+  const int useful = maxUsefulLevels(dims);
+  return std::min(useful, settings.levels < 0 ? kDefaultLevels : settings.levels);
+}
+
+// ---------------------------------------------------------------------------
+// Scan order: band by band (WaveletPlan::bands), each band row by row.
+
+/// Calls f(band, offset, length) for each row of each band in coding order.
+template <typename F>
+void forEachRow(const WaveletPlan& plan, F&& f) {
+  const std::size_t nx = plan.dims[0], ny = plan.dims[1];
+  for (std::size_t band = 0; band < plan.bands.size(); ++band) {
+    const WaveletPlan::Box& box = plan.bands[band];
+    for (std::uint32_t z = 0; z < box.size[2]; ++z)
+      for (std::uint32_t y = 0; y < box.size[1]; ++y)
+        f(band, ((std::size_t(box.origin[2]) + z) * ny + box.origin[1] + y) * nx + box.origin[0],
+          std::size_t(box.size[0]));
+  }
+}
+
+/// Quantiser step of each band for header step `step` (FORMAT.md: binary64
+/// step / bandGain, limited to FLT_MAX, rounded once to binary32).
+std::vector<float> bandSteps(const WaveletPlan& plan, float step) {
+  std::vector<float> steps;
+  steps.reserve(plan.bands.size());
+  for (const WaveletPlan::Box& box : plan.bands)
+    steps.push_back(float(
+        std::min(double(step) / bandGain(plan, box), double(std::numeric_limits<float>::max()))));
+  return steps;
+}
+
+/// The run-length layout's three streams (FORMAT.md "wavelet", "Coefficients").
+struct TokenStreams {
+  std::vector<std::uint8_t> runs, mags;
+  std::vector<std::byte> signs;
+  std::uint64_t count = 0;
+};
+
+template <typename I>
+void tokenize(const WaveletPlan& plan, const I* q, TokenStreams& t) {
+  t.runs.clear();
+  t.mags.clear();
+  t.signs.clear();
+  t.count = 0;
+  std::uint64_t run = 0;
+  std::uint8_t signByte = 0;
+  forEachRow(plan, [&](std::size_t, std::size_t offset, std::size_t length) {
+    for (std::size_t x = 0; x < length; ++x) {
+      const I v = q[offset + x];
+      if (v == 0) {
+        ++run;
+        continue;
+      }
+      appendVarint(t.runs, run);
+      run = 0;
+      const std::uint64_t m = v < 0 ? std::uint64_t(-std::int64_t(v)) : std::uint64_t(v);
+      appendVarint(t.mags, m - 1);
+      if (v < 0) signByte |= std::uint8_t(1u << (t.count & 7));
+      if ((++t.count & 7) == 0) {
+        t.signs.push_back(std::byte{signByte});
+        signByte = 0;
+      }
+    }
+  });
+  if (t.count & 7) t.signs.push_back(std::byte{signByte});
+}
+
+/// Dequantised coefficient of magnitude index m >= 1 (FORMAT.md: binary32,
+/// (float(m) + rho) * step, negated for a set sign bit).
+inline float dequantise(std::int32_t m, bool negative, float rho, float step) {
+  const float c = (float(m) + rho) * step;
+  return negative ? -c : c;
+}
+
+/// Parses the token streams into `coef` (n values, zero-filled here): each
+/// nonzero value goes through `value(m, negative, band)`. Returns kCorruptEntropy when
+/// the streams disagree with each other or with the brick.
+template <typename C, typename ValueFn>
+std::error_code parseTokens(const WaveletPlan& plan, std::span<const std::uint8_t> runs,
+                            std::span<const std::uint8_t> mags, std::span<const std::byte> signs,
+                            std::uint64_t count, std::uint64_t maxMagnitude, C* coef, std::size_t n,
+                            ValueFn value) {
+  std::fill(coef, coef + n, C(0));
+  const std::uint8_t* rp = runs.data();
+  const std::uint8_t* re = rp + runs.size();
+  const std::uint8_t* mp = mags.data();
+  const std::uint8_t* me = mp + mags.size();
+  std::uint64_t left = count, k = 0, run = 0;
+  bool bad = false;
+  if (left && !readVarint(rp, re, run)) return Errc::kCorruptEntropy;
+  forEachRow(plan, [&](std::size_t band, std::size_t offset, std::size_t length) {
+    if (!left || bad) return;
+    std::size_t x = 0;
+    while (run < length - x) {
+      x += std::size_t(run);
+      std::uint64_t m1;
+      if (!readVarint(mp, me, m1) || m1 >= maxMagnitude) {
+        bad = true;
+        return;
+      }
+      const bool negative = (std::to_integer<unsigned>(signs[std::size_t(k >> 3)]) >> (k & 7)) & 1u;
+      coef[offset + x] = value(m1 + 1, negative, band);
+      ++x;
+      ++k;
+      if (--left == 0) return;
+      if (!readVarint(rp, re, run)) {
+        bad = true;
+        return;
+      }
+    }
+    run -= length - x;
+  });
+  if (bad || left || rp != re || mp != me) return Errc::kCorruptEntropy;
+  return {};
+}
+
+// ---------------------------------------------------------------------------
+// zstd helpers (same deterministic settings as the zstd codec).
+
+struct CCtxDeleter {
+  void operator()(ZSTD_CCtx* c) const { ZSTD_freeCCtx(c); }
+};
+struct DCtxDeleter {
+  void operator()(ZSTD_DCtx* c) const { ZSTD_freeDCtx(c); }
+};
+
+ZSTD_CCtx* threadCCtx() {
+  thread_local std::unique_ptr<ZSTD_CCtx, CCtxDeleter> ctx;
+  if (!ctx) ctx.reset(ZSTD_createCCtx());
+  if (!ctx) throw std::bad_alloc();
+  return ctx.get();
+}
+
+ZSTD_DCtx* threadDCtx() {
+  thread_local std::unique_ptr<ZSTD_DCtx, DCtxDeleter> ctx;
+  if (!ctx) ctx.reset(ZSTD_createDCtx());
+  if (!ctx) throw std::bad_alloc();
+  return ctx.get();
+}
+
+void zstdCompress(std::span<const std::uint8_t> content, int level, std::vector<std::byte>& out) {
+  const std::size_t start = out.size();
+  out.resize(start + ZSTD_compressBound(content.size()));
+  ZSTD_CCtx* cctx = threadCCtx();
+  ZSTD_CCtx_reset(cctx, ZSTD_reset_session_and_parameters);
+  for (auto [param, value] :
+       {std::pair{ZSTD_c_compressionLevel, level}, std::pair{ZSTD_c_contentSizeFlag, 1},
+        std::pair{ZSTD_c_checksumFlag, 0}, std::pair{ZSTD_c_dictIDFlag, 0},
+        std::pair{ZSTD_c_nbWorkers, 0}})
+    VS_CHECK(!ZSTD_isError(ZSTD_CCtx_setParameter(cctx, param, value)));
+  const std::size_t written =
+      ZSTD_compress2(cctx, out.data() + start, out.size() - start, content.data(), content.size());
+  if (ZSTD_isError(written)) {
+    if (ZSTD_getErrorCode(written) == ZSTD_error_memory_allocation) throw std::bad_alloc();
+    throw std::runtime_error(std::string("wavelet: zstd failed: ") + ZSTD_getErrorName(written));
+  }
+  out.resize(start + written);
+}
+
+/// Validates that `frame` is exactly one zstd frame declaring `contentSize`
+/// bytes and decodes it into `out` (contentSize bytes).
+std::error_code zstdDecompress(std::span<const std::byte> frame, std::uint64_t contentSize,
+                               std::uint8_t* out) {
+  constexpr std::uint8_t kMagic[4] = {0x28, 0xB5, 0x2F, 0xFD};
+  const std::size_t magicBytes = std::min<std::size_t>(frame.size(), 4);
+  for (std::size_t i = 0; i < magicBytes; ++i)
+    if (std::to_integer<std::uint8_t>(frame[i]) != kMagic[i]) return Errc::kCorruptEntropy;
+  if (frame.size() < 4) return Errc::kTruncatedPayload;
+  const std::size_t frameSize = ZSTD_findFrameCompressedSize(frame.data(), frame.size());
+  if (ZSTD_isError(frameSize))
+    return ZSTD_getErrorCode(frameSize) == ZSTD_error_srcSize_wrong ? Errc::kTruncatedPayload
+                                                                    : Errc::kCorruptEntropy;
+  if (frameSize != frame.size()) return Errc::kTrailingBytes;
+  const unsigned long long declared = ZSTD_getFrameContentSize(frame.data(), frame.size());
+  if (declared == ZSTD_CONTENTSIZE_ERROR) return Errc::kCorruptEntropy;
+  if (declared == ZSTD_CONTENTSIZE_UNKNOWN) return Errc::kLimitExceeded;
+  if (declared != contentSize) return Errc::kCorruptEntropy;
+  const std::size_t decoded =
+      ZSTD_decompressDCtx(threadDCtx(), out, std::size_t(contentSize), frame.data(), frame.size());
+  if (ZSTD_isError(decoded)) {
+    if (ZSTD_getErrorCode(decoded) == ZSTD_error_memory_allocation) throw std::bad_alloc();
+    return Errc::kCorruptEntropy;
+  }
+  if (decoded != contentSize) return Errc::kCorruptEntropy;
+  return {};
+}
+
+// ---------------------------------------------------------------------------
+// Per-thread decoder scratch. Every size is a function of the brick shape (or a
+// header count already checked against it), never of an unchecked payload field.
+
+struct DecodeScratch {
+  std::vector<std::uint8_t> content;
+  std::vector<float> coefF;
+  std::vector<std::int32_t> coef32;
+  std::vector<std::int64_t> coef64;
+  TransformScratch<float> rowsF;
+  TransformScratch<std::int32_t> rows32;
+  TransformScratch<std::int64_t> rows64;
+};
+
+DecodeScratch& threadScratch() {
+  thread_local DecodeScratch scratch;
+  return scratch;
+}
+
+template <typename T>
+std::span<T> sized(std::vector<T>& v, std::size_t n) {
+  if (v.size() < n) v.resize(n);
+  return {v.data(), n};
+}
+
+// ---------------------------------------------------------------------------
+// The order-preserving map of f32 bit patterns onto integers (lossless f32):
+// +0 -> 0, larger positive patterns up, -0 -> -1, larger negative patterns down.
+
+inline std::int64_t orderedFromBits(std::uint32_t u) {
+  return (u & 0x80000000u) ? -std::int64_t(u & 0x7FFFFFFFu) - 1 : std::int64_t(u);
+}
+inline std::uint32_t bitsFromOrdered(std::int64_t v) {
+  v = std::clamp<std::int64_t>(v, -(std::int64_t{1} << 31), (std::int64_t{1} << 31) - 1);
+  return v >= 0 ? std::uint32_t(v) : (std::uint32_t(-(v + 1)) | 0x80000000u);
+}
+
+// ---------------------------------------------------------------------------
+// Reconstruction shared by the decoder and the encoder's own check, so that the
+// check sees exactly what a decoder produces.
+
+/// Inverse-transforms `coef` (lossy, modified in place) and writes the brick.
+template <typename T>
+void finishLossy(const WaveletPlan& plan, float* coef, std::span<std::byte> out,
+                 TransformScratch<float>& rows) {
+  inverse97(coef, plan, rows);
+  const std::size_t n = out.size() / sizeof(T);
+  if constexpr (std::is_same_v<T, float>) {
+    std::memcpy(out.data(), coef, n * sizeof(float));
+  } else {
+    T* dst = reinterpret_cast<T*>(out.data());
+    for (std::size_t i = 0; i < n; ++i) dst[i] = roundToInteger<T>(coef[i]);
+  }
+}
+
+/// Voxel `v` moved by k correction steps (FORMAT.md "wavelet", "Corrections"):
+/// integers add k * step in 64-bit arithmetic and clamp to the type; f32 adds in
+/// binary64, clamps to +-FLT_MAX and rounds to binary32 (a NaN stays NaN).
+template <typename T>
+inline T correctedVoxel(T v, std::int64_t k, float step) {
+  if constexpr (std::is_same_v<T, float>) {
+    constexpr double kMax = std::numeric_limits<float>::max();
+    double t = double(v) + double(k) * double(step);
+    if (t > kMax) t = kMax;
+    if (t < -kMax) t = -kMax;
+    return float(t);
+  } else {
+    return T(std::clamp<std::int64_t>(std::int64_t(v) + k * std::int64_t(step),
+                                      std::int64_t(std::numeric_limits<T>::lowest()),
+                                      std::int64_t(std::numeric_limits<T>::max())));
+  }
+}
+
+/// Applies `count` corrections from `stream` (exactly its bytes) to the brick.
+template <typename T>
+std::error_code applyCorrections(std::span<const std::uint8_t> stream, std::uint64_t count,
+                                 float step, std::span<std::byte> out) {
+  const std::size_t n = out.size() / sizeof(T);
+  const std::uint8_t* p = stream.data();
+  const std::uint8_t* end = p + stream.size();
+  std::uint64_t position = 0;
+  for (std::uint64_t e = 0; e < count; ++e) {
+    std::uint64_t gap, zk;
+    if (!readVarint(p, end, gap) || gap >= n || position + gap >= n) return Errc::kCorruptEntropy;
+    if (!readVarint(p, end, zk) || zk == 0 || zk > 2 * kMaxCorrection) return Errc::kCorruptEntropy;
+    position += gap;
+    storeVoxel(out, position, correctedVoxel(loadVoxel<T>(out, position), unzigzag(zk), step));
+    ++position;
+  }
+  if (p != end) return Errc::kCorruptEntropy;
+  return {};
+}
+
+// ---------------------------------------------------------------------------
+// The header (FORMAT.md "wavelet", "Header").
+
+struct Header {
+  Kind kind = Kind::kStored;
+  int levels = 0;
+  float step = 0;
+  std::int8_t reconOffset = 0;
+  std::uint64_t count = 0;  // nonzero coefficients
+  std::uint64_t runsBytes = 0, magsBytes = 0;
+  std::uint64_t corrections = 0;
+  float correctionStep = 0;
+  std::uint64_t correctionBytes = 0;
+  std::uint64_t exceptions = 0;
+  std::uint64_t exceptionBytes = 0;
+
+  std::uint64_t contentBytes() const {
+    return runsBytes + magsBytes + correctionBytes + exceptionBytes;
+  }
+};
+
+void writePrologue(ByteWriter& w, Kind kind, const BrickShape& shape) {
+  w.u8(std::uint8_t(kind));
+  w.u8(std::uint8_t(shape.type));
+  w.varint(shape.nx);
+  w.varint(shape.ny);
+  w.varint(shape.nz);
+}
+
+void writeCodedHeader(ByteWriter& w, const BrickShape& shape, const Header& h) {
+  writePrologue(w, h.kind, shape);
+  w.u8(std::uint8_t(h.levels));
+  if (h.kind == Kind::kLossy) {
+    w.f32(h.step);
+    w.u8(std::uint8_t(h.reconOffset));
+  }
+  w.varint(h.count);
+  w.varint(h.runsBytes);
+  w.varint(h.magsBytes);
+  w.varint(h.corrections);
+  if (h.corrections) {
+    w.f32(h.correctionStep);
+    w.varint(h.correctionBytes);
+  }
+  w.varint(h.exceptions);
+  if (h.exceptions) w.varint(h.exceptionBytes);
+}
+
+// Header parsing maps "ran out of bytes" to kTruncatedPayload and any invalid
+// value to kBadPayloadHeader; the shape fields to kSizeMismatch.
+#define VS_READ_VARINT(reader, var)                                   \
+  do {                                                                \
+    const ReadStatus s_ = (reader).varint(var);                       \
+    if (s_ == ReadStatus::kTruncated) return Errc::kTruncatedPayload; \
+    if (s_ == ReadStatus::kMalformed) return Errc::kBadPayloadHeader; \
+  } while (0)
+
+std::error_code readCodedHeader(ByteReader& r, const BrickShape& shape, Kind kind, Header& h) {
+  const std::uint64_t n = shape.voxelCount();
+  const std::size_t w = bytesPerVoxel(shape.type);
+  h.kind = kind;
+  std::uint8_t levels;
+  if (!r.u8(levels)) return Errc::kTruncatedPayload;
+  if (levels > maxUsefulLevels({shape.nx, shape.ny, shape.nz})) return Errc::kBadPayloadHeader;
+  h.levels = levels;
+  if (kind == Kind::kLossy) {
+    if (!r.scalar(h.step)) return Errc::kTruncatedPayload;
+    if (!std::isfinite(h.step) || !(h.step > 0)) return Errc::kBadPayloadHeader;
+    std::uint8_t offset;
+    if (!r.u8(offset)) return Errc::kTruncatedPayload;
+    h.reconOffset = std::int8_t(offset);
+  }
+  VS_READ_VARINT(r, h.count);
+  VS_READ_VARINT(r, h.runsBytes);
+  VS_READ_VARINT(r, h.magsBytes);
+  if (h.count > n) return Errc::kBadPayloadHeader;
+  const std::uint64_t maxMag = kind == Kind::kLossy            ? kMaxLossyMagnitude
+                               : shape.type == VoxelType::kF32 ? kMaxLosslessMagnitude64
+                                                               : kMaxLosslessMagnitude32;
+  if (h.runsBytes < h.count || h.runsBytes > h.count * varintBytes(n))
+    return Errc::kBadPayloadHeader;
+  if (h.magsBytes < h.count || h.magsBytes > h.count * varintBytes(maxMag - 1))
+    return Errc::kBadPayloadHeader;
+  VS_READ_VARINT(r, h.corrections);
+  if (h.corrections > n || (h.corrections && kind != Kind::kLossy)) return Errc::kBadPayloadHeader;
+  if (h.corrections) {
+    if (!r.scalar(h.correctionStep)) return Errc::kTruncatedPayload;
+    if (!std::isfinite(h.correctionStep) || !(h.correctionStep > 0)) return Errc::kBadPayloadHeader;
+    if (shape.type != VoxelType::kF32 && (h.correctionStep != std::floor(h.correctionStep) ||
+                                          h.correctionStep > kMaxIntegerCorrectionStep))
+      return Errc::kBadPayloadHeader;
+    VS_READ_VARINT(r, h.correctionBytes);
+    if (h.correctionBytes < 2 * h.corrections ||
+        h.correctionBytes > h.corrections * (varintBytes(n) + varintBytes(2 * kMaxCorrection)))
+      return Errc::kBadPayloadHeader;
+  }
+  VS_READ_VARINT(r, h.exceptions);
+  if (h.exceptions > n) return Errc::kBadPayloadHeader;
+  if (h.exceptions) {
+    VS_READ_VARINT(r, h.exceptionBytes);
+    if (h.exceptionBytes < h.exceptions * (1 + w) ||
+        h.exceptionBytes > h.exceptions * (varintBytes(n) + w))
+      return Errc::kBadPayloadHeader;
+  }
+  if (h.contentBytes() > contentCap(n)) return Errc::kLimitExceeded;
+  return {};
+}
+
+// ---------------------------------------------------------------------------
+// Decoding.
+
+template <typename T>
+std::error_code decodeCoded(const BrickShape& shape, const Header& h, ByteReader& r,
+                            std::span<std::byte> out) {
+  const std::size_t n = shape.voxelCount();
+  // Signs, then the frame (or nothing when the content is empty).
+  std::span<const std::byte> signs;
+  if (!r.take(std::size_t((h.count + 7) / 8), signs)) return Errc::kTruncatedPayload;
+  if ((h.count & 7) && (std::to_integer<unsigned>(signs.back()) >> (h.count & 7)))
+    return Errc::kCorruptEntropy;  // padding bits of the last sign byte must be 0
+  DecodeScratch& scratch = threadScratch();
+  const std::uint64_t contentBytes = h.contentBytes();
+  std::span<const std::byte> frame;
+  r.take(r.remaining(), frame);
+  if (contentBytes == 0) {
+    if (!frame.empty()) return Errc::kTrailingBytes;
+  } else {
+    if (frame.empty()) return Errc::kTruncatedPayload;
+    const std::span<std::uint8_t> content = sized(scratch.content, std::size_t(contentBytes));
+    if (const std::error_code ec = zstdDecompress(frame, contentBytes, content.data())) return ec;
+  }
+  const std::uint8_t* c = scratch.content.data();
+  const std::span<const std::uint8_t> runs(c, std::size_t(h.runsBytes));
+  const std::span<const std::uint8_t> mags(c + h.runsBytes, std::size_t(h.magsBytes));
+  const std::span<const std::uint8_t> corrections(c + h.runsBytes + h.magsBytes,
+                                                  std::size_t(h.correctionBytes));
+  const std::span<const std::uint8_t> exceptions(c + h.runsBytes + h.magsBytes + h.correctionBytes,
+                                                 std::size_t(h.exceptionBytes));
+
+  const WaveletPlan plan = makeWaveletPlan({shape.nx, shape.ny, shape.nz}, h.levels);
+  if (h.kind == Kind::kLossy) {
+    const std::span<float> coef = sized(scratch.coefF, n);
+    const float rho = float(h.reconOffset) / 256.0f;
+    const std::vector<float> steps = bandSteps(plan, h.step);
+    if (const std::error_code ec =
+            parseTokens(plan, runs, mags, signs, h.count, kMaxLossyMagnitude, coef.data(), n,
+                        [rho, &steps](std::uint64_t m, bool negative, std::size_t band) {
+                          return dequantise(std::int32_t(m), negative, rho, steps[band]);
+                        }))
+      return ec;
+    finishLossy<T>(plan, coef.data(), out, scratch.rowsF);
+    if (const std::error_code ec =
+            applyCorrections<T>(corrections, h.corrections, h.correctionStep, out))
+      return ec;
+  } else if constexpr (std::is_same_v<T, float>) {
+    const std::span<std::int64_t> coef = sized(scratch.coef64, n);
+    if (const std::error_code ec =
+            parseTokens(plan, runs, mags, signs, h.count, kMaxLosslessMagnitude64, coef.data(), n,
+                        [](std::uint64_t m, bool negative, std::size_t) {
+                          return negative ? -std::int64_t(m) : std::int64_t(m);
+                        }))
+      return ec;
+    inverseTransform(coef.data(), plan, inverse53Rows<std::int64_t>, scratch.rows64);
+    for (std::size_t i = 0; i < n; ++i)
+      storeVoxel(out, i, std::bit_cast<float>(bitsFromOrdered(coef[i])));
+  } else {
+    const std::span<std::int32_t> coef = sized(scratch.coef32, n);
+    if (const std::error_code ec =
+            parseTokens(plan, runs, mags, signs, h.count, kMaxLosslessMagnitude32, coef.data(), n,
+                        [](std::uint64_t m, bool negative, std::size_t) {
+                          return negative ? -std::int32_t(m) : std::int32_t(m);
+                        }))
+      return ec;
+    inverseTransform(coef.data(), plan, inverse53Rows<std::int32_t>, scratch.rows32);
+    T* dst = reinterpret_cast<T*>(out.data());
+    for (std::size_t i = 0; i < n; ++i)
+      dst[i] = T(std::clamp<std::int32_t>(coef[i], std::numeric_limits<T>::lowest(),
+                                          std::numeric_limits<T>::max()));
+  }
+  return applyExceptions(exceptions, h.exceptions, sizeof(T), out);
+}
+
+std::error_code decodePayload(const BrickShape& shape, std::span<const std::byte> payload,
+                              std::span<std::byte> out) {
+  if (out.size() != shape.byteSize()) return Errc::kSizeMismatch;
+  ByteReader r(payload);
+  std::uint8_t kindByte, typeByte;
+  if (!r.u8(kindByte)) return Errc::kTruncatedPayload;
+  if (kindByte > std::uint8_t(Kind::kLossless)) return Errc::kBadPayloadHeader;
+  const Kind kind = Kind(kindByte);
+  if (!r.u8(typeByte)) return Errc::kTruncatedPayload;
+  if (!voxelTypeFromByte(typeByte)) return Errc::kBadPayloadHeader;
+  if (VoxelType(typeByte) != shape.type) return Errc::kSizeMismatch;
+  for (std::uint32_t extent : {shape.nx, shape.ny, shape.nz}) {
+    std::uint64_t v;
+    VS_READ_VARINT(r, v);
+    if (v != extent) return Errc::kSizeMismatch;
+  }
+  const std::size_t w = bytesPerVoxel(shape.type);
+  if (kind == Kind::kStored || kind == Kind::kConstant) {
+    const std::size_t size = kind == Kind::kStored ? out.size() : w;
+    std::span<const std::byte> body;
+    if (!r.take(size, body)) return Errc::kTruncatedPayload;
+    if (!r.atEnd()) return Errc::kTrailingBytes;
+    if (kind == Kind::kStored) {
+      if (!out.empty()) std::memcpy(out.data(), body.data(), out.size());
+    } else {
+      for (std::size_t i = 0; i < out.size(); i += w) std::memcpy(out.data() + i, body.data(), w);
+    }
+    return {};
+  }
+  Header h;
+  if (const std::error_code ec = readCodedHeader(r, shape, kind, h)) return ec;
+  return visitVoxelType(shape.type, [&]<typename T>() { return decodeCoded<T>(shape, h, r, out); });
+}
+
+#undef VS_READ_VARINT
+
+// ---------------------------------------------------------------------------
+// Encoding.
+
+/// One complete candidate encoding of a coded kind.
+struct Candidate {
+  Header header;
+  TokenStreams tokens;
+  std::vector<std::uint8_t> corrections;
+  ExceptionList exceptions;
+
+  std::vector<std::uint8_t> content() const {
+    std::vector<std::uint8_t> c;
+    c.reserve(std::size_t(header.contentBytes()));
+    c.insert(c.end(), tokens.runs.begin(), tokens.runs.end());
+    c.insert(c.end(), tokens.mags.begin(), tokens.mags.end());
+    c.insert(c.end(), corrections.begin(), corrections.end());
+    exceptions.serialize(c);
+    return c;
+  }
+};
+
+/// Fills in the header's stream sizes and serializes the candidate.
+std::vector<std::byte> serialize(const BrickShape& shape, Candidate& cand, int zstdLevel) {
+  Header& h = cand.header;
+  h.count = cand.tokens.count;
+  h.runsBytes = cand.tokens.runs.size();
+  h.magsBytes = cand.tokens.mags.size();
+  h.correctionBytes = cand.corrections.size();
+  h.exceptions = cand.exceptions.size();
+  std::vector<std::uint8_t> exceptionBytes;
+  cand.exceptions.serialize(exceptionBytes);
+  h.exceptionBytes = exceptionBytes.size();
+  std::vector<std::byte> out;
+  ByteWriter w(out);
+  writeCodedHeader(w, shape, h);
+  w.bytes(cand.tokens.signs.data(), cand.tokens.signs.size());
+  if (h.contentBytes() > 0) zstdCompress(cand.content(), zstdLevel, out);
+  return out;
+}
+
+std::vector<std::byte> storedPayload(const BrickShape& shape, std::span<const std::byte> voxels) {
+  std::vector<std::byte> out;
+  ByteWriter w(out);
+  writePrologue(w, Kind::kStored, shape);
+  w.bytes(voxels.data(), voxels.size());
+  return out;
+}
+
+std::vector<std::byte> constantPayload(const BrickShape& shape, std::span<const std::byte> voxels) {
+  std::vector<std::byte> out;
+  ByteWriter w(out);
+  writePrologue(w, Kind::kConstant, shape);
+  w.bytes(voxels.data(), bytesPerVoxel(shape.type));
+  return out;
+}
+
+/// True if every coefficient's magnitude is at most `limit` (what a decoder
+/// accepts). CDF 5/3 coefficients of 16-bit data stay below 2^19 and of the
+/// ordered f32 patterns below 2^35, so this holds; it is checked all the same.
+template <typename I>
+bool withinMagnitude(const std::vector<I>& coef, std::uint64_t limit) {
+  for (const I v : coef)
+    if ((v < 0 ? std::uint64_t(-std::int64_t(v)) : std::uint64_t(v)) > limit) return false;
+  return true;
+}
+
+/// Lossless candidate (integer CDF 5/3), or nullopt when its content exceeds the cap.
+template <typename T>
+std::optional<std::vector<std::byte>> encodeLossless(const BrickShape& shape,
+                                                     std::span<const std::byte> voxels,
+                                                     int levels) {
+  const std::size_t n = shape.voxelCount();
+  const WaveletPlan plan = makeWaveletPlan({shape.nx, shape.ny, shape.nz}, levels);
+  Candidate cand;
+  cand.header.kind = Kind::kLossless;
+  cand.header.levels = levels;
+  if constexpr (std::is_same_v<T, float>) {
+    std::vector<std::int64_t> coef(n);
+    for (std::size_t i = 0; i < n; ++i)
+      coef[i] = orderedFromBits(std::bit_cast<std::uint32_t>(loadVoxel<float>(voxels, i)));
+    TransformScratch<std::int64_t> rows;
+    forwardTransform(coef.data(), plan, forward53Rows<std::int64_t>, rows);
+    if (!withinMagnitude(coef, kMaxLosslessMagnitude64)) return std::nullopt;
+    tokenize(plan, coef.data(), cand.tokens);
+  } else {
+    std::vector<std::int32_t> coef(n);
+    for (std::size_t i = 0; i < n; ++i) coef[i] = std::int32_t(loadVoxel<T>(voxels, i));
+    TransformScratch<std::int32_t> rows;
+    forwardTransform(coef.data(), plan, forward53Rows<std::int32_t>, rows);
+    if (!withinMagnitude(coef, kMaxLosslessMagnitude32)) return std::nullopt;
+    tokenize(plan, coef.data(), cand.tokens);
+  }
+  if (cand.tokens.runs.size() + cand.tokens.mags.size() > contentCap(n)) return std::nullopt;
+  return serialize(shape, cand, kZstdLevel);
+}
+
+/// The lossy encoder for one brick of type T.
+template <typename T>
+class LossyEncoder {
+ public:
+  LossyEncoder(const BrickShape& shape, std::span<const std::byte> voxels, int levels)
+      : shape_(shape),
+        voxels_(voxels),
+        n_(shape.voxelCount()),
+        plan_(makeWaveletPlan({shape.nx, shape.ny, shape.nz}, levels)),
+        original_(n_),
+        finite_(n_, 1),
+        coef_(n_),
+        work_(n_),
+        q_(n_),
+        decoded_(shape.byteSize()) {
+    // Non-finite voxels (f32 only) are replaced by the last finite voxel before
+    // them in voxel order (the first finite voxel for a leading run), which keeps
+    // the transform smooth there; the exception list restores their bits.
+    double fill = 0;
+    bool haveFill = false;
+    for (std::size_t i = 0; i < n_; ++i) {
+      const double v = double(loadVoxel<T>(voxels, i));
+      original_[i] = v;
+      if (!std::isfinite(v)) {
+        finite_[i] = 0;
+        ++nonFinite_;
+      } else if (!haveFill) {
+        fill = v;
+        haveFill = true;
+      }
+      maxMagnitude_ = std::max(maxMagnitude_, std::isfinite(v) ? std::fabs(v) : 0.0);
+    }
+    float last = float(fill);
+    std::vector<float> input(n_);
+    for (std::size_t i = 0; i < n_; ++i) {
+      if (finite_[i]) last = float(original_[i]);
+      input[i] = last;
+    }
+    for (std::size_t i = 0; i < n_; ++i) {
+      if (finite_[i]) {
+        minValue_ = std::min(minValue_, original_[i]);
+        maxValue_ = std::max(maxValue_, original_[i]);
+      }
+    }
+    coef_ = input;
+    forward97(coef_.data(), plan_, rows_);
+  }
+
+  /// False if the lossy path cannot be used (the transform could overflow).
+  bool usable() const { return maxMagnitude_ < double(kMaxLossyMagnitudeValue); }
+  std::size_t finiteCount() const { return n_ - nonFinite_; }
+  double range() const { return finiteCount() ? maxValue_ - minValue_ : 0.0; }
+
+  /// Quantises with `step` and reconstructs into decoded_ exactly as a decoder
+  /// would (before corrections and exceptions). Returns the squared error sum
+  /// over finite voxels.
+  double quantise(float step) {
+    const std::vector<float> steps = bandSteps(plan_, step);
+    // Binary32 throughout so the loops vectorise; the quantiser is the
+    // encoder's choice (a decoder only dequantises), so its rounding is free.
+    constexpr float kMaxMagnitude = float(kMaxLossyMagnitude);
+    constexpr float kFixedPoint = 65536.0f;
+    std::int64_t fractionSum = 0;  // sum over nonzero q of (|c| / step - |q|) * 2^16
+    std::int64_t nonzero = 0;
+    forEachRow(plan_, [&](std::size_t band, std::size_t offset, std::size_t length) {
+      const float inv = 1.0f / steps[band];
+      const float* c = coef_.data() + offset;
+      std::int32_t* q = q_.data() + offset;
+      std::int32_t rowFraction = 0, rowNonzero = 0;
+      for (std::size_t i = 0; i < length; ++i) {
+        float a = (c[i] < 0 ? -c[i] : c[i]) * inv;
+        a = a < kMaxMagnitude ? a : kMaxMagnitude;
+        const std::int32_t m = std::int32_t(a + float(kDeadZoneRounding));  // a >= 0: floor
+        q[i] = c[i] < 0 ? -m : m;
+        const bool nz = m != 0;
+        rowFraction += nz ? std::int32_t((a - float(m)) * kFixedPoint) : 0;
+        rowNonzero += nz;
+      }
+      fractionSum += rowFraction;
+      nonzero += rowNonzero;
+    });
+    // The reconstruction offset is the mean position of the coefficients inside
+    // their bins (the centroid), in 1/256 of a step.
+    const double rho = nonzero ? double(fractionSum) / double(kFixedPoint) / double(nonzero) : 0.0;
+    reconOffset_ = std::int8_t(std::clamp(std::lround(rho * 256.0), -128l, 127l));
+    const float rhoF = float(reconOffset_) / 256.0f;
+    forEachRow(plan_, [&](std::size_t band, std::size_t offset, std::size_t length) {
+      const float bandStep = steps[band];
+      const std::int32_t* q = q_.data() + offset;
+      float* out = work_.data() + offset;
+      for (std::size_t i = 0; i < length; ++i) {
+        const std::int32_t v = q[i];
+        const float c = dequantise(v < 0 ? -v : v, v < 0, rhoF, bandStep);
+        out[i] = v == 0 ? 0.0f : c;
+      }
+    });
+    finishLossy<T>(plan_, work_.data(), decoded_, rowsInverse_);
+    step_ = step;
+    double sum = 0;
+    for (std::size_t i = 0; i < n_; ++i) {
+      if (!finite_[i]) continue;
+      const double d = double(loadVoxel<T>(decoded_, i)) - original_[i];
+      sum += d * d;
+    }
+    return sum;
+  }
+
+  /// The candidate for the last quantise(), with corrections (when
+  /// `maxError` is set) and exceptions for the non-finite voxels.
+  Candidate candidate(std::optional<double> maxError) const {
+    Candidate cand;
+    cand.header.kind = Kind::kLossy;
+    cand.header.levels = plan_.levels;
+    cand.header.step = step_;
+    cand.header.reconOffset = reconOffset_;
+    tokenize(plan_, q_.data(), cand.tokens);
+    // The correction step: 2E for f32 (the largest binary32 not above it, and
+    // 0, meaning none, if it underflows), 2 floor(E) + 1 for integers, within
+    // the range the header allows; every correction is verified below anyway.
+    float correctionStep = 0;
+    if (maxError) {
+      if constexpr (std::is_same_v<T, float>) {
+        const double twice = std::min(2 * *maxError, double(std::numeric_limits<float>::max()));
+        correctionStep = float(twice);
+        if (double(correctionStep) > twice) correctionStep = std::nextafter(correctionStep, 0.0f);
+      } else {
+        correctionStep =
+            float(std::min(2 * std::floor(*maxError) + 1, double(kMaxIntegerCorrectionStep)));
+      }
+    }
+    std::int64_t previous = -1;
+    for (std::size_t i = 0; i < n_; ++i) {
+      if (!finite_[i]) {
+        cand.exceptions.add(std::uint32_t(i), voxels_.data() + i * sizeof(T), sizeof(T));
+        continue;
+      }
+      if (!maxError) continue;
+      const T dec = loadVoxel<T>(decoded_, i);
+      const double err = original_[i] - double(dec);
+      if (std::fabs(err) <= *maxError) continue;
+      // A correction of k steps, verified with the decoder's arithmetic; a voxel
+      // it cannot bring within the bound goes to the exception list.
+      const double k = std::round(err / double(correctionStep));
+      bool corrected = false;
+      if (correctionStep > 0 && std::fabs(k) >= 1 && std::fabs(k) <= double(kMaxCorrection)) {
+        const T fixed = correctedVoxel(dec, std::int64_t(k), correctionStep);
+        if (std::fabs(original_[i] - double(fixed)) <= *maxError) {
+          appendVarint(cand.corrections, std::uint64_t(std::int64_t(i) - previous - 1));
+          appendVarint(cand.corrections, zigzag(std::int64_t(k)));
+          ++cand.header.corrections;
+          previous = std::int64_t(i);
+          corrected = true;
+        }
+      }
+      if (!corrected)
+        cand.exceptions.add(std::uint32_t(i), voxels_.data() + i * sizeof(T), sizeof(T));
+    }
+    if (cand.header.corrections) cand.header.correctionStep = correctionStep;
+    return cand;
+  }
+
+ private:
+  BrickShape shape_;
+  std::span<const std::byte> voxels_;
+  std::size_t n_;
+  WaveletPlan plan_;
+  std::vector<double> original_;
+  std::vector<std::uint8_t> finite_;
+  std::size_t nonFinite_ = 0;
+  double maxMagnitude_ = 0;
+  double minValue_ = std::numeric_limits<double>::infinity();
+  double maxValue_ = -std::numeric_limits<double>::infinity();
+  std::vector<float> coef_, work_;
+  std::vector<std::int32_t> q_;
+  std::vector<std::byte> decoded_;
+  TransformScratch<float> rows_, rowsInverse_;
+  float step_ = 1;
+  std::int8_t reconOffset_ = 0;
+};
+
+/// A quantiser step the header can carry: binary32, finite and positive.
+float clampStep(double step) {
+  return float(std::clamp(step, double(std::numeric_limits<float>::min()),
+                          double(std::numeric_limits<float>::max())));
+}
+
+/// Smallest of the payloads (the first of equal sizes, so the choice is deterministic).
+void keepSmaller(std::optional<std::vector<std::byte>>& best, std::vector<std::byte> payload) {
+  if (!best || payload.size() < best->size()) best = std::move(payload);
+}
+
+template <typename T>
+std::vector<std::byte> encodeBrick(const Settings& settings, const BrickShape& shape,
+                                   std::span<const std::byte> voxels) {
+  if (shape.voxelCount() == 0) return storedPayload(shape, voxels);
+  if (bitwiseConstant(shape, voxels)) return constantPayload(shape, voxels);
+  const int levels = levelsFor(settings, {shape.nx, shape.ny, shape.nz});
+  const std::size_t n = shape.voxelCount();
+  std::optional<std::vector<std::byte>> best;
+  keepSmaller(best, storedPayload(shape, voxels));
+
+  const bool integer = !std::is_same_v<T, float>;
+  bool wantLossless =
+      settings.mode == Settings::Mode::kLossless ||
+      (settings.mode == Settings::Mode::kMaxError && integer && std::floor(settings.maxError) < 1);
+  if (!wantLossless) {
+    LossyEncoder<T> enc(shape, voxels, levels);
+    if (!enc.usable()) {
+      wantLossless = true;
+    } else if (settings.mode == Settings::Mode::kMaxError) {
+      // Tolerance before the decoder's rounding: an integer voxel within
+      // floor(E) + 1/2 rounds to within floor(E).
+      const double e = settings.maxError;
+      const double tolerance = integer ? std::floor(e) + 0.5 : e;
+      // Walk the step grid from kFirstStepFactor towards smaller payloads (sized
+      // with the fast zstd level) until the size grows again.
+      std::optional<Candidate> bestCand;
+      std::size_t bestSize = 0;
+      auto trial = [&](int k) {
+        double factor = kFirstStepFactor;  // kStepGrid^k by repeated IEEE products
+        for (int i = 0; i < k; ++i) factor *= kStepGrid;
+        for (int i = 0; i > k; --i) factor /= kStepGrid;
+        enc.quantise(clampStep(tolerance * factor));
+        Candidate cand = enc.candidate(e);
+        const std::size_t size = serialize(shape, cand, kTrialZstdLevel).size();
+        const bool better = !bestCand || size < bestSize;
+        if (better) {
+          bestCand = std::move(cand);
+          bestSize = size;
+        }
+        return better;
+      };
+      trial(0);
+      int direction = trial(1) ? 1 : -1;
+      for (int k = direction > 0 ? 2 : -1; k >= kMinStepIndex && k <= kMaxStepIndex; k += direction)
+        if (!trial(k)) break;
+      if (bestCand && bestCand->header.contentBytes() <= contentCap(n)) {
+        keepSmaller(best, serialize(shape, *bestCand, kZstdLevel));
+        if (best->size() > shape.byteSize() / 2) wantLossless = true;
+      }
+    } else {
+      // psnr: the largest step whose brick PSNR reaches the target.
+      const double range = settings.range ? *settings.range : enc.range();
+      const double targetRmse = range * std::pow(10.0, -settings.psnr / 20.0);
+      const double targetSum = targetRmse * targetRmse * double(enc.finiteCount());
+      std::optional<float> good;  // the largest step found that reaches the target
+      if (targetRmse > 0 && enc.finiteCount() > 0) {
+        // Bracket around the uniform quantiser's step for that RMSE.
+        double lo = targetRmse * std::sqrt(12.0) / 4, hi = targetRmse * std::sqrt(12.0) * 8;
+        if (enc.quantise(clampStep(hi)) <= targetSum) {
+          good = clampStep(hi);
+        } else {
+          bool reached = enc.quantise(clampStep(lo)) <= targetSum;
+          for (int tries = 0; tries < 3 && !reached; ++tries) {
+            hi = lo;
+            lo /= 8;
+            reached = enc.quantise(clampStep(lo)) <= targetSum;
+          }
+          if (reached) {
+            good = clampStep(lo);
+            for (int i = 0; i < kPsnrBisections; ++i) {
+              const double mid = std::sqrt(lo * hi);
+              if (enc.quantise(clampStep(mid)) <= targetSum) {
+                lo = mid;
+                good = clampStep(mid);
+              } else {
+                hi = mid;
+              }
+            }
+          }
+        }
+      }
+      if (good) {
+        enc.quantise(*good);
+        Candidate cand = enc.candidate(std::nullopt);
+        if (cand.header.contentBytes() <= contentCap(n))
+          keepSmaller(best, serialize(shape, cand, kZstdLevel));
+      } else {
+        wantLossless = true;  // target unreachable lossily (or a zero target RMSE)
+      }
+    }
+  }
+  if (wantLossless)
+    if (auto lossless = encodeLossless<T>(shape, voxels, levels)) keepSmaller(best, *lossless);
+  return std::move(*best);
+}
+
+class WaveletCodec final : public Codec {
+ public:
+  explicit WaveletCodec(Settings settings) : settings_(settings) {}
+
+  std::string_view id() const override { return "wavelet"; }
+  bool lossless() const override { return settings_.mode == Settings::Mode::kLossless; }
+
+  std::vector<std::byte> encode(const BrickShape& shape,
+                                std::span<const std::byte> voxels) const override {
+    checkEncodeInput("wavelet", shape, voxels);
+    return visitVoxelType(shape.type,
+                          [&]<typename T>() { return encodeBrick<T>(settings_, shape, voxels); });
+  }
+
+  std::error_code decode(const BrickShape& shape, std::span<const std::byte> payload,
+                         std::span<std::byte> out) const override {
+    return decodePayload(shape, payload, out);
+  }
+
+ private:
+  Settings settings_;
+};
+
+}  // namespace
+
+CodecRegistry::Entry waveletCodecEntry() {
+  return {
+      .id = "wavelet",
+      .numericId = 3,
+      .summary =
+          "3D CDF 9/7 wavelet + zstd, max-error bound or PSNR target (lossy); CDF 5/3 "
+          "lossless mode",
+      .parameters =
+          "mode: lossy|lossless (default lossy); max_error: > 0 (default 1); psnr: "
+          "1..200 dB; range: > 0 (default: the brick's); levels: 0..8 (default "
+          "min(4, what the shape allows))",
+      .factory = [](const CodecParams& params) -> std::unique_ptr<Codec> {
+        const ParamReader reader("wavelet", params,
+                                 {"mode", "max_error", "psnr", "range", "levels"});
+        auto fail = [](const std::string& what) {
+          throw CodecError(Errc::kBadParameter, "wavelet: " + what);
+        };
+        Settings s;
+        if (const auto it = params.find("mode"); it != params.end()) {
+          if (it->second == "lossless") {
+            s.mode = Settings::Mode::kLossless;
+          } else if (it->second != "lossy") {
+            fail("mode must be one of lossy, lossless, got '" + it->second + "'");
+          }
+        }
+        const bool hasMaxError = params.contains("max_error");
+        const bool hasPsnr = params.contains("psnr");
+        const bool hasRange = params.contains("range");
+        if (s.mode == Settings::Mode::kLossless && (hasMaxError || hasPsnr || hasRange))
+          fail("mode=lossless takes no max_error, psnr or range");
+        if (hasMaxError && hasPsnr) fail("give either max_error or psnr, not both");
+        if (hasRange && !hasPsnr) fail("range applies only with psnr");
+        if (hasPsnr) {
+          s.mode = Settings::Mode::kPsnr;
+          s.psnr = reader.real("psnr", 1, 200, 0);
+          if (hasRange) {
+            s.range = reader.real("range", std::numeric_limits<double>::min(),
+                                  std::numeric_limits<double>::max(), 1);
+          }
+        } else if (s.mode != Settings::Mode::kLossless) {
+          s.maxError = reader.real("max_error", std::numeric_limits<double>::min(),
+                                   std::numeric_limits<double>::max(), 1.0);
+        }
+        s.levels = int(reader.integer("levels", 0, kMaxWaveletLevels, -1));
+        return std::make_unique<WaveletCodec>(s);
+      },
+  };
+}
+
+}  // namespace volstream::codec::detail
