@@ -200,7 +200,7 @@ TEST(CodecStateSection, ParsesItsHeaderAndRejectsReservedBytes) {
 //   build-G/tests/brickstore_tests --gtest_also_run_disabled_tests --gtest_filter='*Ch2better*'
 TEST(VqStoreBench, DISABLED_ReportsRatioAndPsnrOnCh2better) {
   const std::string mri = "/usr/share/mricron/templates/ch2better.nii.gz";
-  if (!std::filesystem::exists(mri)) GTEST_SKIP() << mri << " is not installed";
+  ASSERT_TRUE(std::filesystem::exists(mri)) << mri << " is missing: run scripts/setup";
   testing::TestDir dir;
   const auto codecs = codec::CodecRegistry::withBuiltins();
   for (const char* codebook : {"256", "1024"}) {

@@ -97,7 +97,7 @@ std::string text(double v) {
 
 #define VS_REQUIRE_VOLUME(var, path) \
   const Volume* var = volume(path);  \
-  if (!var) GTEST_SKIP() << path << " not installed (mricron-data)"
+  ASSERT_NE(var, nullptr) << path << " is missing: run scripts/setup (Debian mricron-data)"
 
 // Checks `params` on every voxel of every sampled brick: max abs error within
 // `bound`, non-finite voxels exact, and (when given) the brick PSNR reached.
