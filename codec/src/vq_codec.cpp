@@ -39,6 +39,7 @@
 #include <volstream/codec/codec.h>
 #include <volstream/codec/errc.h>
 
+#include "zstd_context.h"
 #include "params.h"
 
 namespace volstream::codec::detail {
@@ -348,26 +349,8 @@ void octantVector(const double* x, double mean, float* d8) {
 // ---------------------------------------------------------------------------
 // zstd helpers: per-thread contexts (costly to create, not thread-safe).
 
-struct CCtxDeleter {
-  void operator()(ZSTD_CCtx* c) const { ZSTD_freeCCtx(c); }
-};
-struct DCtxDeleter {
-  void operator()(ZSTD_DCtx* c) const { ZSTD_freeDCtx(c); }
-};
-
-ZSTD_CCtx* threadCCtx() {
-  thread_local std::unique_ptr<ZSTD_CCtx, CCtxDeleter> ctx;
-  if (!ctx) ctx.reset(ZSTD_createCCtx());
-  if (!ctx) throw std::bad_alloc();
-  return ctx.get();
-}
-
-ZSTD_DCtx* threadDCtx() {
-  thread_local std::unique_ptr<ZSTD_DCtx, DCtxDeleter> ctx;
-  if (!ctx) ctx.reset(ZSTD_createDCtx());
-  if (!ctx) throw std::bad_alloc();
-  return ctx.get();
-}
+using detail::threadCCtx;
+using detail::threadDCtx;
 
 /// Per-thread buffer for a decompressed body (at most 6 bytes per block plus
 /// 12, far below the brick size).

@@ -39,6 +39,7 @@
 #include <volstream/codec/codec.h>
 #include <volstream/codec/errc.h>
 
+#include "zstd_context.h"
 #include "params.h"
 #include "payload_io.h"
 #include "wavelet_transform.h"
@@ -223,26 +224,8 @@ std::error_code parseTokens(const WaveletPlan& plan, std::span<const std::uint8_
 // ---------------------------------------------------------------------------
 // zstd helpers (same deterministic settings as the zstd codec).
 
-struct CCtxDeleter {
-  void operator()(ZSTD_CCtx* c) const { ZSTD_freeCCtx(c); }
-};
-struct DCtxDeleter {
-  void operator()(ZSTD_DCtx* c) const { ZSTD_freeDCtx(c); }
-};
-
-ZSTD_CCtx* threadCCtx() {
-  thread_local std::unique_ptr<ZSTD_CCtx, CCtxDeleter> ctx;
-  if (!ctx) ctx.reset(ZSTD_createCCtx());
-  if (!ctx) throw std::bad_alloc();
-  return ctx.get();
-}
-
-ZSTD_DCtx* threadDCtx() {
-  thread_local std::unique_ptr<ZSTD_DCtx, DCtxDeleter> ctx;
-  if (!ctx) ctx.reset(ZSTD_createDCtx());
-  if (!ctx) throw std::bad_alloc();
-  return ctx.get();
-}
+using detail::threadCCtx;
+using detail::threadDCtx;
 
 void zstdCompress(std::span<const std::uint8_t> content, int level, std::vector<std::byte>& out) {
   const std::size_t start = out.size();

@@ -24,6 +24,7 @@
 #include <volstream/codec/codec.h>
 #include <volstream/codec/errc.h>
 
+#include "zstd_context.h"
 #include "params.h"
 
 namespace volstream::codec::detail {
@@ -37,29 +38,8 @@ constexpr std::uint8_t kReservedFlags = static_cast<std::uint8_t>(~kShuffleFlag)
 constexpr std::uint32_t kZstdFrameMagic = 0xFD2FB528;  // little-endian on disk
 constexpr int kDefaultLevel = 3;
 
-struct CCtxDeleter {
-  void operator()(ZSTD_CCtx* c) const { ZSTD_freeCCtx(c); }
-};
-struct DCtxDeleter {
-  void operator()(ZSTD_DCtx* c) const { ZSTD_freeDCtx(c); }
-};
-
-// One compression and one decompression context per thread: contexts are costly
-// to create (hundreds of KiB) and not thread-safe, and the codec object must stay
-// immutable so that any number of threads can share it (codec.h).
-ZSTD_CCtx* threadCCtx() {
-  thread_local std::unique_ptr<ZSTD_CCtx, CCtxDeleter> ctx;
-  if (!ctx) ctx.reset(ZSTD_createCCtx());
-  if (!ctx) throw std::bad_alloc();
-  return ctx.get();
-}
-
-ZSTD_DCtx* threadDCtx() {
-  thread_local std::unique_ptr<ZSTD_DCtx, DCtxDeleter> ctx;
-  if (!ctx) ctx.reset(ZSTD_createDCtx());
-  if (!ctx) throw std::bad_alloc();
-  return ctx.get();
-}
+using detail::threadCCtx;
+using detail::threadDCtx;
 
 // Per-thread buffer for the shuffled bytes. It grows to the largest brick the
 // thread has handled (shape.byteSize(), within the decoder's allocation bound)
