@@ -6,7 +6,9 @@
 # generated source depends on every file it embeds and on the script.
 set(VS_RENDER_SHADERS
   ${CMAKE_CURRENT_SOURCE_DIR}/src/shaders/fullscreen.vert.glsl
+  ${CMAKE_CURRENT_SOURCE_DIR}/src/shaders/raycast.glsl
   ${CMAKE_CURRENT_SOURCE_DIR}/src/shaders/raycast.frag.glsl
+  ${CMAKE_CURRENT_SOURCE_DIR}/src/shaders/raycast.comp.glsl
 )
 set(VS_RENDER_TF_PRESETS
   ${PROJECT_SOURCE_DIR}/config/tf/bone.json
@@ -34,6 +36,7 @@ add_custom_command(
   VERBATIM)
 
 add_library(volstream_render
+  src/brick_occupancy.cpp
   src/camera.cpp
   src/errc.cpp
   src/gl_context.cpp

@@ -12,7 +12,7 @@ namespace volstream::render::detail {
 struct ShaderSource {
   std::string name;  ///< e.g. "raycast.frag.glsl", used in error messages
   GLenum stage = 0;  ///< GL_VERTEX_SHADER, GL_FRAGMENT_SHADER, ...
-  std::string_view text;
+  std::string text;
 };
 
 /// Compiles and links; returns the program. Throws Error(kShaderCompile) with the

@@ -1,17 +1,52 @@
 #include <volstream/render/render_settings.h>
 
 #include <algorithm>
+#include <cmath>
+#include <limits>
+#include <vector>
 
 namespace volstream::render {
 
 std::string_view toString(RenderMode mode) {
-  return mode == RenderMode::kMip ? "mip" : "dvr";
+  switch (mode) {
+    case RenderMode::kDvr:
+      return "dvr";
+    case RenderMode::kMip:
+      return "mip";
+    case RenderMode::kIso:
+      return "iso";
+  }
+  return "?";
 }
 
 std::optional<RenderMode> parseRenderMode(std::string_view s) {
   if (s == "dvr") return RenderMode::kDvr;
   if (s == "mip") return RenderMode::kMip;
+  if (s == "iso") return RenderMode::kIso;
   return std::nullopt;
+}
+
+double resolveIsoValue(double requested, const TransferFunction& tf) {
+  if (std::isfinite(requested)) return requested;
+  const auto& table = tf.table();
+  const auto [lo, hi] = tf.resolvedDomain();
+  for (std::size_t i = 0; i < table.size(); ++i)
+    if (table[i][3] > 0) {
+      // Entry i-1 has zero opacity: interpolation is non-zero just past it.
+      const double x = i == 0 ? 0.0 : double(i - 1) / double(table.size() - 1);
+      return lo + x * (hi - lo);
+    }
+  return std::numeric_limits<double>::quiet_NaN();
+}
+
+TransferFunction isoCullingFunction(const TransferFunction& tf, double iso) {
+  const auto [lo, hi] = tf.resolvedDomain();
+  const double x = std::clamp((iso - lo) / (hi - lo), 0.0, 1.0);
+  const double below = std::max(0.0, std::nextafter(x, -1.0));
+  std::vector<TfPoint> points;
+  if (x > 0) points.push_back({below, {0, 0, 0, 0}});
+  points.push_back({x, {1, 1, 1, 1}});
+  return TransferFunction::fromPoints(std::move(points), tf.resolution(), std::pair{lo, hi});
 }
 
 TransferFunction bindToStore(const TransferFunction& tf, const brickstore::StoreHeader& header) {

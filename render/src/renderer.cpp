@@ -6,12 +6,14 @@
 #include <chrono>
 #include <cmath>
 #include <cstring>
+#include <map>
 #include <unordered_set>
 
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
 #include <volstream/codec/check.h>
+#include <volstream/render/brick_occupancy.h>
 #include <volstream/render/errc.h>
 #include <volstream/render/lod_selection.h>
 
@@ -41,8 +43,10 @@ struct GpuNode {
   float hi[4];
   float scale[4];
   float offset[4];
+  float interior[4];   // xyz: the sampled slot's interior origin, atlas texels
+  float occupancy[4];  // xyz: its first texel in the sub-block occupancy texture
 };
-static_assert(sizeof(GpuNode) == 64);
+static_assert(sizeof(GpuNode) == 96);
 
 struct TexelFormat {
   GLenum internal, format, type;
@@ -85,8 +89,29 @@ struct Renderer::Impl {
   std::vector<std::int32_t> cells;
   std::vector<GpuNode> gpuNodes;
 
-  GLuint program = 0, vao = 0, atlas = 0, lookup = 0, tfTexture = 0, nodeBuffer = 0,
-         counterBuffer = 0, fbo = 0, colour = 0;
+  // Sub-block empty-space skipping: per slot, the value range of each
+  // sub-block (computed on upload) and its visibility under the transfer
+  // function (an R8UI texture of slotGrid * perAxis texels, re-classified per
+  // slot when the transfer function changed since its last classification).
+  SubBlockGrid subBlocks;
+  std::vector<std::pair<float, float>> slotRanges;  // slot * subBlocks.count() + s
+  std::vector<std::uint64_t> slotClassifiedAt;      // occupancy generation; 0: never
+  std::vector<std::uint8_t> occupancyTexels;
+  std::array<std::uint32_t, 3> occupancyDims{};
+  std::uint64_t occupancyGeneration = 0;
+  std::optional<std::uint64_t> occupancyTfRevision;
+  bool occupancyDirty = false;
+  std::vector<std::pair<float, float>> rangeScratch;
+
+  GLuint program = 0;              // the variant of this frame (one of `programs`)
+  std::map<int, GLuint> programs;  // by variantKey
+  GLuint vao = 0, atlas = 0, lookup = 0, tfTexture = 0, nodeBuffer = 0, counterBuffer = 0, fbo = 0,
+         colour = 0, occupancy = 0, tfTableBuffer = 0;
+  // Per-level classification tables (premultiplied colour, opacity corrected for
+  // the level's step), rebuilt when the transfer function or the step changes.
+  static constexpr int kTfTableSize = 4096;
+  std::vector<std::array<float, 4>> tfTable;
+  std::optional<std::pair<std::uint64_t, double>> tfTableKey;  // tf revision, step factor
   int fboWidth = 0, fboHeight = 0;
   int tfResolution = 0;
   std::uint64_t tfRevision = 0;
@@ -97,13 +122,13 @@ struct Renderer::Impl {
       : context(ctx), store(std::move(s)), codecs(c), options(o), selector(*store) {}
 
   ~Impl() {
-    const GLuint textures[] = {atlas, lookup, tfTexture, colour};
-    glDeleteTextures(4, textures);
-    const GLuint buffers[] = {nodeBuffer, counterBuffer};
-    glDeleteBuffers(2, buffers);
+    const GLuint textures[] = {atlas, lookup, tfTexture, colour, occupancy};
+    glDeleteTextures(5, textures);
+    const GLuint buffers[] = {nodeBuffer, counterBuffer, tfTableBuffer};
+    glDeleteBuffers(3, buffers);
     glDeleteFramebuffers(1, &fbo);
     glDeleteVertexArrays(1, &vao);
-    glDeleteProgram(program);
+    for (const auto& [key, p] : programs) glDeleteProgram(p);
   }
 
   GLint uniform(const char* name) const { return glGetUniformLocation(program, name); }
@@ -141,6 +166,20 @@ struct Renderer::Impl {
       glTextureParameteri(atlas, wrap, GL_CLAMP_TO_EDGE);
     scratch.resize(brickBytes);
 
+    subBlocks = subBlockGrid(layout.brickSize());
+    const std::uint32_t slots = pageTable.slotCount();
+    slotRanges.assign(std::size_t(slots) * subBlocks.count(), {0.0f, -1.0f});
+    slotClassifiedAt.assign(slots, 0);
+    occupancyDims = {slotGrid[0] * subBlocks.perAxis, slotGrid[1] * subBlocks.perAxis,
+                     slotGrid[2] * subBlocks.perAxis};
+    occupancyTexels.assign(std::size_t(occupancyDims[0]) * occupancyDims[1] * occupancyDims[2], 0);
+    glCreateTextures(GL_TEXTURE_3D, 1, &occupancy);
+    glTextureStorage3D(occupancy, 1, GL_R8UI, GLsizei(occupancyDims[0]), GLsizei(occupancyDims[1]),
+                       GLsizei(occupancyDims[2]));
+    glTextureParameteri(occupancy, GL_TEXTURE_MIN_FILTER, GL_NEAREST);
+    glTextureParameteri(occupancy, GL_TEXTURE_MAG_FILTER, GL_NEAREST);
+    occupancyDirty = true;
+
     const auto& n0 = layout.bricksPerAxis(0);
     cellGrid = {n0[0], n0[1], n0[2]};
     cells.resize(std::size_t(n0[0]) * n0[1] * n0[2]);
@@ -161,11 +200,62 @@ struct Renderer::Impl {
             slot / (slotGrid[0] * slotGrid[1]) * edge};
   }
 
+  // The ray caster variant for this mode, shading and voxel type, compiled on
+  // first use (raycast.glsl's defines; the compute or the fragment entry point).
+  GLuint variant(RenderMode mode, bool shading) {
+    const bool nan = store->header().type == codec::VoxelType::kF32;
+    const bool compute = options.caster == RayCaster::kCompute;
+    const int key = int(mode) * 8 + (shading ? 4 : 0) + (nan ? 2 : 0) + (compute ? 1 : 0);
+    if (const auto it = programs.find(key); it != programs.end()) return it->second;
+    const std::string prelude = fmt::format(
+        "#version 450 core\n#define VS_MODE {}\n#define VS_SHADING {}\n"
+        "#define VS_NAN_VOXELS {}\n#line 1\n",
+        int(mode), shading ? 1 : 0, nan ? 1 : 0);
+    const std::string body = prelude + std::string(detail::embeddedShader("raycast.glsl"));
+    const std::string name =
+        fmt::format("raycast ({}{}, {})", toString(mode), shading ? ", shaded" : "",
+                    compute ? "compute" : "fragment");
+    GLuint p = 0;
+    if (compute) {
+      p = detail::buildProgram(name,
+                               {{"raycast.glsl + raycast.comp.glsl", GL_COMPUTE_SHADER,
+                                 body + std::string(detail::embeddedShader("raycast.comp.glsl"))}});
+    } else {
+      p = detail::buildProgram(name,
+                               {{"fullscreen.vert.glsl", GL_VERTEX_SHADER,
+                                 std::string(detail::embeddedShader("fullscreen.vert.glsl"))},
+                                {"raycast.glsl + raycast.frag.glsl", GL_FRAGMENT_SHADER,
+                                 body + std::string(detail::embeddedShader("raycast.frag.glsl"))}});
+    }
+    programs.emplace(key, p);
+    return p;
+  }
+
+  // Rebuilds the per-level tables when the transfer function or step changed:
+  // entry i of level L is the tf at i / (size - 1), colour premultiplied by the
+  // opacity corrected to a step of stepFactor * 2^L reference steps (ch. 20).
+  void uploadClassificationTables(const TransferFunction& tf, double stepFactor) {
+    const std::pair<std::uint64_t, double> key{tf.revision(), stepFactor};
+    if (tfTableKey == key) return;
+    tfTableKey = key;
+    const int levels = store->layout().levelCount();
+    tfTable.resize(std::size_t(levels) * kTfTableSize);
+    for (int i = 0; i < kTfTableSize; ++i) {
+      const auto c = tf.sample(double(i) / double(kTfTableSize - 1));
+      for (int L = 0; L < levels; ++L) {
+        const double alpha = 1.0 - std::pow(1.0 - c[3], stepFactor * std::ldexp(1.0, L));
+        tfTable[std::size_t(L) * kTfTableSize + std::size_t(i)] = {
+            float(c[0] * alpha), float(c[1] * alpha), float(c[2] * alpha), float(alpha)};
+      }
+    }
+    glDeleteBuffers(1, &tfTableBuffer);
+    glCreateBuffers(1, &tfTableBuffer);
+    glNamedBufferStorage(tfTableBuffer, GLsizeiptr(tfTable.size() * sizeof(tfTable[0])),
+                         tfTable.data(), 0);
+  }
+
   void createPipeline() {
-    program = detail::buildProgram(
-        "raycast",
-        {{"fullscreen.vert.glsl", GL_VERTEX_SHADER, detail::embeddedShader("fullscreen.vert.glsl")},
-         {"raycast.frag.glsl", GL_FRAGMENT_SHADER, detail::embeddedShader("raycast.frag.glsl")}});
+    variant(RenderMode::kDvr, false);  // fail at construction, not at the first frame
     glCreateVertexArrays(1, &vao);
     glCreateBuffers(1, &counterBuffer);
     glNamedBufferStorage(counterBuffer, 2 * sizeof(GLuint), nullptr,
@@ -222,7 +312,34 @@ struct Renderer::Impl {
     glTextureSubImage3D(atlas, 0, GLint(o[0]), GLint(o[1]), GLint(o[2]), GLsizei(edge),
                         GLsizei(edge), GLsizei(edge), texel.format, texel.type, scratch.data());
     stats.bytesUploaded += brickBytes;
+    subBlockRanges(scratch, store->header().type, edge, store->layout().apron(), subBlocks,
+                   rangeScratch);
+    std::copy(rangeScratch.begin(), rangeScratch.end(),
+              slotRanges.begin() + std::ptrdiff_t(insertion->slot) * subBlocks.count());
+    slotClassifiedAt[insertion->slot] = 0;
     return insertion->slot;
+  }
+
+  // Classifies the sub-blocks of `slot` under `tf` unless done since the
+  // transfer function last changed: 1 = something visible, 0 = skip.
+  void classifySubBlocks(std::uint32_t slot, const TransferFunction& tf) {
+    if (slotClassifiedAt[slot] == occupancyGeneration) return;
+    slotClassifiedAt[slot] = occupancyGeneration;
+    const std::uint32_t n = subBlocks.perAxis;
+    const std::array<std::uint32_t, 3> base{slot % slotGrid[0] * n,
+                                            slot / slotGrid[0] % slotGrid[1] * n,
+                                            slot / (slotGrid[0] * slotGrid[1]) * n};
+    const auto* range = slotRanges.data() + std::size_t(slot) * subBlocks.count();
+    for (std::uint32_t z = 0; z < n; ++z)
+      for (std::uint32_t y = 0; y < n; ++y)
+        for (std::uint32_t x = 0; x < n; ++x, ++range) {
+          const bool visible =
+              range->first <= range->second && tf.anyVisible(range->first, range->second);
+          occupancyTexels[(std::size_t(base[2] + z) * occupancyDims[1] + base[1] + y) *
+                              occupancyDims[0] +
+                          base[0] + x] = visible ? 1 : 0;
+        }
+    occupancyDirty = true;
   }
 
   Frame render(const Camera& camera, const TransferFunction& tfIn, const RenderSettings& settings);
@@ -242,7 +359,23 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
   const auto& header = store->header();
   const auto& layout = store->layout();
   const TransferFunction tf = bindToStore(tfIn, header);
+  const bool iso = settings.mode == RenderMode::kIso;
+  const double isoValue = iso ? resolveIsoValue(settings.isoValue, tf) : 0.0;
+  if (iso && !std::isfinite(isoValue))
+    throw Error(Errc::kInvalidArgument,
+                "iso mode needs an iso value: the transfer function is transparent everywhere");
+  // What empty-space culling classifies against: the tf, or in iso mode
+  // "at or above the iso value".
+  const TransferFunction cullTf = iso ? isoCullingFunction(tf, isoValue) : tf;
   uploadTransferFunction(tf);
+  uploadClassificationTables(tf, settings.stepFactor);
+  if (occupancyTfRevision != cullTf.revision()) {
+    occupancyTfRevision = cullTf.revision();
+    ++occupancyGeneration;
+  }
+  const bool skipSubBlocks = settings.emptySpaceSkipping && settings.mode != RenderMode::kMip;
+  const bool shading = settings.shading || iso;
+  program = variant(settings.mode, shading);
   ++frame;
   pageTable.beginFrame();
   const PageTableCounters before = pageTable.counters();
@@ -256,9 +389,9 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
   SelectionSettings sel;
   sel.lodTolerancePx = settings.lodTolerancePx;
   sel.errorBudget = settings.errorBudget;
-  sel.emptySpaceCulling = settings.emptySpaceSkipping && settings.mode == RenderMode::kDvr;
+  sel.emptySpaceCulling = skipSubBlocks;
   sel.maxBricks = std::max<std::size_t>(1, pageTable.slotCount() - 1);
-  const Selection selection = selector.select(view, tf, sel);
+  const Selection selection = selector.select(view, cullTf, sel);
   stats.budgetLimited = selection.budgetLimited;
 
   // 2. Pin what is resident; find a stand-in for what is not.
@@ -378,6 +511,12 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
       }
       g.lo[3] = 1.0f;
       g.hi[3] = float(settings.stepFactor * levelScale * minSpacing);
+      g.scale[3] = float(s.level * std::uint32_t(kTfTableSize));
+      for (int a = 0; a < 3; ++a) {
+        g.interior[a] = float(origin[std::size_t(a)] + A);
+        g.occupancy[a] = float(origin[std::size_t(a)] / edge * subBlocks.perAxis);
+      }
+      if (skipSubBlocks) classifySubBlocks(d->slot, cullTf);
       ++stats.bricksDrawnPerLevel[s.level];
       ++stats.bricksDrawn;
     }
@@ -409,6 +548,12 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
     glNamedBufferStorage(nodeBuffer, GLsizeiptr(nodeBufferBytes), nullptr, GL_DYNAMIC_STORAGE_BIT);
   }
   glNamedBufferSubData(nodeBuffer, 0, GLsizeiptr(nodeBytes), gpuNodes.data());
+  if (occupancyDirty && skipSubBlocks) {
+    glTextureSubImage3D(occupancy, 0, 0, 0, 0, GLsizei(occupancyDims[0]), GLsizei(occupancyDims[1]),
+                        GLsizei(occupancyDims[2]), GL_RED_INTEGER, GL_UNSIGNED_BYTE,
+                        occupancyTexels.data());
+    occupancyDirty = false;
+  }
   const GLuint zeros[2] = {0, 0};
   glNamedBufferSubData(counterBuffer, 0, sizeof(zeros), zeros);
 
@@ -434,26 +579,47 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
   vec3("uCellSize", Vec3{header.spacing[0] * B, header.spacing[1] * B, header.spacing[2] * B});
   glProgramUniform3i(program, uniform("uCellCount"), GLint(cellGrid[0]), GLint(cellGrid[1]),
                      GLint(cellGrid[2]));
-  glProgramUniform1f(program, uniform("uRefStep"), float(minSpacing));
   // A nudge well above float rounding of t at this scene's distances, far
   // below a voxel.
   const double sceneScale = length(view.eye() - volume.centre()) + length(volume.extent());
   glProgramUniform1f(program, uniform("uEpsilon"),
                      float(std::max(sceneScale * 4e-6, minSpacing * 1e-5)));
   glProgramUniform1f(program, uniform("uErt"), float(std::min(settings.ertThreshold, 1.0)));
-  glProgramUniform1i(program, uniform("uMode"), settings.mode == RenderMode::kMip ? 1 : 0);
   const auto [lo, hi] = tf.resolvedDomain();
   glProgramUniform2f(program, uniform("uTfMap"), float(texel.valueScale / (hi - lo)),
                      float(-lo / (hi - lo)));
   glProgramUniform1f(program, uniform("uTfResolution"), float(tf.resolution()));
+  glProgramUniform3f(program, uniform("uAtlasSize"), float(atlasSize[0]), float(atlasSize[1]),
+                     float(atlasSize[2]));
+  glProgramUniform1f(program, uniform("uSubBlockEdge"), float(subBlocks.edge));
+  glProgramUniform1i(program, uniform("uSubBlockCount"), GLint(subBlocks.perAxis));
+  glProgramUniform1i(program, uniform("uSkipSubBlocks"), skipSubBlocks ? 1 : 0);
+  glProgramUniform1i(program, uniform("uTfTableSize"), kTfTableSize);
+  if (iso) {
+    const double x = tf.normalise(isoValue);
+    const auto c = tf.sample(x);
+    glProgramUniform1f(program, uniform("uIso"), float(x));
+    glProgramUniform4f(program, uniform("uIsoColour"), float(c[0]), float(c[1]), float(c[2]), 1.0f);
+  }
+  const Lighting& light = settings.lighting;
+  glProgramUniform4f(program, uniform("uLighting"), float(light.ambient), float(light.diffuse),
+                     float(light.specular), float(light.power));
   glBindTextureUnit(0, atlas);
   glBindTextureUnit(1, lookup);
   glBindTextureUnit(2, tfTexture);
+  glBindTextureUnit(3, occupancy);
   glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 0, nodeBuffer);
   glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 1, counterBuffer);
-  glBindVertexArray(vao);
-  glDrawArrays(GL_TRIANGLES, 0, 3);
-  glMemoryBarrier(GL_BUFFER_UPDATE_BARRIER_BIT | GL_FRAMEBUFFER_BARRIER_BIT);
+  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 2, tfTableBuffer);
+  if (options.caster == RayCaster::kCompute) {
+    glBindImageTexture(0, colour, 0, GL_FALSE, 0, GL_WRITE_ONLY, GL_RGBA32F);
+    glDispatchCompute(GLuint((settings.width + 7) / 8), GLuint((settings.height + 7) / 8), 1);
+  } else {
+    glBindVertexArray(vao);
+    glDrawArrays(GL_TRIANGLES, 0, 3);
+  }
+  glMemoryBarrier(GL_BUFFER_UPDATE_BARRIER_BIT | GL_FRAMEBUFFER_BARRIER_BIT |
+                  GL_TEXTURE_UPDATE_BARRIER_BIT);
 
   Frame out;
   out.image = Image(settings.width, settings.height);

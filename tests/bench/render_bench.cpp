@@ -11,6 +11,7 @@
 //       [--cloud-budget-mb MB] [--out DIR] [--json FILE]
 //       [--vtk-gpu a.json,b.json] [--vtk-fixed a.json,b.json]
 //       [--vtk-gpu-view0 v.npy] [--vtk-fixed-view0 v.npy] [--before-rep CMD]
+//       [--only SUBSTRING]   (only the configurations whose label contains it)
 //
 // --before-rep runs CMD (through /bin/sh, with RENDER_BENCH_REP=1, 2, ...)
 // before each repetition: scripts/render-bench runs VTK's repetitions there, so
@@ -337,9 +338,9 @@ std::vector<VtkRun> readVtkRuns(const std::string& list) {
 
 static int run(int argc, char** argv) {
   std::string mriPath, cloudPath, cloud8Path, cloud64Path, outDir = "render-bench-out", jsonPath;
-  std::string vtkGpu, vtkFixed, vtkGpuView0, vtkFixedView0, beforeRep;
+  std::string vtkGpu, vtkFixed, vtkGpuView0, vtkFixedView0, beforeRep, only;
   int size = 512, views = 12, reps = 3;
-  double refStep = 0.25, refMaxMb = 1024, cloudBudgetMb = 0;
+  double refStep = 0.25, refMaxMb = 1024, cloudBudgetMb = 0, ertOn = 0.99;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto next = [&]() -> std::string {
@@ -380,6 +381,10 @@ static int run(int argc, char** argv) {
       vtkFixedView0 = next();
     else if (a == "--before-rep")
       beforeRep = next();
+    else if (a == "--ert")
+      ertOn = std::stod(next());
+    else if (a == "--only")
+      only = next();
     else {
       fmt::print(
           stderr,
@@ -387,7 +392,7 @@ static int run(int argc, char** argv) {
           "  [--size 512] [--views 12] [--reps 3] [--ref-step 0.25] [--ref-max-mb 1024]\n"
           "  [--cloud-budget-mb MB] [--out DIR] [--json FILE] [--vtk-gpu a.json,...]\n"
           "  [--vtk-fixed a.json,...] [--vtk-gpu-view0 v.npy] [--vtk-fixed-view0 v.npy]\n"
-          "  [--before-rep CMD]\n");
+          "  [--before-rep CMD] [--only LABEL-SUBSTRING]\n");
       return 2;
     }
   }
@@ -441,6 +446,7 @@ static int run(int argc, char** argv) {
   std::vector<std::unique_ptr<Config>> configs;
   auto addConfig = [&](Dataset* d, std::string label, std::uint64_t budget, double lod, bool ess,
                        bool ert, std::string scaleTag = {}, double volumeOverBudget = 0) {
+    if (!only.empty() && label.find(only) == std::string::npos) return;
     auto c = std::make_unique<Config>();
     c->data = d;
     c->label = std::move(label);
@@ -532,7 +538,7 @@ static int run(int argc, char** argv) {
     rs.width = size;
     rs.height = size;
     rs.lodTolerancePx = c->lodTolerance;
-    rs.ertThreshold = c->ert ? 0.99 : 1.0;
+    rs.ertThreshold = c->ert ? ertOn : 1.0;
     rs.emptySpaceSkipping = c->ess;
     vr::Frame f;
     for (int pass = 0; pass < 16; ++pass) {
@@ -571,7 +577,7 @@ static int run(int argc, char** argv) {
       rs.width = size;
       rs.height = size;
       rs.lodTolerancePx = c->lodTolerance;
-      rs.ertThreshold = c->ert ? 0.99 : 1.0;
+      rs.ertThreshold = c->ert ? ertOn : 1.0;
       rs.emptySpaceSkipping = c->ess;
       std::vector<double> ms;
       const CpuSnapshot c0 = cpuSnapshot();

@@ -14,12 +14,31 @@ namespace volstream::render {
 enum class RenderMode {
   kDvr,  ///< front-to-back emission-absorption compositing (course notes eq. 5.1)
   kMip,  ///< maximum intensity projection, classified after the maximum (ch. 1.3)
+  kIso,  ///< first hit of the iso-surface, shaded, coloured by the TF at the iso value
 };
 
-/// "dvr", "mip".
+/// "dvr", "mip", "iso".
 std::string_view toString(RenderMode mode);
-/// Parses "dvr" or "mip"; nullopt otherwise.
+/// Parses "dvr", "mip" or "iso"; nullopt otherwise.
 std::optional<RenderMode> parseRenderMode(std::string_view s);
+
+/// Blinn-Phong with a headlight (course notes ch. 5 "Local Illumination"), the
+/// factors of the VTK peer scene. Two-sided: |n . l|. The colour of a sample
+/// becomes c * (ambient + diffuse |n.l|) + specular |n.h|^power; a sample with
+/// a zero gradient gets the ambient term only.
+struct Lighting {
+  double ambient = 0.2, diffuse = 0.7, specular = 0.2, power = 10;
+};
+
+/// The iso value iso mode uses: `requested` when finite, else the lowest value
+/// (store units) the transfer function gives non-zero opacity; NaN when there
+/// is none. `tf` must have a domain (bindToStore).
+double resolveIsoValue(double requested, const TransferFunction& tf);
+
+/// What empty-space culling uses in iso mode: opacity 0 below `iso`, 1 from
+/// it (same domain and resolution as `tf`): a region is skipped when its
+/// maximum is below the iso value.
+TransferFunction isoCullingFunction(const TransferFunction& tf, double iso);
 
 /// `tf` with its default domain bound to the store's finite value range.
 TransferFunction bindToStore(const TransferFunction& tf, const brickstore::StoreHeader& header);

@@ -6,6 +6,7 @@
 #pragma once
 
 #include <cstdint>
+#include <limits>
 #include <memory>
 #include <string>
 #include <vector>
@@ -21,6 +22,12 @@
 
 namespace volstream::render {
 
+/// Which GLSL entry point casts the rays (the same code, raycast.glsl).
+enum class RayCaster {
+  kFragment,  ///< one fragment per pixel of a viewport-filling triangle
+  kCompute,   ///< one compute invocation per pixel, 8x8 work groups
+};
+
 struct RendererOptions {
   /// Bytes of brick slots in the GPU atlas (stored bricks are (B+2A)^3 voxels
   /// of the store's type). The atlas never exceeds it; at least one slot must fit.
@@ -29,6 +36,7 @@ struct RendererOptions {
   /// brick per frame is always loaded, so every view converges); the rest waits
   /// for the next frame and the nearest resident ancestor stands in meanwhile.
   std::uint64_t uploadBytesPerFrame = std::uint64_t{64} << 20;
+  RayCaster caster = RayCaster::kFragment;
 };
 
 struct RenderSettings {
@@ -41,8 +49,15 @@ struct RenderSettings {
   double stepFactor = 0.5;
   /// Early ray termination once accumulated opacity reaches this (>= 1: off).
   double ertThreshold = 0.99;
-  /// Empty-space culling and skipping (DVR only: MIP always samples everything).
+  /// Empty-space culling and skipping: whole nodes and sub-blocks of bricks
+  /// whose value range is invisible (DVR; iso: below the iso value; MIP always
+  /// samples everything).
   bool emptySpaceSkipping = true;
+  /// DVR: Blinn-Phong shading with on-the-fly gradients. Iso always shades.
+  bool shading = false;
+  Lighting lighting;
+  /// Iso mode: the iso value in store units; NaN: resolveIsoValue's default.
+  double isoValue = std::numeric_limits<double>::quiet_NaN();
 };
 
 /// What one frame did; every field is for this frame alone unless it says so.

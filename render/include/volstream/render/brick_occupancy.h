@@ -1,0 +1,39 @@
+// Value ranges of sub-blocks of a brick, for empty-space skipping finer than
+// the brick grid (course notes ch. 6 "Empty-Space Skipping": a min/max grid
+// classified against the transfer function; ch. 50.2). The renderer computes
+// them once per uploaded brick and re-classifies them only when the transfer
+// function changes; rays then leap every sub-block whose range is invisible.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <span>
+#include <utility>
+#include <vector>
+
+#include <volstream/codec/voxel_type.h>
+
+namespace volstream::render {
+
+/// A brick of B interior voxels per axis split into `perAxis`^3 sub-blocks of
+/// `edge` voxels.
+struct SubBlockGrid {
+  std::uint32_t edge = 1;
+  std::uint32_t perAxis = 1;
+  std::uint32_t count() const { return perAxis * perAxis * perAxis; }
+};
+
+/// Sub-blocks of 8 voxels when B is a multiple of 8, else of 4 when B is a
+/// multiple of 4, else one sub-block per brick.
+SubBlockGrid subBlockGrid(std::uint32_t brickSize);
+
+/// For each sub-block s (x fastest), the [min, max] of the finite voxels that a
+/// trilinear sample inside it can read: interior voxels [s*edge - 1, (s+1)*edge]
+/// per axis (the apron supplies the outer ones), clamped to the stored brick.
+/// A sub-block without finite voxels gets min > max (nothing to see: NaN
+/// samples are skipped). `brick` holds storedEdge^3 voxels of `type`, x fastest.
+void subBlockRanges(std::span<const std::byte> brick, codec::VoxelType type,
+                    std::uint32_t storedEdge, std::uint32_t apron, const SubBlockGrid& grid,
+                    std::vector<std::pair<float, float>>& out);
+
+}  // namespace volstream::render

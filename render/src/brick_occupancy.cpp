@@ -1,0 +1,79 @@
+#include <volstream/render/brick_occupancy.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <limits>
+
+#include <volstream/codec/check.h>
+
+namespace volstream::render {
+
+SubBlockGrid subBlockGrid(std::uint32_t brickSize) {
+  VS_CHECK(brickSize >= 1);
+  for (std::uint32_t edge : {8u, 4u})
+    if (brickSize % edge == 0 && brickSize > edge) return {edge, brickSize / edge};
+  return {brickSize, 1};
+}
+
+namespace {
+
+template <class T>
+void rangesOf(const std::byte* data, std::uint32_t E, std::uint32_t A, const SubBlockGrid& grid,
+              std::vector<std::pair<float, float>>& out) {
+  const std::size_t n = grid.perAxis;
+  // The stored index range [lo, hi] of sub-block s along one axis.
+  auto span = [&](std::uint32_t s) {
+    const std::int64_t lo = std::int64_t(A) + std::int64_t(s) * grid.edge - 1;
+    const std::int64_t hi = std::int64_t(A) + std::int64_t(s + 1) * grid.edge;
+    return std::pair<std::size_t, std::size_t>{std::size_t(std::max<std::int64_t>(lo, 0)),
+                                               std::size_t(std::min<std::int64_t>(hi, E - 1))};
+  };
+  out.assign(n * n * n,
+             {std::numeric_limits<float>::infinity(), -std::numeric_limits<float>::infinity()});
+  for (std::uint32_t sz = 0; sz < n; ++sz)
+    for (std::uint32_t sy = 0; sy < n; ++sy)
+      for (std::uint32_t sx = 0; sx < n; ++sx) {
+        const auto [x0, x1] = span(sx);
+        const auto [y0, y1] = span(sy);
+        const auto [z0, z1] = span(sz);
+        float lo = std::numeric_limits<float>::infinity();
+        float hi = -lo;
+        for (std::size_t z = z0; z <= z1; ++z)
+          for (std::size_t y = y0; y <= y1; ++y) {
+            const std::byte* row = data + ((z * E + y) * E) * sizeof(T);
+            for (std::size_t x = x0; x <= x1; ++x) {
+              T v;
+              std::memcpy(&v, row + x * sizeof(T), sizeof(T));
+              const float f = float(v);
+              if constexpr (std::is_floating_point_v<T>)
+                if (!std::isfinite(f)) continue;
+              lo = std::min(lo, f);
+              hi = std::max(hi, f);
+            }
+          }
+        out[(std::size_t(sz) * n + sy) * n + sx] = {lo, hi};
+      }
+}
+
+}  // namespace
+
+void subBlockRanges(std::span<const std::byte> brick, codec::VoxelType type,
+                    std::uint32_t storedEdge, std::uint32_t apron, const SubBlockGrid& grid,
+                    std::vector<std::pair<float, float>>& out) {
+  const std::size_t E = storedEdge;
+  VS_CHECK(brick.size() == E * E * E * codec::bytesPerVoxel(type));
+  VS_CHECK(grid.edge * grid.perAxis + 2 * apron == storedEdge);
+  switch (type) {
+    case codec::VoxelType::kU8:
+      return rangesOf<std::uint8_t>(brick.data(), storedEdge, apron, grid, out);
+    case codec::VoxelType::kU16:
+      return rangesOf<std::uint16_t>(brick.data(), storedEdge, apron, grid, out);
+    case codec::VoxelType::kI16:
+      return rangesOf<std::int16_t>(brick.data(), storedEdge, apron, grid, out);
+    case codec::VoxelType::kF32:
+      return rangesOf<float>(brick.data(), storedEdge, apron, grid, out);
+  }
+}
+
+}  // namespace volstream::render

@@ -1,0 +1,318 @@
+// Bricked, multi-resolution ray caster (course notes ch. 5 "Introduction to Ray
+// Casting", ch. 6 "Ray Casting in Uniform Grids"), one ray per pixel; shared by
+// the fragment (raycast.frag.glsl) and compute (raycast.comp.glsl) entry
+// points. The renderer prepends "#version" and the variant's defines:
+//   VS_MODE        0: DVR, 1: MIP, 2: first-hit isosurface
+//   VS_SHADING     1: Blinn-Phong with on-the-fly gradients (DVR; iso always shades)
+//   VS_NAN_VOXELS  1: the store may hold NaN (f32): NaN samples are skipped
+//
+// Traversal: uLookup is a 3D integer texture with one cell per level-0 brick;
+// each cell holds the index of the selected node covering it (or -1 where the
+// frustum culled everything). A ray looks up the node at its current position,
+// integrates the whole segment inside the node's box, and continues at the box
+// exit; nodes marked empty are leapt over whole, and inside a node so is every
+// sub-block whose value range is invisible (ch. 6 "Empty-Space Skipping",
+// ch. 50.2). Samples come from the node's brick slot in the atlas with
+// hardware trilinear filtering; the apron makes brick borders seamless
+// (ch. 46, fig. 46.2).
+//
+// Sampling: samples lie on one regular grid per ray, t = tGrid + (j + 1/2) h,
+// each standing for the interval of length h around it, so intervals tile the
+// ray whatever the node boundaries. The step h is tied to the level of the
+// brick sampled (h = stepFactor * 2^L voxels); where it changes the grid is
+// rebased at the end of the last interval, so the tiling stays gap-free.
+// Leaping an empty region skips exactly the grid samples inside it. Because h
+// is constant per level, the opacity correction of ch. 20,
+// a' = 1 - (1 - a)^(h / dx0), is baked into one classification table per
+// level (uTfTable: premultiplied colour and corrected opacity): no pow per
+// sample. Front-to-back compositing (eq. 5.1) with early ray termination
+// (ch. 50.3).
+
+uniform vec2 uViewport;
+uniform vec3 uEye;
+uniform vec3 uForward;
+uniform vec3 uRight;  // scaled to the half width of the image plane
+uniform vec3 uUp;     // scaled to the half height
+uniform bool uOrtho;
+uniform vec3 uBoxLo;
+uniform vec3 uBoxHi;
+uniform vec3 uCellSize;  // world size of one lookup cell (one level-0 brick)
+uniform ivec3 uCellCount;
+uniform float uEpsilon;  // world-space nudge past a box face
+uniform float uErt;      // early ray termination threshold (>= 1: off)
+uniform vec2 uTfMap;     // texel value -> normalised tf position: v * x + y
+uniform float uTfResolution;
+uniform int uTfTableSize;     // entries per level in uTfTable
+uniform vec3 uAtlasSize;      // atlas texels per axis
+uniform float uSubBlockEdge;  // sub-block edge, in texels of the sampled level
+uniform int uSubBlockCount;   // sub-blocks per brick axis
+uniform bool uSkipSubBlocks;  // leap sub-blocks whose range is invisible
+uniform float uIso;           // iso mode: the iso value, normalised tf position
+uniform vec4 uIsoColour;      // iso mode: the surface colour (tf at the iso value)
+uniform vec4 uLighting;       // ambient, diffuse, specular, specular power
+
+layout(binding = 0) uniform sampler3D uAtlas;
+layout(binding = 1) uniform isampler3D uLookup;
+layout(binding = 2) uniform sampler1D uTf;
+layout(binding = 3) uniform usampler3D uOccupancy;  // 1: sub-block has visible values
+
+struct Node {
+  vec4 lo;         // xyz: world box min; w: 1 = drawn, 0 = empty
+  vec4 hi;         // xyz: world box max; w: step length h (world)
+  vec4 scale;      // xyz: world -> normalised atlas coordinate scale; w: first uTfTable entry
+  vec4 offset;     // xyz: ... and offset
+  vec4 interior;   // xyz: the slot's interior origin (atlas texels)
+  vec4 occupancy;  // xyz: the slot's first texel in uOccupancy
+};
+layout(std430, binding = 0) readonly buffer NodeBuffer { Node nodes[]; };
+layout(std430, binding = 1) buffer CounterBuffer {
+  uint samples;
+  uint rays;
+};
+layout(std430, binding = 2) readonly buffer TfTable { vec4 tfTable[]; };
+
+// Parameter where the ray leaves the box [lo, hi] it is inside; axes the ray
+// does not move along never end it (rays exactly on a brick face stay there).
+float exitT(vec3 o, vec3 d, vec3 invD, vec3 lo, vec3 hi) {
+  vec3 t = mix((lo - o) * invD, (hi - o) * invD, greaterThan(d, vec3(0.0)));
+  t = mix(t, vec3(1e30), equal(d, vec3(0.0)));
+  return min(t.x, min(t.y, t.z));
+}
+
+float entryT(vec3 o, vec3 d, vec3 invD, vec3 lo, vec3 hi) {
+  vec3 t = mix((hi - o) * invD, (lo - o) * invD, greaterThan(d, vec3(0.0)));
+  t = mix(t, vec3(-1e30), equal(d, vec3(0.0)));
+  return max(t.x, max(t.y, t.z));
+}
+
+// The transfer function at normalised position s, linearly interpolated (not
+// premultiplied, opacity per reference step).
+vec4 classify(float s) {
+  return textureLod(uTf, (clamp(s, 0.0, 1.0) * (uTfResolution - 1.0) + 0.5) / uTfResolution, 0.0);
+}
+
+// The first grid sample at or after te, from the next sample ts.
+float leap(float ts, float h, float te) {
+  return ts < te ? ts + ceil((te - ts) / h) * h : ts;
+}
+
+// World-space gradient direction (unnormalised) at atlas position qa, by the
+// four-tap tetrahedral difference sum_i v_i f(qa + v_i / 2 texel) (sum v_i v_i^T
+// = 4 I); half-texel offsets keep the taps inside a one-voxel apron. `texelWorld`
+// converts a per-texel difference into a per-world-unit one.
+vec3 gradient(vec3 qa, vec3 texelWorld) {
+  const vec3 e = 0.5 / uAtlasSize;
+  const float a = textureLod(uAtlas, qa + vec3(e.x, e.y, e.z), 0.0).r;
+  const float b = textureLod(uAtlas, qa + vec3(e.x, -e.y, -e.z), 0.0).r;
+  const float c = textureLod(uAtlas, qa + vec3(-e.x, e.y, -e.z), 0.0).r;
+  const float f = textureLod(uAtlas, qa + vec3(-e.x, -e.y, e.z), 0.0).r;
+  return vec3(a + b - c - f, a - b + c - f, a - b - c + f) * texelWorld;
+}
+
+// Blinn-Phong with a headlight (light along -ray direction), two-sided as in
+// VTK: returns (diffuse factor on the colour, specular term). A zero gradient
+// gets ambient only.
+vec2 lighting(vec3 g, vec3 d) {
+  const float len = length(g);
+  if (!(len > 0.0)) return vec2(uLighting.x, 0.0);
+  const vec3 n = g / len;
+  const float ndl = abs(dot(n, d));  // light and half vector both along -d
+  return vec2(uLighting.x + uLighting.y * ndl, uLighting.z * pow(ndl, uLighting.w));
+}
+
+// Per-ray state (invocation-private).
+vec4 gAcc;    // premultiplied colour and opacity so far
+uint gCount;  // samples taken
+#if VS_MODE == 1
+float gMaxS;
+bool gSampled;
+#elif VS_MODE == 2
+float gPrevS;  // the previous sample (-1e30: none, or below the iso value)
+float gPrevT;
+#endif
+
+// Takes the sample at ray parameter tq (atlas position qa) that stands for
+// `fraction` (0, 1] of a step h (< 1 only for the last one before the volume
+// exit); returns true when the ray is finished (ERT, or the iso surface hit,
+// which sets the opacity to 1).
+bool takeSample(vec3 qa, float tq, float fraction, int tfBase, vec3 texelWorld, vec3 oa, vec3 da,
+                vec3 d) {
+  const float v = textureLod(uAtlas, qa, 0.0).r;
+  ++gCount;
+#if VS_NAN_VOXELS
+  if (isnan(v)) return false;
+#endif
+  const float s = v * uTfMap.x + uTfMap.y;
+#if VS_MODE == 1
+  gMaxS = max(gMaxS, s);
+  gSampled = true;
+  return false;
+#elif VS_MODE == 2
+  if (s >= uIso && gPrevS < uIso) {
+    // The crossing, linearly interpolated between the samples, shaded.
+    const float w = gPrevS > -1e29 ? (uIso - gPrevS) / (s - gPrevS) : 1.0;
+    const float th = mix(gPrevT, tq, w);
+    const vec2 l = lighting(gradient(oa + da * th, texelWorld), d);
+    gAcc = vec4(uIsoColour.rgb * l.x + vec3(l.y), 1.0);
+    return true;
+  }
+  gPrevS = s;
+  gPrevT = tq;
+  return false;
+#else
+  // Nearest entry of the fine table (4096 entries: within 1/8190 of the
+  // interpolated transfer function).
+  const int i = clamp(int(s * float(uTfTableSize - 1) + 0.5), 0, uTfTableSize - 1);
+  vec4 c = tfTable[tfBase + i];
+  if (fraction < 1.0 && c.a > 0.0) c *= (1.0 - pow(1.0 - c.a, fraction)) / c.a;
+#if VS_SHADING
+  if (c.a > 0.0) {
+    const vec2 l = lighting(gradient(qa, texelWorld), d);
+    gAcc.rgb += (1.0 - gAcc.a) * (c.rgb * l.x + vec3(l.y * c.a));
+    gAcc.a += (1.0 - gAcc.a) * c.a;
+  }
+#else
+  gAcc += (1.0 - gAcc.a) * c;
+#endif
+  return gAcc.a >= uErt;
+#endif
+}
+
+vec4 castRay(vec2 pixel) {
+  // Same ray setup as CameraFrame::ray (pixel centres; pixel.y counts from the
+  // bottom, the image is flipped on read-back).
+  const vec2 ndc = 2.0 * pixel / uViewport - 1.0;
+  vec3 o, d;
+  if (uOrtho) {
+    o = uEye + uRight * ndc.x + uUp * ndc.y;
+    d = uForward;
+  } else {
+    o = uEye;
+    d = normalize(uForward + uRight * ndc.x + uUp * ndc.y);
+  }
+  const vec3 invD = mix(1.0 / d, vec3(0.0), equal(d, vec3(0.0)));
+
+  // Rays outside a slab they do not move along miss the volume.
+  const bvec3 outside = bvec3(ivec3(lessThan(o, uBoxLo)) | ivec3(greaterThan(o, uBoxHi)));
+  const bool parallelMiss = any(bvec3(ivec3(equal(d, vec3(0.0))) & ivec3(outside)));
+  const float t1 = exitT(o, d, invD, uBoxLo, uBoxHi);
+  const float t0 = max(entryT(o, d, invD, uBoxLo, uBoxHi), 0.0);
+  gAcc = vec4(0.0);
+  if (parallelMiss || !(t1 > t0)) return gAcc;
+  atomicAdd(rays, 1u);
+  gCount = 0u;
+#if VS_MODE == 1
+  gMaxS = -1e30;
+  gSampled = false;
+#elif VS_MODE == 2
+  gPrevS = -1e30;  // rays start outside the surface
+  gPrevT = t0;
+#endif
+
+  float h = 0.0;  // the current step (0 until the first node)
+  float ts = t0;  // the next grid sample
+  float t = t0;   // where the current node segment starts
+  // A ray crosses at most cx + cy + cz lookup cells and every iteration leaves
+  // at least one; the bound only stops a ray that cannot advance. (A fixed
+  // 65536 here made llvmpipe run every SIMD group holding one such ray for
+  // 65536 iterations: frames took seconds.)
+  const int maxIterations = 2 * (uCellCount.x + uCellCount.y + uCellCount.z) + 8;
+  for (int guard = 0; guard < maxIterations && t < t1 && gAcc.a < uErt; ++guard) {
+    const vec3 p = o + d * (t + uEpsilon);
+    const ivec3 cell = clamp(ivec3(floor((p - uBoxLo) / uCellSize)), ivec3(0), uCellCount - 1);
+    const int index = texelFetch(uLookup, cell, 0).r;
+    float tNext;
+    if (index < 0) {
+      const vec3 cellLo = uBoxLo + vec3(cell) * uCellSize;
+      tNext = exitT(o, d, invD, cellLo, cellLo + uCellSize);
+      if (h > 0.0) ts = leap(ts, h, tNext);
+#if VS_MODE == 2
+      gPrevS = -1e30;
+#endif
+    } else {
+      const Node node = nodes[index];
+      tNext = min(exitT(o, d, invD, node.lo.xyz, node.hi.xyz), t1);
+      // (Re)base the grid at the end of the last interval for this node's step.
+      const float hn = node.hi.w;
+      if (h == 0.0) {
+        // The grid starts at the volume entry (a ray whose whole path through
+        // the volume is shorter than a step still gets its one, shortened,
+        // sample: see tLimit).
+        ts = leap(t0 + 0.5 * hn, hn, t);
+      } else if (hn != h) {
+        ts += 0.5 * (hn - h);
+      }
+      h = hn;
+      if (node.lo.w < 0.5) {
+        ts = leap(ts, h, tNext);
+#if VS_MODE == 2
+        gPrevS = -1e30;
+#endif
+      } else if (ts < (tNext >= t1 ? t1 + 0.5 * h : tNext)) {
+        // The last node also takes the sample whose interval the volume exit
+        // cuts short (its midpoint lies past t1).
+        const float tLimit = tNext >= t1 ? t1 + 0.5 * h : tNext;
+        const int tfBase = int(node.scale.w);
+        // The ray in normalised atlas coordinates of this node's slot.
+        const vec3 oa = o * node.scale.xyz + node.offset.xyz;
+        const vec3 da = d * node.scale.xyz;
+        const vec3 invDa = mix(1.0 / da, vec3(0.0), equal(da, vec3(0.0)));
+        const vec3 texelWorld = node.scale.xyz * uAtlasSize;
+        // Sub-blocks along the segment: invisible ones are leapt (their
+        // samples would all classify to zero opacity), the rest sampled. A
+        // line crosses at most 3n - 2 of n^3 sub-blocks; the bound only stops
+        // a ray that cannot advance (every pass consumes a sample or a block).
+        for (int block = 0; block < 4 * uSubBlockCount + 8 && ts < tLimit && gAcc.a < uErt;
+             ++block) {
+          float tEnd = tLimit;
+          if (uSkipSubBlocks) {
+            const vec3 texel = (oa + da * min(ts, t1)) * uAtlasSize - node.interior.xyz;
+            const ivec3 sub = clamp(ivec3(floor(texel / uSubBlockEdge)), ivec3(0),
+                                    ivec3(uSubBlockCount - 1));
+            const vec3 subLo = (node.interior.xyz + vec3(sub) * uSubBlockEdge) / uAtlasSize;
+            const float tExit =
+                exitT(oa, da, invDa, subLo, subLo + vec3(uSubBlockEdge) / uAtlasSize);
+            tEnd = tExit >= t1 ? tLimit : min(tLimit, tExit);
+            if (texelFetch(uOccupancy, ivec3(node.occupancy.xyz) + sub, 0).r == 0u) {
+              // (At least past this sample, which lies in the block: rounding
+              // can put the block's exit at or before it.)
+              ts = max(leap(ts, h, tEnd), ts + h);
+#if VS_MODE == 2
+              gPrevS = -1e30;  // an invisible block lies wholly below the iso value
+#endif
+              continue;
+            }
+            tEnd = max(tEnd, ts + 0.5 * h);  // at least this sample
+          }
+          // Samples before tFull stand for a whole step.
+          const float tFull = min(tEnd, t1 - 0.5 * h);
+          bool done = false;
+          for (; ts < tFull; ts += h) {
+            if (takeSample(oa + da * ts, ts, 1.0, tfBase, texelWorld, oa, da, d)) {
+              done = true;
+              break;
+            }
+          }
+          if (!done && ts < tEnd) {
+            // The last interval before the volume exit is cut short by it: its
+            // sample moves to the middle of what is left and counts for less.
+            const float fraction = (t1 - ts) / h + 0.5;
+            const float tq = ts + 0.5 * h * (fraction - 1.0);
+            takeSample(oa + da * tq, tq, fraction, tfBase, texelWorld, oa, da, d);
+            ts += h;
+          }
+        }
+      }
+    }
+    // Always advance, by more than one ulp of t: at large t, t + uEpsilon == t.
+    t = max(tNext, t + max(uEpsilon, abs(t) * 1e-6));
+  }
+  atomicAdd(samples, gCount);
+#if VS_MODE == 1
+  if (gSampled) {
+    const vec4 c = classify(gMaxS);
+    gAcc = vec4(c.rgb * c.a, c.a);
+  }
+#endif
+  return gAcc;
+}
