@@ -11,8 +11,9 @@ namespace volstream::render {
 
 SubBlockGrid subBlockGrid(std::uint32_t brickSize) {
   VS_CHECK(brickSize >= 1);
-  for (std::uint32_t edge : {8u, 4u})
-    if (brickSize % edge == 0 && brickSize > edge) return {edge, brickSize / edge};
+  // At most 4^3 = 64 sub-blocks: one 64-bit mask per brick.
+  for (std::uint32_t perAxis : {4u, 2u})
+    if (brickSize % perAxis == 0 && brickSize >= 2 * perAxis) return {brickSize / perAxis, perAxis};
   return {brickSize, 1};
 }
 

@@ -43,8 +43,8 @@ struct GpuNode {
   float hi[4];
   float scale[4];
   float offset[4];
-  float interior[4];   // xyz: the sampled slot's interior origin, atlas texels
-  float occupancy[4];  // xyz: its first texel in the sub-block occupancy texture
+  float interior[4];           // xyz: the sampled slot's interior origin, atlas texels
+  std::uint32_t occupancy[4];  // x, y: bit s set = sub-block s has visible values
 };
 static_assert(sizeof(GpuNode) == 96);
 
@@ -90,23 +90,21 @@ struct Renderer::Impl {
   std::vector<GpuNode> gpuNodes;
 
   // Sub-block empty-space skipping: per slot, the value range of each
-  // sub-block (computed on upload) and its visibility under the transfer
-  // function (an R8UI texture of slotGrid * perAxis texels, re-classified per
-  // slot when the transfer function changed since its last classification).
+  // sub-block (computed on upload) and a bit mask of the visible ones under
+  // the transfer function (re-classified per slot when the transfer function
+  // changed since its last classification), handed to the shader per node.
   SubBlockGrid subBlocks;
   std::vector<std::pair<float, float>> slotRanges;  // slot * subBlocks.count() + s
+  std::vector<std::uint64_t> slotMasks;             // bit s: sub-block s visible
   std::vector<std::uint64_t> slotClassifiedAt;      // occupancy generation; 0: never
-  std::vector<std::uint8_t> occupancyTexels;
-  std::array<std::uint32_t, 3> occupancyDims{};
   std::uint64_t occupancyGeneration = 0;
   std::optional<std::uint64_t> occupancyTfRevision;
-  bool occupancyDirty = false;
   std::vector<std::pair<float, float>> rangeScratch;
 
   GLuint program = 0;              // the variant of this frame (one of `programs`)
   std::map<int, GLuint> programs;  // by variantKey
   GLuint vao = 0, atlas = 0, lookup = 0, tfTexture = 0, nodeBuffer = 0, counterBuffer = 0, fbo = 0,
-         colour = 0, occupancy = 0, tfTableBuffer = 0;
+         colour = 0, tfTableBuffer = 0;
   // Per-level classification tables (premultiplied colour, opacity corrected for
   // the level's step), rebuilt when the transfer function or the step changes.
   static constexpr int kTfTableSize = 4096;
@@ -122,8 +120,8 @@ struct Renderer::Impl {
       : context(ctx), store(std::move(s)), codecs(c), options(o), selector(*store) {}
 
   ~Impl() {
-    const GLuint textures[] = {atlas, lookup, tfTexture, colour, occupancy};
-    glDeleteTextures(5, textures);
+    const GLuint textures[] = {atlas, lookup, tfTexture, colour};
+    glDeleteTextures(4, textures);
     const GLuint buffers[] = {nodeBuffer, counterBuffer, tfTableBuffer};
     glDeleteBuffers(3, buffers);
     glDeleteFramebuffers(1, &fbo);
@@ -170,15 +168,7 @@ struct Renderer::Impl {
     const std::uint32_t slots = pageTable.slotCount();
     slotRanges.assign(std::size_t(slots) * subBlocks.count(), {0.0f, -1.0f});
     slotClassifiedAt.assign(slots, 0);
-    occupancyDims = {slotGrid[0] * subBlocks.perAxis, slotGrid[1] * subBlocks.perAxis,
-                     slotGrid[2] * subBlocks.perAxis};
-    occupancyTexels.assign(std::size_t(occupancyDims[0]) * occupancyDims[1] * occupancyDims[2], 0);
-    glCreateTextures(GL_TEXTURE_3D, 1, &occupancy);
-    glTextureStorage3D(occupancy, 1, GL_R8UI, GLsizei(occupancyDims[0]), GLsizei(occupancyDims[1]),
-                       GLsizei(occupancyDims[2]));
-    glTextureParameteri(occupancy, GL_TEXTURE_MIN_FILTER, GL_NEAREST);
-    glTextureParameteri(occupancy, GL_TEXTURE_MAG_FILTER, GL_NEAREST);
-    occupancyDirty = true;
+    slotMasks.assign(slots, 0);
 
     const auto& n0 = layout.bricksPerAxis(0);
     cellGrid = {n0[0], n0[1], n0[2]};
@@ -320,26 +310,18 @@ struct Renderer::Impl {
     return insertion->slot;
   }
 
-  // Classifies the sub-blocks of `slot` under `tf` unless done since the
-  // transfer function last changed: 1 = something visible, 0 = skip.
-  void classifySubBlocks(std::uint32_t slot, const TransferFunction& tf) {
-    if (slotClassifiedAt[slot] == occupancyGeneration) return;
+  // The visible sub-blocks of `slot` under `tf` (bit s set: something
+  // visible), classified again only when the transfer function changed.
+  std::uint64_t visibleSubBlocks(std::uint32_t slot, const TransferFunction& tf) {
+    if (slotClassifiedAt[slot] == occupancyGeneration) return slotMasks[slot];
     slotClassifiedAt[slot] = occupancyGeneration;
-    const std::uint32_t n = subBlocks.perAxis;
-    const std::array<std::uint32_t, 3> base{slot % slotGrid[0] * n,
-                                            slot / slotGrid[0] % slotGrid[1] * n,
-                                            slot / (slotGrid[0] * slotGrid[1]) * n};
+    std::uint64_t mask = 0;
     const auto* range = slotRanges.data() + std::size_t(slot) * subBlocks.count();
-    for (std::uint32_t z = 0; z < n; ++z)
-      for (std::uint32_t y = 0; y < n; ++y)
-        for (std::uint32_t x = 0; x < n; ++x, ++range) {
-          const bool visible =
-              range->first <= range->second && tf.anyVisible(range->first, range->second);
-          occupancyTexels[(std::size_t(base[2] + z) * occupancyDims[1] + base[1] + y) *
-                              occupancyDims[0] +
-                          base[0] + x] = visible ? 1 : 0;
-        }
-    occupancyDirty = true;
+    for (std::uint32_t s = 0; s < subBlocks.count(); ++s, ++range)
+      if (range->first <= range->second && tf.anyVisible(range->first, range->second))
+        mask |= std::uint64_t{1} << s;
+    slotMasks[slot] = mask;
+    return mask;
   }
 
   Frame render(const Camera& camera, const TransferFunction& tfIn, const RenderSettings& settings);
@@ -512,11 +494,11 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
       g.lo[3] = 1.0f;
       g.hi[3] = float(settings.stepFactor * levelScale * minSpacing);
       g.scale[3] = float(s.level * std::uint32_t(kTfTableSize));
-      for (int a = 0; a < 3; ++a) {
-        g.interior[a] = float(origin[std::size_t(a)] + A);
-        g.occupancy[a] = float(origin[std::size_t(a)] / edge * subBlocks.perAxis);
-      }
-      if (skipSubBlocks) classifySubBlocks(d->slot, cullTf);
+      for (int a = 0; a < 3; ++a) g.interior[a] = float(origin[std::size_t(a)] + A);
+      const std::uint64_t mask =
+          skipSubBlocks ? visibleSubBlocks(d->slot, cullTf) : ~std::uint64_t{0};
+      g.occupancy[0] = std::uint32_t(mask);
+      g.occupancy[1] = std::uint32_t(mask >> 32);
       ++stats.bricksDrawnPerLevel[s.level];
       ++stats.bricksDrawn;
     }
@@ -548,12 +530,6 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
     glNamedBufferStorage(nodeBuffer, GLsizeiptr(nodeBufferBytes), nullptr, GL_DYNAMIC_STORAGE_BIT);
   }
   glNamedBufferSubData(nodeBuffer, 0, GLsizeiptr(nodeBytes), gpuNodes.data());
-  if (occupancyDirty && skipSubBlocks) {
-    glTextureSubImage3D(occupancy, 0, 0, 0, 0, GLsizei(occupancyDims[0]), GLsizei(occupancyDims[1]),
-                        GLsizei(occupancyDims[2]), GL_RED_INTEGER, GL_UNSIGNED_BYTE,
-                        occupancyTexels.data());
-    occupancyDirty = false;
-  }
   const GLuint zeros[2] = {0, 0};
   glNamedBufferSubData(counterBuffer, 0, sizeof(zeros), zeros);
 
@@ -577,6 +553,8 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
   vec3("uBoxLo", volume.lo);
   vec3("uBoxHi", volume.hi);
   vec3("uCellSize", Vec3{header.spacing[0] * B, header.spacing[1] * B, header.spacing[2] * B});
+  vec3("uInvCellSize", Vec3{1.0 / (header.spacing[0] * B), 1.0 / (header.spacing[1] * B),
+                            1.0 / (header.spacing[2] * B)});
   glProgramUniform3i(program, uniform("uCellCount"), GLint(cellGrid[0]), GLint(cellGrid[1]),
                      GLint(cellGrid[2]));
   // A nudge well above float rounding of t at this scene's distances, far
@@ -607,7 +585,6 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
   glBindTextureUnit(0, atlas);
   glBindTextureUnit(1, lookup);
   glBindTextureUnit(2, tfTexture);
-  glBindTextureUnit(3, occupancy);
   glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 0, nodeBuffer);
   glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 1, counterBuffer);
   glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 2, tfTableBuffer);

@@ -340,7 +340,7 @@ static int run(int argc, char** argv) {
   std::string mriPath, cloudPath, cloud8Path, cloud64Path, outDir = "render-bench-out", jsonPath;
   std::string vtkGpu, vtkFixed, vtkGpuView0, vtkFixedView0, beforeRep, only;
   int size = 512, views = 12, reps = 3;
-  double refStep = 0.25, refMaxMb = 1024, cloudBudgetMb = 0, ertOn = 0.99;
+  double refStep = 0.25, refMaxMb = 1024, cloudBudgetMb = 0, ertOn = 0.99, stepFactor = 0.5;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto next = [&]() -> std::string {
@@ -381,6 +381,8 @@ static int run(int argc, char** argv) {
       vtkFixedView0 = next();
     else if (a == "--before-rep")
       beforeRep = next();
+    else if (a == "--step")
+      stepFactor = std::stod(next());
     else if (a == "--ert")
       ertOn = std::stod(next());
     else if (a == "--only")
@@ -540,6 +542,7 @@ static int run(int argc, char** argv) {
     rs.lodTolerancePx = c->lodTolerance;
     rs.ertThreshold = c->ert ? ertOn : 1.0;
     rs.emptySpaceSkipping = c->ess;
+    rs.stepFactor = stepFactor;
     vr::Frame f;
     for (int pass = 0; pass < 16; ++pass) {
       f = c->renderer->render(peerCamera(c->data->store->header(), 0, views), c->data->tf, rs);
@@ -579,6 +582,8 @@ static int run(int argc, char** argv) {
       rs.lodTolerancePx = c->lodTolerance;
       rs.ertThreshold = c->ert ? ertOn : 1.0;
       rs.emptySpaceSkipping = c->ess;
+      rs.stepFactor = stepFactor;
+      rs.stepFactor = stepFactor;
       std::vector<double> ms;
       const CpuSnapshot c0 = cpuSnapshot();
       const auto t0 = Clock::now();

@@ -37,6 +37,7 @@ uniform bool uOrtho;
 uniform vec3 uBoxLo;
 uniform vec3 uBoxHi;
 uniform vec3 uCellSize;  // world size of one lookup cell (one level-0 brick)
+uniform vec3 uInvCellSize;
 uniform ivec3 uCellCount;
 uniform float uEpsilon;  // world-space nudge past a box face
 uniform float uErt;      // early ray termination threshold (>= 1: off)
@@ -54,7 +55,6 @@ uniform vec4 uLighting;       // ambient, diffuse, specular, specular power
 layout(binding = 0) uniform sampler3D uAtlas;
 layout(binding = 1) uniform isampler3D uLookup;
 layout(binding = 2) uniform sampler1D uTf;
-layout(binding = 3) uniform usampler3D uOccupancy;  // 1: sub-block has visible values
 
 struct Node {
   vec4 lo;         // xyz: world box min; w: 1 = drawn, 0 = empty
@@ -62,7 +62,7 @@ struct Node {
   vec4 scale;      // xyz: world -> normalised atlas coordinate scale; w: first uTfTable entry
   vec4 offset;     // xyz: ... and offset
   vec4 interior;   // xyz: the slot's interior origin (atlas texels)
-  vec4 occupancy;  // xyz: the slot's first texel in uOccupancy
+  uvec4 occupancy;  // x, y: bit s (x fastest over the sub-blocks) set = something visible
 };
 layout(std430, binding = 0) readonly buffer NodeBuffer { Node nodes[]; };
 layout(std430, binding = 1) buffer CounterBuffer {
@@ -219,7 +219,7 @@ vec4 castRay(vec2 pixel) {
   const int maxIterations = 2 * (uCellCount.x + uCellCount.y + uCellCount.z) + 8;
   for (int guard = 0; guard < maxIterations && t < t1 && gAcc.a < uErt; ++guard) {
     const vec3 p = o + d * (t + uEpsilon);
-    const ivec3 cell = clamp(ivec3(floor((p - uBoxLo) / uCellSize)), ivec3(0), uCellCount - 1);
+    const ivec3 cell = clamp(ivec3(floor((p - uBoxLo) * uInvCellSize)), ivec3(0), uCellCount - 1);
     const int index = texelFetch(uLookup, cell, 0).r;
     float tNext;
     if (index < 0) {
@@ -256,8 +256,13 @@ vec4 castRay(vec2 pixel) {
         // The ray in normalised atlas coordinates of this node's slot.
         const vec3 oa = o * node.scale.xyz + node.offset.xyz;
         const vec3 da = d * node.scale.xyz;
-        const vec3 invDa = mix(1.0 / da, vec3(0.0), equal(da, vec3(0.0)));
         const vec3 texelWorld = node.scale.xyz * uAtlasSize;
+        // ... and in atlas texels, relative to the slot's interior origin, for
+        // the sub-block walk.
+        const vec3 ot = oa * uAtlasSize - node.interior.xyz;
+        const vec3 dtx = d * texelWorld;
+        const vec3 invDtx = mix(1.0 / dtx, vec3(0.0), equal(dtx, vec3(0.0)));
+        const float invEdge = 1.0 / uSubBlockEdge;
         // Sub-blocks along the segment: invisible ones are leapt (their
         // samples would all classify to zero opacity), the rest sampled. A
         // line crosses at most 3n - 2 of n^3 sub-blocks; the bound only stops
@@ -266,14 +271,15 @@ vec4 castRay(vec2 pixel) {
              ++block) {
           float tEnd = tLimit;
           if (uSkipSubBlocks) {
-            const vec3 texel = (oa + da * min(ts, t1)) * uAtlasSize - node.interior.xyz;
-            const ivec3 sub = clamp(ivec3(floor(texel / uSubBlockEdge)), ivec3(0),
+            const vec3 texel = ot + dtx * min(ts, t1);
+            const ivec3 sub = clamp(ivec3(floor(texel * invEdge)), ivec3(0),
                                     ivec3(uSubBlockCount - 1));
-            const vec3 subLo = (node.interior.xyz + vec3(sub) * uSubBlockEdge) / uAtlasSize;
-            const float tExit =
-                exitT(oa, da, invDa, subLo, subLo + vec3(uSubBlockEdge) / uAtlasSize);
+            const vec3 subLo = vec3(sub) * uSubBlockEdge;
+            const float tExit = exitT(ot, dtx, invDtx, subLo, subLo + vec3(uSubBlockEdge));
             tEnd = tExit >= t1 ? tLimit : min(tLimit, tExit);
-            if (texelFetch(uOccupancy, ivec3(node.occupancy.xyz) + sub, 0).r == 0u) {
+            const int bit = (sub.z * uSubBlockCount + sub.y) * uSubBlockCount + sub.x;
+            const uint word = bit < 32 ? node.occupancy.x : node.occupancy.y;
+            if (((word >> uint(bit & 31)) & 1u) == 0u) {
               // (At least past this sample, which lies in the block: rounding
               // can put the block's exit at or before it.)
               ts = max(leap(ts, h, tEnd), ts + h);

@@ -23,8 +23,9 @@ struct SubBlockGrid {
   std::uint32_t count() const { return perAxis * perAxis * perAxis; }
 };
 
-/// Sub-blocks of 8 voxels when B is a multiple of 8, else of 4 when B is a
-/// multiple of 4, else one sub-block per brick.
+/// 4^3 sub-blocks of B/4 voxels when B is a multiple of 4 (and >= 8), else 2^3
+/// when B is even (and >= 4), else one: at most 64, so that one 64-bit mask
+/// per brick says which are visible.
 SubBlockGrid subBlockGrid(std::uint32_t brickSize);
 
 /// For each sub-block s (x fastest), the [min, max] of the finite voxels that a
