@@ -37,16 +37,18 @@ std::string FrameStats::toString() const {
 
 namespace {
 
-// GPU-side node record; the layout of `Node` in raycast.frag.glsl (std430).
+// GPU-side node record; the layout of `Node` in raycast.glsl (std430).
 struct GpuNode {
-  float lo[4];
-  float hi[4];
-  float scale[4];
-  float offset[4];
-  float interior[4];           // xyz: the sampled slot's interior origin, atlas texels
-  std::uint32_t occupancy[4];  // x, y: bit s set = sub-block s has visible values
+  float lo[3];
+  float level = -1;  // of the brick sampled; < 0: empty
+  float hi[3];
+  std::uint32_t maskLo = 0;  // visible sub-blocks, bits 0-31
+  float offset[3];           // world -> normalised atlas: p * level-0 scale * 2^-level + offset
+  std::uint32_t maskHi = 0;  // bits 32-63
+  float interior[3];         // the slot's interior origin, atlas texels
+  float unused = 0;
 };
-static_assert(sizeof(GpuNode) == 96);
+static_assert(sizeof(GpuNode) == 64);
 
 struct TexelFormat {
   GLenum internal, format, type;
@@ -482,23 +484,18 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
     g.hi[0] = float(box.hi.x), g.hi[1] = float(box.hi.y), g.hi[2] = float(box.hi.z);
     if (d && d->source) {
       const BrickKey& s = *d->source;
-      const double levelScale = std::ldexp(1.0, int(s.level));
       const auto origin = slotOrigin(d->slot);
       const std::uint32_t brickOrigin[3] = {s.i * B, s.j * B, s.k * B};
       for (int a = 0; a < 3; ++a) {
-        g.scale[a] =
-            float(1.0 / (header.spacing[std::size_t(a)] * levelScale * atlasSize[std::size_t(a)]));
         g.offset[a] = float((double(origin[std::size_t(a)]) + double(A) - double(brickOrigin[a])) /
                             atlasSize[std::size_t(a)]);
+        g.interior[a] = float(origin[std::size_t(a)] + A);
       }
-      g.lo[3] = 1.0f;
-      g.hi[3] = float(settings.stepFactor * levelScale * minSpacing);
-      g.scale[3] = float(s.level * std::uint32_t(kTfTableSize));
-      for (int a = 0; a < 3; ++a) g.interior[a] = float(origin[std::size_t(a)] + A);
+      g.level = float(s.level);
       const std::uint64_t mask =
           skipSubBlocks ? visibleSubBlocks(d->slot, cullTf) : ~std::uint64_t{0};
-      g.occupancy[0] = std::uint32_t(mask);
-      g.occupancy[1] = std::uint32_t(mask >> 32);
+      g.maskLo = std::uint32_t(mask);
+      g.maskHi = std::uint32_t(mask >> 32);
       ++stats.bricksDrawnPerLevel[s.level];
       ++stats.bricksDrawn;
     }
@@ -573,6 +570,10 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
   glProgramUniform1i(program, uniform("uSubBlockCount"), GLint(subBlocks.perAxis));
   glProgramUniform1i(program, uniform("uSkipSubBlocks"), skipSubBlocks ? 1 : 0);
   glProgramUniform1i(program, uniform("uTfTableSize"), kTfTableSize);
+  vec3("uLevel0Scale", Vec3{1.0 / (header.spacing[0] * atlasSize[0]),
+                            1.0 / (header.spacing[1] * atlasSize[1]),
+                            1.0 / (header.spacing[2] * atlasSize[2])});
+  glProgramUniform1f(program, uniform("uLevel0Step"), float(settings.stepFactor * minSpacing));
   if (iso) {
     const double x = tf.normalise(isoValue);
     const auto c = tf.sample(x);

@@ -338,7 +338,7 @@ std::vector<VtkRun> readVtkRuns(const std::string& list) {
 
 static int run(int argc, char** argv) {
   std::string mriPath, cloudPath, cloud8Path, cloud64Path, outDir = "render-bench-out", jsonPath;
-  std::string vtkGpu, vtkFixed, vtkGpuView0, vtkFixedView0, beforeRep, only;
+  std::string vtkGpu, vtkFixed, vtkGpuView0, vtkFixedView0, beforeRep, only, caster = "fragment";
   int size = 512, views = 12, reps = 3;
   double refStep = 0.25, refMaxMb = 1024, cloudBudgetMb = 0, ertOn = 0.99, stepFactor = 0.5;
   for (int i = 1; i < argc; ++i) {
@@ -381,6 +381,8 @@ static int run(int argc, char** argv) {
       vtkFixedView0 = next();
     else if (a == "--before-rep")
       beforeRep = next();
+    else if (a == "--caster")
+      caster = next();
     else if (a == "--step")
       stepFactor = std::stod(next());
     else if (a == "--ert")
@@ -535,6 +537,7 @@ static int run(int argc, char** argv) {
   for (auto& c : configs) {
     vr::RendererOptions ro;
     ro.gpuBudgetBytes = c->budgetBytes;
+    ro.caster = caster == "compute" ? vr::RayCaster::kCompute : vr::RayCaster::kFragment;
     c->renderer = std::make_unique<vr::Renderer>(context, c->data->store, codecs, ro);
     vr::RenderSettings rs;
     rs.width = size;

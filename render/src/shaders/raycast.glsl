@@ -45,6 +45,8 @@ uniform vec2 uTfMap;     // texel value -> normalised tf position: v * x + y
 uniform float uTfResolution;
 uniform int uTfTableSize;     // entries per level in uTfTable
 uniform vec3 uAtlasSize;      // atlas texels per axis
+uniform vec3 uLevel0Scale;    // world -> normalised atlas scale of a level-0 brick
+uniform float uLevel0Step;    // the ray step h at level 0 (world)
 uniform float uSubBlockEdge;  // sub-block edge, in texels of the sampled level
 uniform int uSubBlockCount;   // sub-blocks per brick axis
 uniform bool uSkipSubBlocks;  // leap sub-blocks whose range is invisible
@@ -57,12 +59,14 @@ layout(binding = 1) uniform isampler3D uLookup;
 layout(binding = 2) uniform sampler1D uTf;
 
 struct Node {
-  vec4 lo;         // xyz: world box min; w: 1 = drawn, 0 = empty
-  vec4 hi;         // xyz: world box max; w: step length h (world)
-  vec4 scale;      // xyz: world -> normalised atlas coordinate scale; w: first uTfTable entry
-  vec4 offset;     // xyz: ... and offset
-  vec4 interior;   // xyz: the slot's interior origin (atlas texels)
-  uvec4 occupancy;  // x, y: bit s (x fastest over the sub-blocks) set = something visible
+  vec3 lo;        // world box
+  float level;    // level of the brick sampled (its step, scale and table); < 0: empty
+  vec3 hi;
+  uint maskLo;    // bit s (x fastest over the sub-blocks) set = something visible there
+  vec3 offset;    // world -> normalised atlas coordinate: p * uLevel0Scale * 2^-level + offset
+  uint maskHi;
+  vec3 interior;  // the slot's interior origin (atlas texels)
+  float unused;
 };
 layout(std430, binding = 0) readonly buffer NodeBuffer { Node nodes[]; };
 layout(std430, binding = 1) buffer CounterBuffer {
@@ -233,7 +237,8 @@ vec4 castRay(vec2 pixel) {
       const Node node = nodes[index];
       tNext = min(exitT(o, d, invD, node.lo.xyz, node.hi.xyz), t1);
       // (Re)base the grid at the end of the last interval for this node's step.
-      const float hn = node.hi.w;
+      const float levelScale = exp2(max(node.level, 0.0));
+      const float hn = uLevel0Step * levelScale;
       if (h == 0.0) {
         // The grid starts at the volume entry (a ray whose whole path through
         // the volume is shorter than a step still gets its one, shortened,
@@ -243,7 +248,7 @@ vec4 castRay(vec2 pixel) {
         ts += 0.5 * (hn - h);
       }
       h = hn;
-      if (node.lo.w < 0.5) {
+      if (node.level < 0.0) {
         ts = leap(ts, h, tNext);
 #if VS_MODE == 2
         gPrevS = -1e30;
@@ -252,14 +257,15 @@ vec4 castRay(vec2 pixel) {
         // The last node also takes the sample whose interval the volume exit
         // cuts short (its midpoint lies past t1).
         const float tLimit = tNext >= t1 ? t1 + 0.5 * h : tNext;
-        const int tfBase = int(node.scale.w);
+        const int tfBase = int(node.level) * uTfTableSize;
         // The ray in normalised atlas coordinates of this node's slot.
-        const vec3 oa = o * node.scale.xyz + node.offset.xyz;
-        const vec3 da = d * node.scale.xyz;
-        const vec3 texelWorld = node.scale.xyz * uAtlasSize;
+        const vec3 scale = uLevel0Scale / levelScale;
+        const vec3 oa = o * scale + node.offset;
+        const vec3 da = d * scale;
+        const vec3 texelWorld = scale * uAtlasSize;
         // ... and in atlas texels, relative to the slot's interior origin, for
         // the sub-block walk.
-        const vec3 ot = oa * uAtlasSize - node.interior.xyz;
+        const vec3 ot = oa * uAtlasSize - node.interior;
         const vec3 dtx = d * texelWorld;
         const vec3 invDtx = mix(1.0 / dtx, vec3(0.0), equal(dtx, vec3(0.0)));
         const float invEdge = 1.0 / uSubBlockEdge;
@@ -278,7 +284,7 @@ vec4 castRay(vec2 pixel) {
             const float tExit = exitT(ot, dtx, invDtx, subLo, subLo + vec3(uSubBlockEdge));
             tEnd = tExit >= t1 ? tLimit : min(tLimit, tExit);
             const int bit = (sub.z * uSubBlockCount + sub.y) * uSubBlockCount + sub.x;
-            const uint word = bit < 32 ? node.occupancy.x : node.occupancy.y;
+            const uint word = bit < 32 ? node.maskLo : node.maskHi;
             if (((word >> uint(bit & 31)) & 1u) == 0u) {
               // (At least past this sample, which lies in the block: rounding
               // can put the block's exit at or before it.)
