@@ -62,6 +62,7 @@ if(VS_BUILD_TESTS)
     # GL tests run on whatever EGL gives (llvmpipe without a GPU).
     vs_add_test_binary(render_tests LABEL render
       SOURCES
+        render/brick_occupancy_test.cpp
         render/camera_test.cpp
         render/gl_context_test.cpp
         render/lod_selection_test.cpp

@@ -1,6 +1,7 @@
 #include <volstream/render/reference_renderer.h>
 
 #include <algorithm>
+#include <array>
 #include <atomic>
 #include <cmath>
 #include <cstring>
@@ -64,6 +65,26 @@ double ReferenceRenderer::sample(double cx, double cy, double cz) const {
   return c0 * (1 - f[2]) + c1 * f[2];
 }
 
+Vec3 ReferenceRenderer::gradient(const Vec3& c) const {
+  const double h = 0.5;
+  return Vec3{(sample(c.x + h, c.y, c.z) - sample(c.x - h, c.y, c.z)) / (2 * h * header_.spacing[0]),
+              (sample(c.x, c.y + h, c.z) - sample(c.x, c.y - h, c.z)) / (2 * h * header_.spacing[1]),
+              (sample(c.x, c.y, c.z + h) - sample(c.x, c.y, c.z - h)) / (2 * h * header_.spacing[2])};
+}
+
+namespace {
+
+// The Blinn-Phong factors of Lighting for gradient g seen along ray direction
+// d with a headlight: {factor on the colour, specular term}.
+std::array<double, 2> blinnPhong(const Vec3& g, const Vec3& d, const Lighting& l) {
+  const double len = length(g);
+  if (!(len > 0)) return {l.ambient, 0.0};
+  const double ndl = std::abs(dot(g, d)) / len;
+  return {l.ambient + l.diffuse * ndl, l.specular * std::pow(ndl, l.power)};
+}
+
+}  // namespace
+
 Image ReferenceRenderer::render(const Camera& camera, const TransferFunction& tfIn,
                                 const ReferenceSettings& settings) const {
   const CameraFrame frame(camera, settings.width, settings.height);
@@ -71,6 +92,12 @@ Image ReferenceRenderer::render(const Camera& camera, const TransferFunction& tf
     throw Error(Errc::kInvalidArgument,
                 fmt::format("reference step {} voxels must be positive", settings.stepVoxels));
   const TransferFunction tf = bindToStore(tfIn, header_);
+  const bool iso = settings.mode == RenderMode::kIso;
+  const double isoValue = iso ? resolveIsoValue(settings.isoValue, tf) : 0.0;
+  if (iso && !std::isfinite(isoValue))
+    throw Error(Errc::kInvalidArgument,
+                "iso mode needs an iso value: the transfer function is transparent everywhere");
+  const auto isoColour = iso ? tf.sample(tf.normalise(isoValue)) : std::array<double, 4>{};
   const Box3 box = worldBox(header_);
   const double dx0 = referenceStep(header_);
   const double step = settings.stepVoxels * dx0;
@@ -92,11 +119,38 @@ Image ReferenceRenderer::render(const Camera& camera, const TransferFunction& tf
     const double dt = len / n;
     const double exponent = dt / dx0;  // opacity correction, ch. 20
     double r = 0, g = 0, b = 0, a = 0, maxT = -INFINITY;
+    // Voxel-space position at ray parameter t (voxel centre i at i).
+    auto voxelAt = [&](double t) {
+      const Vec3 c = (ray.origin + ray.dir * t) * invSpacing;
+      return Vec3{c.x - 0.5, c.y - 0.5, c.z - 0.5};
+    };
+    double prevV = -INFINITY, prevT = t0;  // iso: rays start outside the surface
     for (std::int64_t k = 0; k < std::int64_t(n); ++k) {
-      const Vec3 p = ray.origin + ray.dir * (t0 + (double(k) + 0.5) * dt);
-      const Vec3 c = p * invSpacing;
-      const double v = sample(c.x - 0.5, c.y - 0.5, c.z - 0.5);
+      const double tk = t0 + (double(k) + 0.5) * dt;
+      const Vec3 c = voxelAt(tk);
+      const double v = sample(c.x, c.y, c.z);
       if (std::isnan(v)) continue;
+      if (iso) {
+        if (v >= isoValue && prevV < isoValue) {
+          // Bisection between the bracketing samples (or the entry).
+          double lo = prevV == -INFINITY ? t0 : prevT, hi = tk;
+          if (prevV != -INFINITY)
+            for (int i = 0; i < 40; ++i) {
+              const double mid = 0.5 * (lo + hi);
+              const Vec3 m = voxelAt(mid);
+              (sample(m.x, m.y, m.z) >= isoValue ? hi : lo) = mid;
+            }
+          const auto l = blinnPhong(gradient(voxelAt(hi)), ray.dir, settings.lighting);
+          r = isoColour[0] * l[0] + l[1];
+          g = isoColour[1] * l[0] + l[1];
+          b = isoColour[2] * l[0] + l[1];
+          a = 1;
+          break;
+        }
+        prevV = v;
+        prevT = tk;
+        continue;
+      }
       const double t = tf.normalise(v);
       if (settings.mode == RenderMode::kMip) {
         maxT = std::max(maxT, t);
@@ -106,9 +160,11 @@ Image ReferenceRenderer::render(const Camera& camera, const TransferFunction& tf
       if (s[3] <= 0) continue;
       const double alpha = 1.0 - std::pow(1.0 - s[3], exponent);
       const double w = (1.0 - a) * alpha;
-      r += w * s[0];
-      g += w * s[1];
-      b += w * s[2];
+      std::array<double, 2> l{1.0, 0.0};
+      if (settings.shading) l = blinnPhong(gradient(c), ray.dir, settings.lighting);
+      r += w * (s[0] * l[0] + l[1]);
+      g += w * (s[1] * l[0] + l[1]);
+      b += w * (s[2] * l[0] + l[1]);
       a += w;
     }
     if (settings.mode == RenderMode::kMip) {

@@ -1,6 +1,6 @@
 // volstream render STORE [--size W H] [--camera FILE.json | --orbit N] [--tf PRESET|FILE]
-//   [--mode dvr|mip] [--gpu-budget MB] [--lod-tolerance PX] [--reference] [--stats FILE.json] -o
-//   OUT
+//   [--mode dvr|mip|iso] [--iso VALUE] [--shade] [--gpu-budget MB] [--lod-tolerance PX]
+//   [--caster fragment|compute] [--reference] [--stats FILE.json] -o OUT
 //
 // One frame to OUT (PNG or EXR), or an orbit of N frames into the folder OUT.
 // Each frame prints its time, bricks drawn per level, bytes uploaded, cache hit
@@ -9,6 +9,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <memory>
 #include <optional>
 #include <vector>
@@ -46,8 +47,11 @@ struct RenderArgs {
   double lodTolerance = 1.0;
   double errorBudget = 0.0;
   double step = 0.5;
-  double ert = 0.99;
+  double ert = 0.998;
   bool noEss = false;
+  bool shade = false;
+  double iso = std::numeric_limits<double>::quiet_NaN();
+  std::string caster = "fragment";
   bool reference = false;
   double referenceStep = 0.25;
   int maxPasses = 16;
@@ -79,12 +83,14 @@ void writeImage(const render::Image& image, const std::string& path) {
 int runRender(const RenderArgs& args) {
   const auto mode = render::parseRenderMode(args.mode);
   const auto platform = render::parseEglPlatform(args.eglPlatform);
+  const bool compute = args.caster == "compute";
   if (!mode || !platform || args.size.size() != 2 || args.size[0] <= 0 || args.size[1] <= 0 ||
-      args.orbit < 0 || !(args.gpuBudgetMb > 0) || !(args.uploadBudgetMb > 0) || args.maxPasses < 1)
+      args.orbit < 0 || !(args.gpuBudgetMb > 0) || !(args.uploadBudgetMb > 0) ||
+      args.maxPasses < 1 || (!compute && args.caster != "fragment"))
     throw render::Error(
         render::Errc::kInvalidArgument,
-        "bad option: --mode dvr|mip, --egl-platform auto|surfaceless|device, --size W H "
-        "> 0, --orbit >= 0, budgets > 0, --max-passes >= 1");
+        "bad option: --mode dvr|mip|iso, --egl-platform auto|surfaceless|device, --caster "
+        "fragment|compute, --size W H > 0, --orbit >= 0, budgets > 0, --max-passes >= 1");
   if (!args.camera.empty() && args.orbit > 0)
     throw render::Error(render::Errc::kInvalidArgument, "--camera and --orbit exclude each other");
 
@@ -111,6 +117,7 @@ int runRender(const RenderArgs& args) {
   render::RendererOptions options;
   options.gpuBudgetBytes = std::uint64_t(args.gpuBudgetMb * 1048576.0);
   options.uploadBytesPerFrame = std::uint64_t(args.uploadBudgetMb * 1048576.0);
+  options.caster = compute ? render::RayCaster::kCompute : render::RayCaster::kFragment;
   render::Renderer renderer(context, store, codecs, options);
   fmt::print("store     {} {} {}, {} levels; GPU cache {} slots ({})\n", args.store,
              store->header().dims.toString(), codec::toString(store->header().type),
@@ -128,6 +135,8 @@ int runRender(const RenderArgs& args) {
   settings.stepFactor = args.step;
   settings.ertThreshold = args.ert;
   settings.emptySpaceSkipping = !args.noEss;
+  settings.shading = args.shade;
+  settings.isoValue = args.iso;
 
   nlohmann::json records = nlohmann::json::array();
   for (std::size_t v = 0; v < cameras.size(); ++v) {
@@ -159,6 +168,9 @@ int runRender(const RenderArgs& args) {
         rs.height = settings.height;
         rs.mode = settings.mode;
         rs.stepVoxels = args.referenceStep;
+        rs.shading = settings.shading;
+        rs.lighting = settings.lighting;
+        rs.isoValue = settings.isoValue;
         const render::ImageDiff diff =
             render::compareImages(frame.image, reference->render(cameras[v], tf, rs));
         line += fmt::format(", vs reference: PSNR {:.2f} dB, max pixel error {:.4f} ({:.1f}/255)",
@@ -199,7 +211,15 @@ Command addRenderCommand(CLI::App& app) {
                   "Camera JSON file (eye, target, up, projection, fov_y_deg, ortho_height)");
   cmd->add_option("--orbit", args->orbit, "Render N views around the volume into the folder OUT");
   cmd->add_option("--tf", args->tf, "Transfer-function preset or JSON file (default grayscale)");
-  cmd->add_option("--mode", args->mode, "dvr | mip (default dvr)");
+  cmd->add_option("--mode", args->mode,
+                  "dvr | mip | iso (default dvr; iso: first hit of --iso, shaded)");
+  cmd->add_option("--iso", args->iso,
+                  "Iso value in store units (default: the lowest value the TF makes visible)");
+  cmd->add_flag("--shade", args->shade,
+                "DVR: Blinn-Phong shading with on-the-fly gradients (VTK's ambient 0.2, "
+                "diffuse 0.7, specular 0.2, power 10)");
+  cmd->add_option("--caster", args->caster,
+                  "Ray caster entry point: fragment | compute (default fragment)");
   cmd->add_option("--gpu-budget", args->gpuBudgetMb, "GPU brick cache in MB (default 256)");
   cmd->add_option("--upload-budget", args->uploadBudgetMb,
                   "Bricks uploaded per frame, in MB (default 64)");
@@ -211,7 +231,8 @@ Command addRenderCommand(CLI::App& app) {
       "Refine only bricks whose stored max error exceeds this (default 0; negative: ignore)");
   cmd->add_option("--step", args->step,
                   "Ray step as a fraction of the sampled level's voxel (default 0.5)");
-  cmd->add_option("--ert", args->ert, "Early ray termination opacity (default 0.99; 1 = off)");
+  cmd->add_option("--ert", args->ert,
+                  "Early ray termination opacity (default 0.998, below one 8-bit step; 1 = off)");
   cmd->add_flag("--no-ess", args->noEss, "Disable empty-space culling and skipping");
   cmd->add_flag("--reference", args->reference,
                 "Also render the CPU reference and print PSNR / max error");

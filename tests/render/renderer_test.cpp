@@ -140,6 +140,87 @@ TEST(Renderer, MipMatchesReference) {
   expectNoGlErrors();
 }
 
+// Blinn-Phong with on-the-fly gradients (central differences half a voxel
+// either side on both) and the first-hit iso-surface, against the reference.
+TEST(Renderer, ShadedAndIsoMatchReference) {
+  TestDir dir;
+  auto ml = buildPhantomStore(dir, "ml", "phantom:marschner-lobb:64x64x64:u8", 16);
+  {
+    Renderer renderer(glContext(), ml, codecs());
+    const ReferenceRenderer reference(*ml, codecs());
+    const TransferFunction tf = *TransferFunctionPresets::builtin().find("grayscale");
+    const Camera camera = obliqueCamera(*ml);
+    RenderSettings shaded = fullResolution();
+    shaded.shading = true;
+    ReferenceSettings rs{kSize, kSize};
+    rs.shading = true;
+    const Frame gpu = renderConverged(renderer, camera, tf, shaded);
+    const Image ref = reference.render(camera, tf, rs);
+    const ImageDiff diff = compareImages(gpu.image, ref);
+    const ImageDiff vsUnshaded =
+        compareImages(ref, reference.render(camera, tf, ReferenceSettings{kSize, kSize}));
+    std::printf("  shaded DVR: %s (shading changes the reference by %s)\n",
+                diff.toString().c_str(), vsUnshaded.toString().c_str());
+    EXPECT_GT(diff.psnr, 45.0);
+    EXPECT_LT(vsUnshaded.psnr, 30.0);  // the shading is really there
+  }
+  auto head = buildPhantomStore(dir, "head", "phantom:shepp-logan:64x64x64:u8", 16);
+  Renderer renderer(glContext(), head, codecs());
+  const ReferenceRenderer reference(*head, codecs());
+  const TransferFunction tf = sheppTf();
+  const Camera camera = obliqueCamera(*head);
+  RenderSettings iso = fullResolution(RenderMode::kIso);
+  iso.isoValue = 60;
+  ReferenceSettings risoSettings{kSize, kSize, RenderMode::kIso};
+  risoSettings.isoValue = iso.isoValue;
+  const Image riso = reference.render(camera, tf, risoSettings);
+  const Frame giso = renderConverged(renderer, camera, tf, iso);
+  const ImageDiff isoDiff = compareImages(giso.image, riso);
+  RenderSettings isoNoSkip = iso;
+  isoNoSkip.emptySpaceSkipping = false;
+  const Frame gisoAll = renderConverged(renderer, camera, tf, isoNoSkip);
+  const ImageDiff skipDiff = compareImages(giso.image, gisoAll.image);
+  std::printf("  iso %.1f: %s; skipping below the iso value: %.1f -> %.1f samples/ray, %s\n",
+              iso.isoValue, isoDiff.toString().c_str(), gisoAll.stats.samplesPerRay,
+              giso.stats.samplesPerRay, skipDiff.toString().c_str());
+  EXPECT_GT(coverage(riso), 0.1);
+  // A silhouette pixel whose ray just misses (or just hits) the surface
+  // between two samples differs whole; the bound is on the mean.
+  EXPECT_GT(isoDiff.psnr, 40.0);
+  // Leaping moves samples by float rounding only (t + k h against k
+  // additions of h), which can move a grazing hit: a tolerance, not zero.
+  EXPECT_GT(skipDiff.psnr, 60.0);
+  EXPECT_LT(giso.stats.samplesPerRay, 0.5 * gisoAll.stats.samplesPerRay);
+  expectNoGlErrors();
+}
+
+// The fragment and compute entry points run the same ray caster.
+TEST(Renderer, ComputeAndFragmentCastersAgree) {
+  TestDir dir;
+  auto store = buildPhantomStore(dir, "shepp", "phantom:shepp-logan:48x48x48:u8", 16);
+  RendererOptions computeOptions;
+  computeOptions.caster = RayCaster::kCompute;
+  Renderer fragment(glContext(), store, codecs());
+  Renderer compute(glContext(), store, codecs(), computeOptions);
+  const TransferFunction tf = sheppTf();
+  const Camera camera = obliqueCamera(*store);
+  for (bool shading : {false, true}) {
+    RenderSettings s = fullResolution();
+    s.width = 83;  // not a multiple of the 8x8 work groups
+    s.height = 61;
+    s.shading = shading;
+    const Frame a = renderConverged(fragment, camera, tf, s);
+    const Frame b = renderConverged(compute, camera, tf, s);
+    const ImageDiff diff = compareImages(a.image, b.image);
+    std::printf("  fragment vs compute%s: %s\n", shading ? " (shaded)" : "",
+                diff.toString().c_str());
+    EXPECT_LT(diff.maxError, 1e-5);
+    EXPECT_EQ(a.stats.samples, b.stats.samples);
+    EXPECT_GT(coverage(a.image), 0.1);
+  }
+  expectNoGlErrors();
+}
+
 // Coarser levels cost accuracy: against the reference the error never shrinks
 // as the tolerance grows, and fewer bricks are drawn.
 TEST(Renderer, ErrorGrowsWithLodTolerance) {

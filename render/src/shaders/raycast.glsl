@@ -106,11 +106,9 @@ float leap(float ts, float h, float te) {
 // converts a per-texel difference into a per-world-unit one.
 vec3 gradient(vec3 qa, vec3 texelWorld) {
   const vec3 e = 0.5 / uAtlasSize;
-  const float a = textureLod(uAtlas, qa + vec3(e.x, e.y, e.z), 0.0).r;
-  const float b = textureLod(uAtlas, qa + vec3(e.x, -e.y, -e.z), 0.0).r;
-  const float c = textureLod(uAtlas, qa + vec3(-e.x, e.y, -e.z), 0.0).r;
-  const float f = textureLod(uAtlas, qa + vec3(-e.x, -e.y, e.z), 0.0).r;
-  return vec3(a + b - c - f, a - b + c - f, a - b - c + f) * texelWorld;
+  return vec3(textureLod(uAtlas, qa + vec3(e.x, 0, 0), 0.0).r - textureLod(uAtlas, qa - vec3(e.x, 0, 0), 0.0).r,
+   textureLod(uAtlas, qa + vec3(0, e.y, 0), 0.0).r - textureLod(uAtlas, qa - vec3(0, e.y, 0), 0.0).r,
+   textureLod(uAtlas, qa + vec3(0, 0, e.z), 0.0).r - textureLod(uAtlas, qa - vec3(0, 0, e.z), 0.0).r) * texelWorld;
 }
 
 // Blinn-Phong with a headlight (light along -ray direction), two-sided as in
@@ -296,6 +294,18 @@ vec4 castRay(vec2 pixel) {
             }
             tEnd = max(tEnd, ts + 0.5 * h);  // at least this sample
           }
+#if VS_MODE == 2
+          if (gPrevS <= -1e29 && ts - h > t0) {
+            // After a leap, the sample before this one (in the leapt region) is
+            // what the crossing interpolates from, as without leaping.
+            const float v = textureLod(uAtlas, oa + da * (ts - h), 0.0).r;
+            gPrevS = v * uTfMap.x + uTfMap.y;
+            gPrevT = ts - h;
+#if VS_NAN_VOXELS
+            if (isnan(gPrevS)) gPrevS = -1e30;
+#endif
+          }
+#endif
           // Samples before tFull stand for a whole step.
           const float tFull = min(tEnd, t1 - 0.5 * h);
           bool done = false;

@@ -6,6 +6,7 @@
 #pragma once
 
 #include <cstdint>
+#include <limits>
 #include <vector>
 
 #include <volstream/brickstore/store.h>
@@ -24,6 +25,13 @@ struct ReferenceSettings {
   /// least two samples per voxel; the default is four).
   double stepVoxels = 0.25;
   int threads = 0;  ///< 0: hardware concurrency
+  /// DVR: Blinn-Phong shading (iso always shades). Gradients by central
+  /// differences of the trilinear field, half a voxel either side.
+  bool shading = false;
+  Lighting lighting;
+  /// Iso mode: the iso value (store units); NaN: resolveIsoValue's default.
+  /// The crossing is found by bisection between the samples that bracket it.
+  double isoValue = std::numeric_limits<double>::quiet_NaN();
 };
 
 class ReferenceRenderer {
@@ -42,6 +50,9 @@ class ReferenceRenderer {
   /// Trilinear value at voxel-space position c (voxel centre i at c = i), with
   /// clamp-to-edge outside: what the bricks' clamped aprons also hold.
   double sample(double cx, double cy, double cz) const;
+  /// Gradient of the trilinear field at voxel-space c by central differences
+  /// (half a voxel either side), in store units per world unit.
+  Vec3 gradient(const Vec3& c) const;
 
  private:
   brickstore::StoreHeader header_;

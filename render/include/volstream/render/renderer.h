@@ -48,7 +48,9 @@ struct RenderSettings {
   /// level-0 voxels of the smallest spacing); ch. 20 asks for at most 0.5.
   double stepFactor = 0.5;
   /// Early ray termination once accumulated opacity reaches this (>= 1: off).
-  double ertThreshold = 0.99;
+  /// The default leaves at most 0.2% of a pixel's colour out: below one step
+  /// of 8-bit output.
+  double ertThreshold = 0.998;
   /// Empty-space culling and skipping: whole nodes and sub-blocks of bricks
   /// whose value range is invisible (DVR; iso: below the iso value; MIP always
   /// samples everything).
