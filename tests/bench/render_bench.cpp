@@ -339,6 +339,7 @@ std::vector<VtkRun> readVtkRuns(const std::string& list) {
 static int run(int argc, char** argv) {
   std::string mriPath, cloudPath, cloud8Path, cloud64Path, outDir = "render-bench-out", jsonPath;
   std::string vtkGpu, vtkFixed, vtkGpuView0, vtkFixedView0, beforeRep, only, caster = "fragment";
+  bool shade = false;
   int size = 512, views = 12, reps = 3;
   double refStep = 0.25, refMaxMb = 1024, cloudBudgetMb = 0, ertOn = 0.99, stepFactor = 0.5;
   for (int i = 1; i < argc; ++i) {
@@ -381,6 +382,8 @@ static int run(int argc, char** argv) {
       vtkFixedView0 = next();
     else if (a == "--before-rep")
       beforeRep = next();
+    else if (a == "--shade")
+      shade = true;
     else if (a == "--caster")
       caster = next();
     else if (a == "--step")
@@ -439,6 +442,7 @@ static int run(int argc, char** argv) {
     rs.width = size;
     rs.height = size;
     rs.stepVoxels = refStep;
+    rs.shading = shade;
     const Rgb8 img = toRgb8(ref.render(peerCamera(h, 0, views), d.tf, rs));
     d.referenceSeconds = since(t);
     writeNpy(img, out / (tag + "_reference_view0.npy"));
@@ -546,6 +550,7 @@ static int run(int argc, char** argv) {
     rs.ertThreshold = c->ert ? ertOn : 1.0;
     rs.emptySpaceSkipping = c->ess;
     rs.stepFactor = stepFactor;
+    rs.shading = shade;
     vr::Frame f;
     for (int pass = 0; pass < 16; ++pass) {
       f = c->renderer->render(peerCamera(c->data->store->header(), 0, views), c->data->tf, rs);
@@ -586,7 +591,11 @@ static int run(int argc, char** argv) {
       rs.ertThreshold = c->ert ? ertOn : 1.0;
       rs.emptySpaceSkipping = c->ess;
       rs.stepFactor = stepFactor;
+      rs.shading = shade;
+    rs.shading = shade;
       rs.stepFactor = stepFactor;
+      rs.shading = shade;
+    rs.shading = shade;
       std::vector<double> ms;
       const CpuSnapshot c0 = cpuSnapshot();
       const auto t0 = Clock::now();
