@@ -199,6 +199,12 @@ BrickCacheCounters BrickCache::counters() const {
   return counters_;
 }
 
+std::optional<std::error_code> BrickCache::lastFailure(const BrickKey& key) const {
+  std::lock_guard lock(mutex_);
+  if (auto it = failures_.find(key); it != failures_.end()) return it->second;
+  return std::nullopt;
+}
+
 bool BrickCache::contains(const BrickKey& key) const {
   std::lock_guard lock(mutex_);
   auto it = entries_.find(key);
@@ -278,9 +284,11 @@ void BrickCache::finishLoadLocked(Entry& entry, std::error_code ec, bool prefetc
     counters_.bytesResident -= brickBytes_;
     --counters_.bricksResident;
     // Not cached: the next acquire retries. Waiters hold their own reference.
+    failures_[entry.key] = ec;
     entries_.erase(entry.key);
   } else {
     entry.state = Entry::State::kReady;
+    failures_.erase(entry.key);
     counters_.bytesRead += store_->find(entry.key)->payloadSize;
     if (prefetch) ++counters_.prefetchLoads;
     if (entry.pins == 0) {
@@ -315,8 +323,8 @@ void BrickCache::workerLoop() {
     const PrefetchRequest request = pending_.back();
     pending_.pop_back();
     const BrickInfo* info = store_->find(request.key);
-    if (!info || info->empty()) {
-      notifyIfIdleLocked();
+    if (!info || info->empty() || failures_.count(request.key)) {
+      notifyIfIdleLocked();  // (a brick whose last load failed is retried by acquire only)
       continue;
     }
     if (auto it = entries_.find(request.key); it != entries_.end()) {

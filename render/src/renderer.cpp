@@ -12,6 +12,7 @@
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
+#include <volstream/brickstore/brick_cache.h>
 #include <volstream/codec/check.h>
 #include <volstream/render/brick_occupancy.h>
 #include <volstream/render/errc.h>
@@ -29,10 +30,12 @@ std::string FrameStats::toString() const {
   return fmt::format(
       "frame {}: {:.1f} ms, drawn{} ({} empty skipped), uploaded {} bricks / {:.2f} MiB, "
       "hit rate {:.3f}, completeness {:.3f} ({}/{}), samples/ray {:.1f}, resident {}/{}, "
-      "evictions {}, load errors {}{}",
+      "evictions {}, load errors {}{}{}",
       frame, ms, levels, emptyNodes, uploads, double(bytesUploaded) / (1024.0 * 1024.0),
       cacheHitRate, completeness, bricksResident, bricksWanted, samplesPerRay, residentSlots,
-      slotCount, evictions, loadErrors, budgetLimited ? ", capped by the GPU cache" : "");
+      slotCount, evictions, loadErrors,
+      requested > 0 ? fmt::format(", requested {}", requested) : "",
+      budgetLimited ? ", capped by the GPU cache" : "");
 }
 
 namespace {
@@ -84,6 +87,13 @@ struct Renderer::Impl {
   std::array<std::uint32_t, 3> slotGrid{};  // slots per atlas axis
   PageTable pageTable{1};
   std::unordered_set<BrickKey, brickstore::BrickKeyHash> failed;  // not retried
+  std::unique_ptr<brickstore::BrickCache> cpuCache;   // decoded bricks between store and GPU
+  std::vector<brickstore::PrefetchRequest> requests;  // this frame's, for the loaders
+  // Persistently mapped pixel-unpack ring for uploads (RendererOptions::pboUploads).
+  GLuint pbo = 0;
+  std::byte* pboMap = nullptr;
+  std::size_t pboBytes = 0, pboOffset = 0;
+  GLsync pboFence = nullptr;
   std::uint64_t totalLoadErrors = 0;
   std::uint64_t frame = 0;
   std::vector<std::byte> scratch;
@@ -122,6 +132,12 @@ struct Renderer::Impl {
       : context(ctx), store(std::move(s)), codecs(c), options(o), selector(*store) {}
 
   ~Impl() {
+    cpuCache.reset();  // stops the loaders before anything they use goes
+    waitForPbo();
+    if (pbo) {
+      glUnmapNamedBuffer(pbo);
+      glDeleteBuffers(1, &pbo);
+    }
     const GLuint textures[] = {atlas, lookup, tfTexture, colour};
     glDeleteTextures(4, textures);
     const GLuint buffers[] = {nodeBuffer, counterBuffer, tfTableBuffer};
@@ -165,6 +181,22 @@ struct Renderer::Impl {
     for (GLenum wrap : {GL_TEXTURE_WRAP_S, GL_TEXTURE_WRAP_T, GL_TEXTURE_WRAP_R})
       glTextureParameteri(atlas, wrap, GL_CLAMP_TO_EDGE);
     scratch.resize(brickBytes);
+    if (options.pboUploads) {
+      pboBytes = std::max<std::size_t>(
+          2 * brickBytes, std::min<std::uint64_t>(options.uploadBytesPerFrame, 64u << 20) /
+                              brickBytes * brickBytes);
+      glCreateBuffers(1, &pbo);
+      const GLbitfield flags = GL_MAP_WRITE_BIT | GL_MAP_PERSISTENT_BIT | GL_MAP_COHERENT_BIT;
+      glNamedBufferStorage(pbo, GLsizeiptr(pboBytes), nullptr, flags);
+      pboMap = static_cast<std::byte*>(glMapNamedBufferRange(pbo, 0, GLsizeiptr(pboBytes), flags));
+      if (!pboMap)
+        throw Error(Errc::kGlError,
+                    fmt::format("cannot map a {} byte pixel-unpack buffer", pboBytes));
+    }
+    if (options.cpuCacheBytes > 0)
+      cpuCache = std::make_unique<brickstore::BrickCache>(
+          store, codecs, std::max<std::uint64_t>(options.cpuCacheBytes, brickBytes),
+          std::max(1, options.loaderThreads));
 
     subBlocks = subBlockGrid(layout.brickSize());
     const std::uint32_t slots = pageTable.slotCount();
@@ -285,30 +317,87 @@ struct Renderer::Impl {
     fboHeight = height;
   }
 
-  // Reads, decodes and uploads `key` into a fresh slot. Returns the slot, or
-  // nullopt when no slot is free of pins or the brick is unreadable (counted).
-  std::optional<std::uint32_t> load(const BrickKey& key, FrameStats& stats) {
-    if (failed.count(key)) return std::nullopt;
-    const auto insertion = pageTable.insert(key);
-    if (!insertion) return std::nullopt;
-    if (const std::error_code ec = store->readBrick(key, codecs, scratch)) {
-      pageTable.erase(key);
-      failed.insert(key);
-      ++stats.loadErrors;
-      ++totalLoadErrors;
-      spdlog::warn("{}: brick {} unreadable ({}); its ancestor is drawn instead", store->path(),
-                   key.toString(), ec.message());
-      return std::nullopt;
+  // Marks `key` unreadable (its ancestor is drawn instead; not retried).
+  void markFailed(const BrickKey& key, std::error_code ec, FrameStats& stats) {
+    failed.insert(key);
+    ++stats.loadErrors;
+    ++totalLoadErrors;
+    spdlog::warn("{}: brick {} unreadable ({}); its ancestor is drawn instead", store->path(),
+                 key.toString(), ec.message());
+  }
+
+  // Uploads one decoded brick into `slot`: through the persistently mapped
+  // pixel-unpack ring when PBO uploads are on, else straight from memory.
+  void uploadBrick(std::uint32_t slot, std::span<const std::byte> voxels) {
+    const auto o = slotOrigin(slot);
+    const void* source = voxels.data();
+    if (pboMap) {
+      if (pboOffset + brickBytes > pboBytes) {
+        // The ring is full within this frame: wait until the GPU has consumed it.
+        waitForPbo();
+        pboFence = glFenceSync(GL_SYNC_GPU_COMMANDS_COMPLETE, 0);
+        waitForPbo();
+        pboOffset = 0;
+      }
+      if (pboOffset == 0) waitForPbo();  // the previous frame's uploads
+      std::memcpy(pboMap + pboOffset, voxels.data(), brickBytes);
+      glBindBuffer(GL_PIXEL_UNPACK_BUFFER, pbo);
+      source = reinterpret_cast<const void*>(std::uintptr_t(pboOffset));
+      pboOffset += brickBytes;
     }
-    const auto o = slotOrigin(insertion->slot);
     glTextureSubImage3D(atlas, 0, GLint(o[0]), GLint(o[1]), GLint(o[2]), GLsizei(edge),
-                        GLsizei(edge), GLsizei(edge), texel.format, texel.type, scratch.data());
-    stats.bytesUploaded += brickBytes;
-    subBlockRanges(scratch, store->header().type, edge, store->layout().apron(), subBlocks,
+                        GLsizei(edge), GLsizei(edge), texel.format, texel.type, source);
+    if (pboMap) glBindBuffer(GL_PIXEL_UNPACK_BUFFER, 0);
+    subBlockRanges(voxels, store->header().type, edge, store->layout().apron(), subBlocks,
                    rangeScratch);
     std::copy(rangeScratch.begin(), rangeScratch.end(),
-              slotRanges.begin() + std::ptrdiff_t(insertion->slot) * subBlocks.count());
-    slotClassifiedAt[insertion->slot] = 0;
+              slotRanges.begin() + std::ptrdiff_t(slot) * subBlocks.count());
+    slotClassifiedAt[slot] = 0;
+  }
+
+  void waitForPbo() {
+    if (!pboFence) return;
+    glClientWaitSync(pboFence, GL_SYNC_FLUSH_COMMANDS_BIT, GLuint64{10'000'000'000});
+    glDeleteSync(pboFence);
+    pboFence = nullptr;
+  }
+
+  // Reads (or takes from the CPU cache), decodes and uploads `key` into a
+  // fresh slot. Returns the slot, or nullopt when no slot is free of pins, the
+  // brick is unreadable (counted, not retried), or — with `wait` false and a
+  // CPU cache — it is not decoded yet (the caller asks the loaders for it).
+  std::optional<std::uint32_t> load(const BrickKey& key, FrameStats& stats, bool wait) {
+    if (failed.count(key)) return std::nullopt;
+    if (!cpuCache) {
+      const auto insertion = pageTable.insert(key);
+      if (!insertion) return std::nullopt;
+      if (const std::error_code ec = store->readBrick(key, codecs, scratch)) {
+        pageTable.erase(key);
+        markFailed(key, ec, stats);
+        return std::nullopt;
+      }
+      uploadBrick(insertion->slot, scratch);
+      stats.bytesUploaded += brickBytes;
+      return insertion->slot;
+    }
+    brickstore::PinnedBrick brick;
+    if (wait) {
+      brickstore::AcquireResult r = cpuCache->acquire(key);
+      if (!r) {
+        markFailed(key, r.error, stats);
+        return std::nullopt;
+      }
+      brick = std::move(r.brick);
+    } else if (auto resident = cpuCache->tryAcquire(key)) {
+      brick = std::move(*resident);
+    } else {
+      if (const auto ec = cpuCache->lastFailure(key)) markFailed(key, *ec, stats);
+      return std::nullopt;
+    }
+    const auto insertion = pageTable.insert(key);
+    if (!insertion) return std::nullopt;
+    uploadBrick(insertion->slot, brick.voxels());
+    stats.bytesUploaded += brickBytes;
     return insertion->slot;
   }
 
@@ -412,7 +501,7 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
     if (!fallback(draws[m]) && !pageTable.find(root) && !failed.count(root)) {
       // Nothing resident above this node: the root is loaded now, whatever the
       // upload budget, because otherwise the frame would have a hole.
-      load(root, stats);
+      load(root, stats, /*wait=*/true);
       fallback(draws[m]);
     }
 
@@ -425,23 +514,46 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
       return na.projectedVoxelPx > nb.projectedVoxelPx;
     return na.key < nb.key;
   });
+  // With a CPU cache, what is not uploaded now is requested from its loader
+  // threads (the same priorities; the newest frame's list replaces older ones),
+  // and without waitForBricks a frame uploads only bricks already decoded.
+  const bool wait = !cpuCache || options.waitForBricks;
+  bool uploadsDone = false;  // the upload budget is spent, or no slot is free of pins
+  requests.clear();
   for (std::size_t m : missing) {
     Draw& d = draws[m];
-    const BrickKey& key = selection.nodes[d.node].key;
-    if (const auto slot = pageTable.touch(key)) {  // the root, loaded above
-      d.source = key;
+    const SelectedNode& node = selection.nodes[d.node];
+    if (const auto slot = pageTable.touch(node.key)) {  // the root, loaded above
+      d.source = node.key;
       d.slot = *slot;
       continue;
     }
-    if (stats.bytesUploaded > 0 && stats.bytesUploaded + brickBytes > options.uploadBytesPerFrame)
-      break;
-    const std::uint64_t bytesBefore = stats.bytesUploaded;
-    if (const auto slot = load(key, stats)) {
-      d.source = key;
-      d.slot = *slot;
-    } else if (stats.bytesUploaded == bytesBefore && !failed.count(key)) {
-      break;  // every slot pinned (cannot happen while wanted < slots; defensive)
+    if (failed.count(node.key)) continue;
+    if (!uploadsDone && stats.bytesUploaded > 0 &&
+        stats.bytesUploaded + brickBytes > options.uploadBytesPerFrame)
+      uploadsDone = true;
+    if (!uploadsDone) {
+      if (const auto slot = load(node.key, stats, wait)) {
+        d.source = node.key;
+        d.slot = *slot;
+        continue;
+      }
+      if (failed.count(node.key)) continue;
+      // Waiting, nullopt means every slot is pinned (cannot happen while
+      // wanted < slots; defensive); else the brick is not decoded yet.
+      if (wait) uploadsDone = true;
     }
+    if (cpuCache) requests.push_back({node.key, float(node.projectedVoxelPx)});
+  }
+  if (cpuCache) {
+    stats.requested = std::uint32_t(requests.size());
+    cpuCache->prefetch(std::move(requests));
+    requests = {};
+  }
+  if (pboMap && pboOffset > 0) {
+    waitForPbo();
+    pboFence = glFenceSync(GL_SYNC_GPU_COMMANDS_COMPLETE, 0);  // this frame's uploads
+    pboOffset = 0;
   }
 
   // A wanted brick that cannot be read is replaced by its nearest readable
@@ -459,7 +571,7 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
         break;
       }
       if (failed.count(*a)) continue;
-      if (const auto slot = load(*a, stats)) {
+      if (const auto slot = load(*a, stats, /*wait=*/true)) {
         d.source = *a;
         d.slot = *slot;
         break;
@@ -570,9 +682,9 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
   glProgramUniform1i(program, uniform("uSubBlockCount"), GLint(subBlocks.perAxis));
   glProgramUniform1i(program, uniform("uSkipSubBlocks"), skipSubBlocks ? 1 : 0);
   glProgramUniform1i(program, uniform("uTfTableSize"), kTfTableSize);
-  vec3("uLevel0Scale", Vec3{1.0 / (header.spacing[0] * atlasSize[0]),
-                            1.0 / (header.spacing[1] * atlasSize[1]),
-                            1.0 / (header.spacing[2] * atlasSize[2])});
+  vec3("uLevel0Scale",
+       Vec3{1.0 / (header.spacing[0] * atlasSize[0]), 1.0 / (header.spacing[1] * atlasSize[1]),
+            1.0 / (header.spacing[2] * atlasSize[2])});
   glProgramUniform1f(program, uniform("uLevel0Step"), float(settings.stepFactor * minSpacing));
   if (iso) {
     const double x = tf.normalise(isoValue);

@@ -592,10 +592,10 @@ static int run(int argc, char** argv) {
       rs.emptySpaceSkipping = c->ess;
       rs.stepFactor = stepFactor;
       rs.shading = shade;
-    rs.shading = shade;
+      rs.shading = shade;
       rs.stepFactor = stepFactor;
       rs.shading = shade;
-    rs.shading = shade;
+      rs.shading = shade;
       std::vector<double> ms;
       const CpuSnapshot c0 = cpuSnapshot();
       const auto t0 = Clock::now();

@@ -342,14 +342,24 @@ TEST(BrickCache, ReportsACorruptBrickWithoutBreakingOthers) {
   EXPECT_TRUE(ts.matches(r.brick));
   // Not cached: a second acquire reads (and fails) again.
   EXPECT_EQ(cache.acquire(bad).error, Errc::kChecksumMismatch);
+  EXPECT_EQ(cache.lastFailure(bad), std::error_code(Errc::kChecksumMismatch));
+  EXPECT_FALSE(cache.lastFailure(good));
+  // Prefetch skips a brick whose last load failed (only acquire retries it).
   cache.prefetch({{bad, 2.0f}, {ts.stored[5], 1.0f}});
   cache.waitIdle();
   EXPECT_TRUE(cache.contains(ts.stored[5]));
   EXPECT_FALSE(cache.contains(bad));
   const BrickCacheCounters c = cache.counters();
-  EXPECT_EQ(c.loadErrors, 3u);
+  EXPECT_EQ(c.loadErrors, 2u);
   EXPECT_EQ(c.bricksResident, 2u);
   expectConsistent(cache);
+
+  // A failure seen first by a prefetch worker is recorded the same way.
+  BrickCache fresh(store, ts.codecs, 8 * ts.brickBytes(), 1);
+  fresh.prefetch({{bad, 1.0f}});
+  fresh.waitIdle();
+  EXPECT_EQ(fresh.lastFailure(bad), std::error_code(Errc::kChecksumMismatch));
+  EXPECT_EQ(fresh.counters().loadErrors, 1u);
 }
 
 TEST(BrickCache, PrefetchLoadsTheHighestPrioritiesThatFitTheBudget) {

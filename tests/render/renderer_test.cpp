@@ -2,8 +2,10 @@
 // first-class output"): images compared within stated tolerances on phantoms.
 #include <volstream/render/renderer.h>
 
+#include <chrono>
 #include <cmath>
 #include <fstream>
+#include <thread>
 
 #include <fmt/format.h>
 #include <gtest/gtest.h>
@@ -21,6 +23,7 @@ using testing::codecs;
 using testing::expectNoGlErrors;
 using testing::glContext;
 using volstream::testing::TestDir;
+using namespace std::chrono_literals;
 
 constexpr int kSize = 96;
 
@@ -159,8 +162,8 @@ TEST(Renderer, ShadedAndIsoMatchReference) {
     const ImageDiff diff = compareImages(gpu.image, ref);
     const ImageDiff vsUnshaded =
         compareImages(ref, reference.render(camera, tf, ReferenceSettings{kSize, kSize}));
-    std::printf("  shaded DVR: %s (shading changes the reference by %s)\n",
-                diff.toString().c_str(), vsUnshaded.toString().c_str());
+    std::printf("  shaded DVR: %s (shading changes the reference by %s)\n", diff.toString().c_str(),
+                vsUnshaded.toString().c_str());
     EXPECT_GT(diff.psnr, 45.0);
     EXPECT_LT(vsUnshaded.psnr, 30.0);  // the shading is really there
   }
@@ -351,6 +354,47 @@ TEST(Renderer, OutOfCoreRendersWithoutHolesAndConverges) {
   expectNoGlErrors();
 }
 
+// With a CPU cache (smaller than the view) and loader threads, a frame that
+// does not wait for the disk draws ancestors until the loaders deliver; the
+// view converges to the same image as synchronous loading.
+TEST(Renderer, AsynchronousLoadingConvergesWithoutHoles) {
+  TestDir dir;
+  auto store = buildPhantomStore(dir, "big", "phantom:shepp-logan:96x96x96:u8", 16);
+  const std::uint64_t level0Bytes = store->header().dims.voxelCount();
+  RendererOptions async;
+  async.gpuBudgetBytes = 2 * level0Bytes;  // full resolution: many bricks to wait for
+  async.cpuCacheBytes = level0Bytes / 4;   // fewer than the view wants at once
+  async.loaderThreads = 2;
+  async.waitForBricks = false;
+  Renderer renderer(glContext(), store, codecs(), async);
+  const TransferFunction tf = sheppTf();
+  RenderSettings s = fullResolution();
+  s.width = s.height = 64;
+  const Camera camera = orbitCamera(worldBox(store->header()), 1, 6, 40, 20);
+  Frame f = renderer.render(camera, tf, s);
+  EXPECT_EQ(f.stats.holes, 0u);
+  EXPECT_GT(f.stats.requested, 0u);
+  EXPECT_LT(f.stats.completeness, 1.0);  // only the root could be there
+  int frames = 1;
+  const auto start = std::chrono::steady_clock::now();
+  while (f.stats.completeness < 1.0 && std::chrono::steady_clock::now() - start < 20s) {
+    std::this_thread::sleep_for(2ms);
+    f = renderer.render(camera, tf, s);
+    ++frames;
+    ASSERT_EQ(f.stats.holes, 0u);
+    ASSERT_LE(f.stats.residentSlots, renderer.slotCount());
+  }
+  std::printf("  asynchronous: complete after %d frames: %s\n", frames, f.stats.toString().c_str());
+  ASSERT_EQ(f.stats.completeness, 1.0);
+  RendererOptions sync;
+  sync.gpuBudgetBytes = async.gpuBudgetBytes;  // the same selection (capped by the cache)
+  sync.pboUploads = false;                     // also: the PBO ring and direct uploads agree
+  Renderer reference(glContext(), store, codecs(), sync);
+  const Frame full = renderConverged(reference, camera, tf, s);
+  EXPECT_LT(compareImages(f.image, full.image).maxError, 1e-6);
+  expectNoGlErrors();
+}
+
 // Empty-space skipping is exact; early ray termination at 0.99 changes no
 // channel by more than the 1% of transmittance it gives up. Both cut samples.
 TEST(Renderer, EmptySpaceSkippingAndEarlyTerminationKeepTheImageAndCutSamples) {
@@ -405,19 +449,40 @@ TEST(Renderer, CorruptBrickDrawsItsAncestorAndCountsAnError) {
     file.write(&garbage, 1);
   }
   auto corrupt = brickstore::Store::open(store->path());
-  Renderer renderer(glContext(), corrupt, codecs());
   const TransferFunction tf = sheppTf();
   const Camera camera = obliqueCamera(*corrupt);
-  const Frame first = renderer.render(camera, tf, fullResolution());
-  EXPECT_EQ(first.stats.loadErrors, 1u);
-  EXPECT_EQ(first.stats.holes, 0u);
-  EXPECT_LT(first.stats.completeness, 1.0);
-  const Frame second = renderer.render(camera, tf, fullResolution());
-  EXPECT_EQ(second.stats.loadErrors, 0u);
-  EXPECT_EQ(second.stats.totalLoadErrors, 1u);
-  EXPECT_EQ(second.stats.bricksDrawnPerLevel[1], 1u);  // the parent stands in
-  EXPECT_NEAR(coverage(second.image), coverage(first.image), 0.02);
-  EXPECT_GT(coverage(second.image), 0.1);
+  {
+    Renderer renderer(glContext(), corrupt, codecs());
+    const Frame first = renderer.render(camera, tf, fullResolution());
+    EXPECT_EQ(first.stats.loadErrors, 1u);
+    EXPECT_EQ(first.stats.holes, 0u);
+    EXPECT_LT(first.stats.completeness, 1.0);
+    const Frame second = renderer.render(camera, tf, fullResolution());
+    EXPECT_EQ(second.stats.loadErrors, 0u);
+    EXPECT_EQ(second.stats.totalLoadErrors, 1u);
+    EXPECT_EQ(second.stats.bricksDrawnPerLevel[1], 1u);  // the parent stands in
+    EXPECT_NEAR(coverage(second.image), coverage(first.image), 0.02);
+    EXPECT_GT(coverage(second.image), 0.1);
+  }
+  // The same through the CPU cache's loader threads: the failure they see is
+  // counted once and the parent stands in.
+  RendererOptions async;
+  async.cpuCacheBytes = 64u << 20;
+  async.waitForBricks = false;
+  Renderer renderer(glContext(), corrupt, codecs(), async);
+  Frame f = renderer.render(camera, tf, fullResolution());
+  for (int i = 0; i < 2000 && f.stats.totalLoadErrors == 0; ++i) {
+    std::this_thread::sleep_for(1ms);
+    f = renderer.render(camera, tf, fullResolution());
+    ASSERT_EQ(f.stats.holes, 0u);
+  }
+  EXPECT_EQ(f.stats.totalLoadErrors, 1u);
+  for (int i = 0; i < 2000 && f.stats.bricksDrawnPerLevel[1] != 1u; ++i) {
+    std::this_thread::sleep_for(1ms);
+    f = renderer.render(camera, tf, fullResolution());
+  }
+  EXPECT_EQ(f.stats.bricksDrawnPerLevel[1], 1u);
+  EXPECT_EQ(f.stats.totalLoadErrors, 1u);
   expectNoGlErrors();
 }
 

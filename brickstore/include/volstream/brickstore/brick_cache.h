@@ -176,6 +176,11 @@ class BrickCache {
   BrickCacheCounters counters() const;
   /// Whether `key` is resident now (ready, not in flight). Counts nothing.
   bool contains(const BrickKey& key) const;
+  /// The error of the most recent load of `key` if that load failed (by
+  /// acquire or prefetch); cleared when a later load succeeds. Prefetch skips
+  /// such keys (only acquire retries them), so a renderer that prefetches can
+  /// tell a brick that is still coming from one that will not come.
+  std::optional<std::error_code> lastFailure(const BrickKey& key) const;
 
  private:
   friend class PinnedBrick;
@@ -213,7 +218,8 @@ class BrickCache {
   std::unordered_map<BrickKey, std::shared_ptr<Entry>, BrickKeyHash> entries_;
   std::list<Entry*> lru_;                 // ready, unpinned entries; front = least recently used
   std::vector<PrefetchRequest> pending_;  // sorted so that back() is the next to load
-  std::uint64_t generation_ = 0;          // bumped by every prefetch() call
+  std::unordered_map<BrickKey, std::error_code, BrickKeyHash> failures_;  // see lastFailure()
+  std::uint64_t generation_ = 0;  // bumped by every prefetch() call
   int inFlight_ = 0;
   std::uint64_t liveHandles_ = 0;  // PinnedBricks alive, empty-brick ones included
   bool stop_ = false;

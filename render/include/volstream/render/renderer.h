@@ -37,6 +37,22 @@ struct RendererOptions {
   /// for the next frame and the nearest resident ancestor stands in meanwhile.
   std::uint64_t uploadBytesPerFrame = std::uint64_t{64} << 20;
   RayCaster caster = RayCaster::kFragment;
+  /// Uploads go through a persistently mapped pixel-unpack buffer ring (of
+  /// min(uploadBytesPerFrame, 64 MiB)) instead of straight from client memory.
+  bool pboUploads = true;
+  /// A CPU cache of decoded bricks (brickstore::BrickCache) between the store
+  /// and the GPU, of this many bytes; 0: none (bricks are read and decoded on
+  /// the render thread when a frame wants them). With a cache, the bricks a
+  /// frame wants but does not upload are requested from `loaderThreads`
+  /// loader threads by priority, so that later frames find them decoded.
+  std::uint64_t cpuCacheBytes = 0;
+  int loaderThreads = 2;
+  /// With a CPU cache: true, a frame loads what it wants within
+  /// uploadBytesPerFrame, waiting for reads; false, it uploads only bricks the
+  /// loaders have already decoded and never waits for the disk (except for the
+  /// root when nothing at all is resident): the nearest resident ancestor
+  /// stands in and completeness reports the rest.
+  bool waitForBricks = true;
 };
 
 struct RenderSettings {
@@ -78,6 +94,7 @@ struct FrameStats {
   std::uint32_t loadErrors = 0;       ///< bricks that failed to read or decode this frame
   std::uint64_t totalLoadErrors = 0;  ///< since construction (failed bricks are not retried)
   std::uint32_t holes = 0;  ///< wanted nodes with no resident brick at any level (root unreadable)
+  std::uint32_t requested = 0;  ///< bricks handed to the CPU cache's loaders (0 without one)
   std::uint64_t rays = 0, samples = 0;  ///< rays that hit the volume, samples they took
   double samplesPerRay = 0;
   bool budgetLimited = false;  ///< the selection was capped by the GPU cache's capacity
