@@ -28,7 +28,7 @@ struct ReferenceSettings {
   /// DVR: Blinn-Phong shading (iso always shades). Gradients by central
   /// differences of the trilinear field, half a voxel either side.
   bool shading = false;
-  Lighting lighting;
+  Lighting lighting{};
   /// Iso mode: the iso value (store units); NaN: resolveIsoValue's default.
   /// The crossing is found by bisection between the samples that bracket it.
   double isoValue = std::numeric_limits<double>::quiet_NaN();

@@ -73,7 +73,7 @@ struct RenderSettings {
   bool emptySpaceSkipping = true;
   /// DVR: Blinn-Phong shading with on-the-fly gradients. Iso always shades.
   bool shading = false;
-  Lighting lighting;
+  Lighting lighting{};
   /// Iso mode: the iso value in store units; NaN: resolveIsoValue's default.
   double isoValue = std::numeric_limits<double>::quiet_NaN();
 };
