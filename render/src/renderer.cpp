@@ -58,7 +58,7 @@ struct TexelFormat {
   double valueScale;  // texel value (normalised for integer formats) -> store value
 };
 
-TexelFormat texelFormat(codec::VoxelType type) {
+TexelFormat texelFormat(codec::VoxelType type, bool halfFloat) {
   switch (type) {
     case codec::VoxelType::kU8:
       return {GL_R8, GL_RED, GL_UNSIGNED_BYTE, 255.0};
@@ -67,8 +67,8 @@ TexelFormat texelFormat(codec::VoxelType type) {
     // SNORM maps -32768 and -32767 both to -1: one value of 65536 is off by one.
     case codec::VoxelType::kI16:
       return {GL_R16_SNORM, GL_RED, GL_SHORT, 32767.0};
-    case codec::VoxelType::kF32:
-      return {GL_R32F, GL_RED, GL_FLOAT, 1.0};
+    case codec::VoxelType::kF32:  // R16F: converted on upload (11-bit mantissa, max 65504)
+      return {halfFloat ? GLenum(GL_R16F) : GLenum(GL_R32F), GL_RED, GL_FLOAT, 1.0};
   }
   return {GL_R8, GL_RED, GL_UNSIGNED_BYTE, 255.0};
 }
@@ -83,7 +83,8 @@ struct Renderer::Impl {
   LodSelector selector;
   TexelFormat texel;
   std::uint32_t edge = 0;  // stored brick edge E = B + 2A
-  std::size_t brickBytes = 0;
+  std::size_t brickBytes = 0;  // one decoded brick in memory (what an upload reads)
+  std::size_t slotBytes = 0;   // one brick in the atlas (less for f32 as R16F)
   std::array<std::uint32_t, 3> slotGrid{};  // slots per atlas axis
   PageTable pageTable{1};
   std::unordered_set<BrickKey, brickstore::BrickKeyHash> failed;  // not retried
@@ -153,12 +154,16 @@ struct Renderer::Impl {
     const auto& layout = store->layout();
     edge = layout.storedEdge();
     brickBytes = store->brickShape().byteSize();
-    texel = texelFormat(store->header().type);
-    const std::uint64_t wanted = options.gpuBudgetBytes / brickBytes;
+    slotBytes = brickBytes;
+    texel = texelFormat(store->header().type, options.halfFloatAtlas);
+    // R16F holds 2 bytes per voxel whatever the upload type.
+    if (options.halfFloatAtlas && store->header().type == codec::VoxelType::kF32)
+      slotBytes = brickBytes / 2;
+    const std::uint64_t wanted = options.gpuBudgetBytes / slotBytes;
     if (wanted < 1)
       throw Error(Errc::kInvalidArgument,
                   fmt::format("GPU budget of {} bytes holds no brick of {} bytes ({}^3 {})",
-                              options.gpuBudgetBytes, brickBytes, edge,
+                              options.gpuBudgetBytes, slotBytes, edge,
                               codec::toString(store->header().type)));
     GLint maxSize = 0;
     glGetIntegerv(GL_MAX_3D_TEXTURE_SIZE, &maxSize);
@@ -181,7 +186,10 @@ struct Renderer::Impl {
     for (GLenum wrap : {GL_TEXTURE_WRAP_S, GL_TEXTURE_WRAP_T, GL_TEXTURE_WRAP_R})
       glTextureParameteri(atlas, wrap, GL_CLAMP_TO_EDGE);
     scratch.resize(brickBytes);
-    if (options.pboUploads) {
+    const std::string& glRenderer = context.renderer();
+    const bool software = glRenderer.find("llvmpipe") != std::string::npos ||
+                          glRenderer.find("softpipe") != std::string::npos;
+    if (options.pboUploads.value_or(!software)) {
       pboBytes = std::max<std::size_t>(
           2 * brickBytes, std::min<std::uint64_t>(options.uploadBytesPerFrame, 64u << 20) /
                               brickBytes * brickBytes);
@@ -217,7 +225,7 @@ struct Renderer::Impl {
         double(atlasBytes()) / 1048576.0, double(options.gpuBudgetBytes) / 1048576.0);
   }
 
-  std::uint64_t atlasBytes() const { return std::uint64_t(pageTable.slotCount()) * brickBytes; }
+  std::uint64_t atlasBytes() const { return std::uint64_t(pageTable.slotCount()) * slotBytes; }
 
   std::array<std::uint32_t, 3> slotOrigin(std::uint32_t slot) const {
     return {slot % slotGrid[0] * edge, slot / slotGrid[0] % slotGrid[1] * edge,
@@ -328,7 +336,8 @@ struct Renderer::Impl {
 
   // Uploads one decoded brick into `slot`: through the persistently mapped
   // pixel-unpack ring when PBO uploads are on, else straight from memory.
-  void uploadBrick(std::uint32_t slot, std::span<const std::byte> voxels) {
+  void uploadBrick(std::uint32_t slot, std::span<const std::byte> voxels, FrameStats& stats) {
+    const auto start = std::chrono::steady_clock::now();
     const auto o = slotOrigin(slot);
     const void* source = voxels.data();
     if (pboMap) {
@@ -348,6 +357,8 @@ struct Renderer::Impl {
     glTextureSubImage3D(atlas, 0, GLint(o[0]), GLint(o[1]), GLint(o[2]), GLsizei(edge),
                         GLsizei(edge), GLsizei(edge), texel.format, texel.type, source);
     if (pboMap) glBindBuffer(GL_PIXEL_UNPACK_BUFFER, 0);
+    stats.uploadMs +=
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
     subBlockRanges(voxels, store->header().type, edge, store->layout().apron(), subBlocks,
                    rangeScratch);
     std::copy(rangeScratch.begin(), rangeScratch.end(),
@@ -376,7 +387,7 @@ struct Renderer::Impl {
         markFailed(key, ec, stats);
         return std::nullopt;
       }
-      uploadBrick(insertion->slot, scratch);
+      uploadBrick(insertion->slot, scratch, stats);
       stats.bytesUploaded += brickBytes;
       return insertion->slot;
     }
@@ -396,7 +407,7 @@ struct Renderer::Impl {
     }
     const auto insertion = pageTable.insert(key);
     if (!insertion) return std::nullopt;
-    uploadBrick(insertion->slot, brick.voxels());
+    uploadBrick(insertion->slot, brick.voxels(), stats);
     stats.bytesUploaded += brickBytes;
     return insertion->slot;
   }

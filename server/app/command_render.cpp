@@ -52,6 +52,11 @@ struct RenderArgs {
   bool shade = false;
   double iso = std::numeric_limits<double>::quiet_NaN();
   std::string caster = "fragment";
+  double cpuCacheMb = 1024;
+  int loaders = 2;
+  bool noWait = false;
+  std::string pbo = "auto";
+  bool half = false;
   bool reference = false;
   double referenceStep = 0.25;
   int maxPasses = 16;
@@ -118,6 +123,11 @@ int runRender(const RenderArgs& args) {
   options.gpuBudgetBytes = std::uint64_t(args.gpuBudgetMb * 1048576.0);
   options.uploadBytesPerFrame = std::uint64_t(args.uploadBudgetMb * 1048576.0);
   options.caster = compute ? render::RayCaster::kCompute : render::RayCaster::kFragment;
+  options.cpuCacheBytes = std::uint64_t(std::max(0.0, args.cpuCacheMb) * 1048576.0);
+  options.loaderThreads = args.loaders;
+  options.waitForBricks = !args.noWait;
+  if (args.pbo != "auto") options.pboUploads = args.pbo == "on";
+  options.halfFloatAtlas = args.half;
   render::Renderer renderer(context, store, codecs, options);
   fmt::print("store     {} {} {}, {} levels; GPU cache {} slots ({})\n", args.store,
              store->header().dims.toString(), codec::toString(store->header().type),
@@ -160,7 +170,9 @@ int runRender(const RenderArgs& args) {
                           {"cache_hit_rate", s.cacheHitRate},
                           {"completeness", s.completeness},
                           {"samples_per_ray", s.samplesPerRay},
-                          {"load_errors", s.loadErrors}};
+                          {"load_errors", s.loadErrors},
+                          {"upload_ms", s.uploadMs},
+                          {"requested", s.requested}};
       const bool last = orbit || s.completeness >= 1.0 || pass + 1 == passes;
       if (reference && last) {
         render::ReferenceSettings rs;
@@ -223,6 +235,16 @@ Command addRenderCommand(CLI::App& app) {
   cmd->add_option("--gpu-budget", args->gpuBudgetMb, "GPU brick cache in MB (default 256)");
   cmd->add_option("--upload-budget", args->uploadBudgetMb,
                   "Bricks uploaded per frame, in MB (default 64)");
+  cmd->add_option("--cpu-cache", args->cpuCacheMb,
+                  "CPU cache of decoded bricks in MB, fed by loader threads (default 1024; 0: none)");
+  cmd->add_option("--loaders", args->loaders, "Loader threads of the CPU cache (default 2)");
+  cmd->add_flag("--no-wait", args->noWait,
+                "Never wait for the disk: draw ancestors until the loaders deliver (needs "
+                "--cpu-cache)");
+  cmd->add_option("--pbo", args->pbo,
+                  "Upload through a PBO ring: on | off | auto (default auto: off on llvmpipe)")
+      ->check(CLI::IsMember({"on", "off", "auto"}));
+  cmd->add_flag("--half", args->half, "f32 stores: R16F atlas texels instead of R32F");
   cmd->add_option(
       "--lod-tolerance", args->lodTolerance,
       "Refine while a voxel projects to more than PX pixels (default 1; 0 = full resolution)");

@@ -388,7 +388,7 @@ TEST(Renderer, AsynchronousLoadingConvergesWithoutHoles) {
   ASSERT_EQ(f.stats.completeness, 1.0);
   RendererOptions sync;
   sync.gpuBudgetBytes = async.gpuBudgetBytes;  // the same selection (capped by the cache)
-  sync.pboUploads = false;                     // also: the PBO ring and direct uploads agree
+  sync.pboUploads = true;  // also: the PBO ring and direct uploads (auto on llvmpipe) agree
   Renderer reference(glContext(), store, codecs(), sync);
   const Frame full = renderConverged(reference, camera, tf, s);
   EXPECT_LT(compareImages(f.image, full.image).maxError, 1e-6);

@@ -8,6 +8,7 @@
 #include <cstdint>
 #include <limits>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -39,7 +40,12 @@ struct RendererOptions {
   RayCaster caster = RayCaster::kFragment;
   /// Uploads go through a persistently mapped pixel-unpack buffer ring (of
   /// min(uploadBytesPerFrame, 64 MiB)) instead of straight from client memory.
-  bool pboUploads = true;
+  /// nullopt: on, except on software rasterisers (llvmpipe, softpipe), where
+  /// the ring is one more memory copy (measured: 970 vs 2300 MB/s on llvmpipe).
+  std::optional<bool> pboUploads;
+  /// f32 stores: atlas texels as R16F (half the GPU memory per brick, 11-bit
+  /// mantissa, finite up to 65504) instead of R32F.
+  bool halfFloatAtlas = false;
   /// A CPU cache of decoded bricks (brickstore::BrickCache) between the store
   /// and the GPU, of this many bytes; 0: none (bricks are read and decoded on
   /// the render thread when a frame wants them). With a cache, the bricks a
@@ -95,6 +101,7 @@ struct FrameStats {
   std::uint64_t totalLoadErrors = 0;  ///< since construction (failed bricks are not retried)
   std::uint32_t holes = 0;  ///< wanted nodes with no resident brick at any level (root unreadable)
   std::uint32_t requested = 0;  ///< bricks handed to the CPU cache's loaders (0 without one)
+  double uploadMs = 0;          ///< of ms: time in texture uploads (PBO copies included)
   std::uint64_t rays = 0, samples = 0;  ///< rays that hit the volume, samples they took
   double samplesPerRay = 0;
   bool budgetLimited = false;  ///< the selection was capped by the GPU cache's capacity
