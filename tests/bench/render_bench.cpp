@@ -85,6 +85,12 @@ double mean(const std::vector<double>& v) {
   return s / double(v.size());
 }
 
+std::uint64_t peakRss() {
+  rusage ru{};
+  ::getrusage(RUSAGE_SELF, &ru);
+  return std::uint64_t(ru.ru_maxrss) * 1024;
+}
+
 std::vector<std::string> splitList(const std::string& s) {
   std::vector<std::string> out;
   std::stringstream in(s);
@@ -258,6 +264,7 @@ struct Dataset {
   vr::TransferFunction tf;
   std::optional<Rgb8> reference;  // view 0
   double referenceSeconds = 0;
+  bool shaded = false;  // rows and reference with Blinn-Phong shading
 };
 
 struct Config {
@@ -265,8 +272,11 @@ struct Config {
   std::string label;
   std::uint64_t budgetBytes = 0;
   double lodTolerance = 0;
-  bool ess = true, ert = true;  // empty-space skipping, early ray termination (at 0.99)
-  std::string scaleTag;         // "1x", "8x", "64x" for the budget series
+  bool ess = true, ert = true;  // empty-space skipping, early ray termination (--ert)
+  double step = 0.5;            // ray step in voxels of the sampled level
+  vr::RayCaster caster = vr::RayCaster::kFragment;
+  bool halfFloat = false;  // f32 as R16F
+  std::string scaleTag;    // "1x", "8x", "64x" for the budget series
   double volumeOverBudget = 0;
 
   std::unique_ptr<vr::Renderer> renderer;
@@ -338,10 +348,11 @@ std::vector<VtkRun> readVtkRuns(const std::string& list) {
 
 static int run(int argc, char** argv) {
   std::string mriPath, cloudPath, cloud8Path, cloud64Path, outDir = "render-bench-out", jsonPath;
-  std::string vtkGpu, vtkFixed, vtkGpuView0, vtkFixedView0, beforeRep, only, caster = "fragment";
-  bool shade = false;
+  std::string vtkGpu, vtkFixed, vtkGpuView0, vtkFixedView0, beforeRep, vtkGpuShaded, vtkFixedShaded,
+      vtkGpuShadedView0, vtkFixedShadedView0, only, caster = "fragment";
+  std::string floatPath, hugePath;
   int size = 512, views = 12, reps = 3;
-  double refStep = 0.25, refMaxMb = 1024, cloudBudgetMb = 0, ertOn = 0.99, stepFactor = 0.5;
+  double refStep = 0.25, refMaxMb = 1024, cloudBudgetMb = 0, ertOn = 0.998, stepFactor = 0.5;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto next = [&]() -> std::string {
@@ -380,10 +391,20 @@ static int run(int argc, char** argv) {
       vtkGpuView0 = next();
     else if (a == "--vtk-fixed-view0")
       vtkFixedView0 = next();
+    else if (a == "--vtk-gpu-shaded")
+      vtkGpuShaded = next();
+    else if (a == "--vtk-fixed-shaded")
+      vtkFixedShaded = next();
+    else if (a == "--vtk-gpu-shaded-view0")
+      vtkGpuShadedView0 = next();
+    else if (a == "--vtk-fixed-shaded-view0")
+      vtkFixedShadedView0 = next();
     else if (a == "--before-rep")
       beforeRep = next();
-    else if (a == "--shade")
-      shade = true;
+    else if (a == "--float")
+      floatPath = next();
+    else if (a == "--huge")
+      hugePath = next();
     else if (a == "--caster")
       caster = next();
     else if (a == "--step")
@@ -416,9 +437,9 @@ static int run(int argc, char** argv) {
   vr::GlContext context;
   fmt::print(
       "render_bench: GL {} | {} | EGL {}; {} threads; {}x{}, {} views per orbit, {} reps, "
-      "step 0.5 voxel, reference step {} voxel, shading off (volstream has none yet)\n",
+      "step {} voxel (rows may differ), reference step {} voxel, ERT {}\n",
       context.renderer(), context.version(), context.platformDescription(),
-      ::sysconf(_SC_NPROCESSORS_ONLN), size, size, views, reps, refStep);
+      ::sysconf(_SC_NPROCESSORS_ONLN), size, size, views, reps, stepFactor, refStep, ertOn);
 
   // ---- Datasets and their references (view 0) ----
   std::vector<std::unique_ptr<Dataset>> datasets;
@@ -442,7 +463,7 @@ static int run(int argc, char** argv) {
     rs.width = size;
     rs.height = size;
     rs.stepVoxels = refStep;
-    rs.shading = shade;
+    rs.shading = d.shaded;
     const Rgb8 img = toRgb8(ref.render(peerCamera(h, 0, views), d.tf, rs));
     d.referenceSeconds = since(t);
     writeNpy(img, out / (tag + "_reference_view0.npy"));
@@ -454,7 +475,8 @@ static int run(int argc, char** argv) {
   std::vector<std::unique_ptr<Config>> configs;
   auto addConfig = [&](Dataset* d, std::string label, std::uint64_t budget, double lod, bool ess,
                        bool ert, std::string scaleTag = {}, double volumeOverBudget = 0) {
-    if (!only.empty() && label.find(only) == std::string::npos) return;
+    if (!only.empty() && label.find(only) == std::string::npos)
+      return static_cast<Config*>(nullptr);
     auto c = std::make_unique<Config>();
     c->data = d;
     c->label = std::move(label);
@@ -464,7 +486,10 @@ static int run(int argc, char** argv) {
     c->ert = ert;
     c->scaleTag = std::move(scaleTag);
     c->volumeOverBudget = volumeOverBudget;
+    c->step = stepFactor;
+    c->caster = caster == "compute" ? vr::RayCaster::kCompute : vr::RayCaster::kFragment;
     configs.push_back(std::move(c));
+    return configs.back().get();
   };
   // The rows every dataset gets: everything resident, one knob at a time.
   auto addStandardRows = [&](Dataset* d) {
@@ -490,11 +515,36 @@ static int run(int argc, char** argv) {
                mib(double(mri->store->fileSize())));
     mri->reference = makeReference(*mri, "mri");
     addStandardRows(mri);
+    const std::uint64_t all = wholeStoreBudget(*mri->store);
+    // Trade-offs at full resolution: a coarser step; the compute entry point.
+    if (Config* c = addConfig(mri, "full res, 1.0 voxel step", all, 0, true, true)) c->step = 1.0;
+    if (Config* c = addConfig(mri, "full res, compute shader", all, 0, true, true))
+      c->caster = vr::RayCaster::kCompute;
     // Same data, the GPU budget shrunk to 1/1, 1/8 and 1/64 of level 0, LOD 1 px.
     for (int f : {1, 8, 64})
       addConfig(mri, fmt::format("volume {}x GPU budget, LOD 1", f),
                 levelZeroBytes(*mri->store) / std::uint64_t(f), 1, true, true,
                 fmt::format("{}x", f), double(f));
+    // Shaded (Blinn-Phong, on-the-fly gradients), against a shaded reference.
+    Dataset* shaded = addDataset("mri-sh", mriPath, "vtk-mri");
+    shaded->shaded = true;
+    shaded->reference = makeReference(*shaded, "mri-sh");
+    addConfig(shaded, "shaded full res", all, 0, true, true);
+    if (Config* c = addConfig(shaded, "shaded full res, 1.0 voxel step", all, 0, true, true))
+      c->step = 1.0;
+    addConfig(shaded, "shaded LOD 1 px", all, 1, true, true);
+  }
+  if (!floatPath.empty()) {
+    // f32 data in the atlas as R32F and as R16F (half the GPU memory).
+    Dataset* f32 = addDataset("float", floatPath, "grayscale");
+    const auto& h = f32->store->header();
+    fmt::print("  float: {} {} {}, level 0 {} MiB\n", floatPath, h.dims.toString(),
+               volstream::codec::toString(h.type), mib(double(levelZeroBytes(*f32->store))));
+    f32->reference = makeReference(*f32, "float");
+    const std::uint64_t all = wholeStoreBudget(*f32->store);
+    addConfig(f32, "f32 as R32F, full res", all, 0, true, true);
+    if (Config* c = addConfig(f32, "f32 as R16F, full res", all, 0, true, true))
+      c->halfFloat = true;
   }
   if (!cloudPath.empty()) {
     Dataset* cloud = addDataset("cloud", cloudPath, "cloud");
@@ -531,26 +581,32 @@ static int run(int argc, char** argv) {
                 fmt::format("{:.0f}x", ratio), ratio);
     }
   }
-  if (configs.empty()) {
-    fmt::print(stderr, "error: give --mri and/or --cloud\n");
+  if (configs.empty() && hugePath.empty()) {
+    fmt::print(stderr, "error: give --mri, --cloud, --float and/or --huge\n");
     return 2;
   }
+
+  auto settingsFor = [&](const Config& c) {
+    vr::RenderSettings rs;
+    rs.width = size;
+    rs.height = size;
+    rs.lodTolerancePx = c.lodTolerance;
+    rs.ertThreshold = c.ert ? ertOn : 1.0;
+    rs.emptySpaceSkipping = c.ess;
+    rs.stepFactor = c.step;
+    rs.shading = c.data->shaded;
+    return rs;
+  };
 
   // ---- Renderers; view 0 refined until complete, compared with the reference ----
   fmt::print("\nview 0, refined until complete (at most 16 frames), against the reference\n");
   for (auto& c : configs) {
     vr::RendererOptions ro;
     ro.gpuBudgetBytes = c->budgetBytes;
-    ro.caster = caster == "compute" ? vr::RayCaster::kCompute : vr::RayCaster::kFragment;
+    ro.caster = c->caster;
+    ro.halfFloatAtlas = c->halfFloat;
     c->renderer = std::make_unique<vr::Renderer>(context, c->data->store, codecs, ro);
-    vr::RenderSettings rs;
-    rs.width = size;
-    rs.height = size;
-    rs.lodTolerancePx = c->lodTolerance;
-    rs.ertThreshold = c->ert ? ertOn : 1.0;
-    rs.emptySpaceSkipping = c->ess;
-    rs.stepFactor = stepFactor;
-    rs.shading = shade;
+    const vr::RenderSettings rs = settingsFor(*c);
     vr::Frame f;
     for (int pass = 0; pass < 16; ++pass) {
       f = c->renderer->render(peerCamera(c->data->store->header(), 0, views), c->data->tf, rs);
@@ -584,18 +640,7 @@ static int run(int argc, char** argv) {
         fmt::print(stderr, "warning: --before-rep command exited with status {}\n", rc);
     }
     for (auto& c : configs) {
-      vr::RenderSettings rs;
-      rs.width = size;
-      rs.height = size;
-      rs.lodTolerancePx = c->lodTolerance;
-      rs.ertThreshold = c->ert ? ertOn : 1.0;
-      rs.emptySpaceSkipping = c->ess;
-      rs.stepFactor = stepFactor;
-      rs.shading = shade;
-      rs.shading = shade;
-      rs.stepFactor = stepFactor;
-      rs.shading = shade;
-      rs.shading = shade;
+      const vr::RenderSettings rs = settingsFor(*c);
       std::vector<double> ms;
       const CpuSnapshot c0 = cpuSnapshot();
       const auto t0 = Clock::now();
@@ -631,17 +676,25 @@ static int run(int argc, char** argv) {
 
   // ---- VTK ----
   const std::vector<VtkRun> gpuRuns = readVtkRuns(vtkGpu), fixedRuns = readVtkRuns(vtkFixed);
-  auto vtkPsnr = [&](const std::string& path) -> Psnr {
-    if (path.empty() || !mri || !mri->reference) return {};
+  const std::vector<VtkRun> gpuShadedRuns = readVtkRuns(vtkGpuShaded),
+                            fixedShadedRuns = readVtkRuns(vtkFixedShaded);
+  const Dataset* mriShaded = nullptr;
+  for (const auto& d : datasets)
+    if (d->name == "mri-sh") mriShaded = d.get();
+  auto vtkPsnr = [&](const std::string& path, const Dataset* ref = nullptr) -> Psnr {
+    if (!ref) ref = mri;
+    if (path.empty() || !ref || !ref->reference) return {};
     const auto img = readNpy(path);
     if (!img) {
       fmt::print(stderr, "warning: {}: not an (H, W, 3) uint8 .npy\n", path);
       return {};
     }
     writePng(*img, out / (fs::path(path).stem().string() + ".png"));
-    return psnrRgb8(*img, *mri->reference);
+    return psnrRgb8(*img, *ref->reference);
   };
   const Psnr gpuPsnr = vtkPsnr(vtkGpuView0), fixedPsnr = vtkPsnr(vtkFixedView0);
+  const Psnr gpuShadedPsnr = vtkPsnr(vtkGpuShadedView0, mriShaded),
+             fixedShadedPsnr = vtkPsnr(vtkFixedShadedView0, mriShaded);
 
   // ---- The table ----
   fmt::print(
@@ -699,7 +752,8 @@ static int run(int argc, char** argv) {
   }
 
   double vtkGpuBestMs = std::numeric_limits<double>::quiet_NaN(), vtkFixedBestMs = vtkGpuBestMs;
-  auto vtkRow = [&](const char* name, const std::vector<VtkRun>& runs, const Psnr& p) {
+  auto vtkRow = [&](const char* name, const std::vector<VtkRun>& runs, const Psnr& p,
+                    const char* data = "mri") {
     if (runs.empty()) return std::numeric_limits<double>::quiet_NaN();
     std::vector<double> r, rb, other;
     for (const auto& x : runs) {
@@ -708,16 +762,17 @@ static int run(int argc, char** argv) {
       other.push_back(x.otherCores);
     }
     const auto [lo, hi] = std::minmax_element(r.begin(), r.end());
-    (runs.data() == gpuRuns.data() ? vtkGpuBestMs : vtkFixedBestMs) = *lo;
+    if (runs.data() == gpuRuns.data()) vtkGpuBestMs = *lo;
+    if (runs.data() == fixedRuns.data()) vtkFixedBestMs = *lo;
     fmt::print(
         "{:<7} {:<34} {:>8.1f} {:>17} {:>8} {:>13} {:>11} {:>6} {:>16} {:>6.2f}  +readback {:.1f} "
         "ms, {} "
         "runs of {} views\n",
-        "mri", name, median(r), fmt::format("[{:.1f}-{:.1f}]", *lo, *hi), "-", "-", "-", "-",
+        data, name, median(r), fmt::format("[{:.1f}-{:.1f}]", *lo, *hi), "-", "-", "-", "-",
         fmt::format("{} ({})", fmtDb(p.full), fmtDb(p.foreground)), median(other), median(rb),
         runs.size(), runs[0].frames);
     summary.push_back(
-        {{"data", "mri"},
+        {{"data", data},
          {"config", name},
          {"ms_median", median(r)},
          {"ms_readback_median", median(rb)},
@@ -730,6 +785,10 @@ static int run(int argc, char** argv) {
   };
   const double vtkGpuMs = vtkRow("VTK vtkGPUVolumeRayCastMapper", gpuRuns, gpuPsnr);
   const double vtkFixedMs = vtkRow("VTK vtkFixedPointVolumeRayCast", fixedRuns, fixedPsnr);
+  const double vtkGpuShadedMs =
+      vtkRow("VTK vtkGPUVolumeRayCastMapper", gpuShadedRuns, gpuShadedPsnr, "mri-sh");
+  const double vtkFixedShadedMs =
+      vtkRow("VTK vtkFixedPointVolumeRayCast", fixedShadedRuns, fixedShadedPsnr, "mri-sh");
   if (!gpuRuns.empty()) fmt::print("  (VTK GL: {})\n", gpuRuns[0].gl);
 
   // ---- Ratios and targets ----
@@ -743,8 +802,8 @@ static int run(int argc, char** argv) {
     const double ms = median(full->repMedianMs);
     // Issue 5's target: <= 130 ms per frame at full resolution with a PSNR no
     // worse than VTK's OpenGL mapper, judged for each full-resolution row.
-    for (const char* label :
-         {"full res (LOD 0), ESS+ERT on", "full res (LOD 0), ESS on, ERT off"}) {
+    for (const char* label : {"full res (LOD 0), ESS+ERT on", "full res (LOD 0), ESS on, ERT off",
+                              "full res, 1.0 voxel step", "full res, compute shader"}) {
       const Config* c = find("mri", label);
       if (!c) continue;
       const double t = median(c->repMedianMs);
@@ -779,6 +838,27 @@ static int run(int argc, char** argv) {
                  median(lod1->repMedianMs), median(lod1->repMedianMs) / ms, fmtDb(lod1->psnr.full),
                  lod1->psnr.full - full->psnr.full);
   }
+  for (const char* label :
+       {"shaded full res", "shaded full res, 1.0 voxel step", "shaded LOD 1 px"})
+    if (const Config* c = find("mri-sh", label)) {
+      const double t = median(c->repMedianMs);
+      fmt::print(
+          "  target [{}]: {:.1f} ms vs 250 ms -> {} ({:.2f}x the target); PSNR {} dB vs the "
+          "shaded reference",
+          label, t, t <= 250 ? "MET" : "NOT MET", t / 250.0, fmtDb(c->psnr.full));
+      if (std::isfinite(vtkGpuShadedMs) && std::isfinite(vtkFixedShadedMs))
+        fmt::print(
+            "; / VTK shaded OpenGL {:.1f} ms = {:.2f}x ({} dB), CPU {:.1f} ms = {:.2f}x ({} dB)",
+            vtkGpuShadedMs, t / vtkGpuShadedMs, fmtDb(gpuShadedPsnr.full), vtkFixedShadedMs,
+            t / vtkFixedShadedMs, fmtDb(fixedShadedPsnr.full));
+      fmt::print("\n");
+    }
+  if (const Config* r32 = find("float", "f32 as R32F, full res"))
+    if (const Config* r16 = find("float", "f32 as R16F, full res"))
+      fmt::print(
+          "  float: R16F / R32F frame time {:.2f}, PSNR {} vs {} dB, GPU bytes per brick 1/2\n",
+          median(r16->repMedianMs) / median(r32->repMedianMs), fmtDb(r16->psnr.full),
+          fmtDb(r32->psnr.full));
   for (const std::string data : {"mri", "cloud"}) {
     const Config* on = find(data, "full res (LOD 0), ESS+ERT on");
     const Config* off = find(data, "full res (LOD 0), ESS+ERT off");
@@ -813,6 +893,68 @@ static int run(int argc, char** argv) {
           median(one->repMedianMs), r, r <= 1.5 ? "MET" : "NOT MET");
     }
   }
+  // ---- Larger than RAM: time to the first frame and to a complete frame ----
+  nlohmann::json huge = nlohmann::json::array();
+  if (!hugePath.empty()) {
+    configs.clear();  // the other renderers' atlases go first
+    const auto tOpen = Clock::now();
+    const auto store = bs::Store::open(hugePath);
+    const double openSeconds = since(tOpen);
+    const auto& h = store->header();
+    const vr::TransferFunction tf = vr::loadTransferFunction("cloud", presets);
+    const vr::Camera camera = vr::orbitCamera(vr::worldBox(h), 0, 1);
+    fmt::print(
+        "\nlarger than RAM: {} {} {}, level 0 {:.1f} GiB, store {} MiB (opened in {:.2f} s); GPU "
+        "budget 256 MiB, CPU cache 1 GiB, 2 loader threads, {}x{}, LOD 1 px, default view\n",
+        hugePath, h.dims.toString(), volstream::codec::toString(h.type),
+        double(levelZeroBytes(*store)) / 1073741824.0, mib(double(store->fileSize())), openSeconds,
+        size, size);
+    for (bool wait : {false, true}) {
+      vr::RendererOptions ro;
+      ro.gpuBudgetBytes = std::uint64_t{256} << 20;
+      ro.cpuCacheBytes = std::uint64_t{1} << 30;
+      ro.loaderThreads = 2;
+      ro.waitForBricks = wait;
+      vr::RenderSettings rs;
+      rs.width = rs.height = size;
+      const auto t0 = Clock::now();
+      vr::Renderer renderer(context, store, codecs, ro);
+      double firstMs = 0, completeMs = std::numeric_limits<double>::quiet_NaN(), firstCompl = 0;
+      int frames = 0;
+      std::uint64_t uploaded = 0;
+      vr::FrameStats last;
+      while (since(t0) < 120.0) {
+        const vr::Frame f = renderer.render(camera, tf, rs);
+        ++frames;
+        uploaded += f.stats.bytesUploaded;
+        last = f.stats;
+        if (frames == 1) {
+          firstMs = since(t0) * 1000.0;
+          firstCompl = f.stats.completeness;
+        }
+        if (f.stats.completeness >= 1.0) {
+          completeMs = since(t0) * 1000.0;
+          break;
+        }
+      }
+      fmt::print(
+          "  {:<34} first frame {:8.1f} ms (completeness {:.3f}), complete after {} frames at "
+          "{:8.1f} ms; last frame {:.1f} ms, {} bricks drawn, {} MiB uploaded in all, peak RSS {} "
+          "MiB\n",
+          wait ? "waiting for reads (sync)" : "never waiting (async loaders)", firstMs, firstCompl,
+          frames, completeMs, last.ms, last.bricksDrawn, mib(double(uploaded)),
+          mib(double(peakRss())));
+      huge.push_back({{"mode", wait ? "sync" : "async"},
+                      {"first_frame_ms", firstMs},
+                      {"first_frame_completeness", firstCompl},
+                      {"complete_ms",
+                       std::isfinite(completeMs) ? nlohmann::json(completeMs) : nlohmann::json()},
+                      {"frames", frames},
+                      {"bricks_drawn", last.bricksDrawn},
+                      {"bytes_uploaded", uploaded}});
+    }
+  }
+
   if (!jsonPath.empty()) {
     std::ofstream j(jsonPath);
     j << nlohmann::json({{"gl_renderer", context.renderer()},
@@ -820,7 +962,8 @@ static int run(int argc, char** argv) {
                          {"views", views},
                          {"reps", reps},
                          {"reference_step", refStep},
-                         {"rows", summary}})
+                         {"rows", summary},
+                         {"larger_than_ram", huge}})
              .dump(1)
       << "\n";
   }
