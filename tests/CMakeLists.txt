@@ -57,7 +57,8 @@ if(VS_BUILD_TESTS)
       SOURCES cli/cli_test.cpp
       LIBS nlohmann_json::nlohmann_json)
     add_dependencies(cli_tests volstream)
-    target_compile_definitions(cli_tests PRIVATE VS_CLI_PATH="$<TARGET_FILE:volstream>")
+    target_compile_definitions(cli_tests PRIVATE VS_CLI_PATH="$<TARGET_FILE:volstream>"
+                                                 VS_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
     # GL tests run on whatever EGL gives (llvmpipe without a GPU).
     vs_add_test_binary(render_tests LABEL render

@@ -1,6 +1,7 @@
 // `volstream`: the one command-line tool (import-info, phantom, and later build,
 // info, verify, extract, render, serve, demo).
 #include <cstdio>
+#include <cstdlib>
 #include <exception>
 #include <vector>
 
@@ -15,6 +16,14 @@ int main(int argc, char** argv) {
   CLI::App app{"volstream: out-of-core volume brick store and streaming render server"};
   app.set_version_flag("--version", std::string("volstream ") + VS_VERSION);
   app.require_subcommand(1);
+  // Defaults from a TOML file ([subcommand] sections, keys = long option
+  // names; config/volstream.toml documents every one); the command line wins.
+  const char* configFromEnv = std::getenv("VOLSTREAM_CONFIG");
+  app.set_config("--config", configFromEnv ? configFromEnv : "",
+                 "Read option defaults from a TOML file (e.g. config/volstream.toml; default: "
+                 "$VOLSTREAM_CONFIG)",
+                 configFromEnv != nullptr);
+  app.allow_config_extras(CLI::config_extras_mode::error);
   app.failure_message([](const CLI::App*, const CLI::Error& e) {
     return fmt::format("error: {} (run with --help for usage)\n", e.what());
   });

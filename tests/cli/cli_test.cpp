@@ -10,6 +10,7 @@
 #include <filesystem>
 #include <thread>
 #include <cstdio>
+#include <cstdlib>
 #include <string>
 
 #include <gtest/gtest.h>
@@ -232,6 +233,59 @@ TEST(Cli, StoreCommandErrorsAreOneLine) {
   RunResult v = run("verify -q " + dir.file("bad.vbs"), dir);
   EXPECT_NE(v.status, 0);
   EXPECT_EQ(v.err.rfind("error: ", 0), 0u) << v.err;
+}
+
+}  // namespace
+
+namespace {
+
+// Option defaults come from a TOML file (--config or $VOLSTREAM_CONFIG); the
+// command line wins; an unknown key is a one-line error naming it.
+TEST(Cli, ConfigFileSetsDefaultsAndTheCommandLineWins) {
+  volstream::testing::TestDir dir;
+  const std::string store = dir.file("c.vbs");
+  ASSERT_EQ(run("build phantom:cloud:48x48x48:u8 -q -o " + store, dir).status, 0);
+  // The shipped file holds the built-in defaults and parses.
+  RunResult shipped = run(std::string("--config ") + VS_SOURCE_DIR +
+                              "/config/volstream.toml render " + store + " --size 16 16 -o " +
+                              dir.file("a.png"),
+                          dir);
+  ASSERT_EQ(shipped.status, 0) << shipped.err;
+  const std::string cfg = dir.file("small.toml");
+  {
+    std::FILE* f = std::fopen(cfg.c_str(), "w");
+    std::fputs("[render]\ngpu-budget = 1\n", f);
+    std::fclose(f);
+  }
+  auto slots = [](const std::string& out) {
+    const auto at = out.find("GPU cache ");
+    return at == std::string::npos ? -1 : std::stoi(out.substr(at + 10));
+  };
+  RunResult small = run("--config " + cfg + " render " + store + " --size 16 16 -o " +
+                            dir.file("b.png"),
+                        dir);
+  ASSERT_EQ(small.status, 0) << small.err;
+  RunResult wins = run("--config " + cfg + " render " + store +
+                           " --gpu-budget 4 --size 16 16 -o " + dir.file("c.png"),
+                       dir);
+  ASSERT_EQ(wins.status, 0) << wins.err;
+  EXPECT_LT(slots(small.out), slots(wins.out));
+  EXPECT_LT(slots(wins.out), slots(shipped.out));
+  ::setenv("VOLSTREAM_CONFIG", cfg.c_str(), 1);
+  RunResult env = run("render " + store + " --size 16 16 -o " + dir.file("d.png"), dir);
+  ::unsetenv("VOLSTREAM_CONFIG");
+  EXPECT_EQ(slots(env.out), slots(small.out)) << env.err;
+  RunResult none = run("render " + store + " --size 16 16 -o " + dir.file("d.png"), dir);
+  EXPECT_EQ(slots(none.out), slots(shipped.out));
+  {
+    std::FILE* f = std::fopen(cfg.c_str(), "w");
+    std::fputs("[render]\ngpu-budgt = 1\n", f);
+    std::fclose(f);
+  }
+  expectOneLineError(run("--config " + cfg + " render " + store + " -o " + dir.file("e.png"), dir),
+                     "gpu-budgt");
+  expectOneLineError(run("--config " + dir.file("absent.toml") + " info " + store, dir),
+                     "absent.toml");
 }
 
 }  // namespace
