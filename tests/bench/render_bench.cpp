@@ -274,6 +274,7 @@ struct Config {
   double lodTolerance = 0;
   bool ess = true, ert = true;  // empty-space skipping, early ray termination (--ert)
   double step = 0.5;            // ray step in voxels of the sampled level
+  double ertThreshold = 0;      // 0: --ert
   vr::RayCaster caster = vr::RayCaster::kFragment;
   bool halfFloat = false;  // f32 as R16F
   std::string scaleTag;    // "1x", "8x", "64x" for the budget series
@@ -516,8 +517,15 @@ static int run(int argc, char** argv) {
     mri->reference = makeReference(*mri, "mri");
     addStandardRows(mri);
     const std::uint64_t all = wholeStoreBudget(*mri->store);
-    // Trade-offs at full resolution: a coarser step; the compute entry point.
-    if (Config* c = addConfig(mri, "full res, 1.0 voxel step", all, 0, true, true)) c->step = 1.0;
+    // Trade-offs at full resolution: the step (speed against error), the ERT
+    // threshold, and the compute entry point.
+    for (double step : {0.75, 1.0, 1.25, 1.5})
+      if (Config* c = addConfig(mri, fmt::format("full res, {:g} voxel step", step), all, 0,
+                                true, true))
+        c->step = step;
+    for (double ert : {0.99, 0.995, 0.999})
+      if (Config* c = addConfig(mri, fmt::format("full res, ERT {:g}", ert), all, 0, true, true))
+        c->ertThreshold = ert;
     if (Config* c = addConfig(mri, "full res, compute shader", all, 0, true, true))
       c->caster = vr::RayCaster::kCompute;
     // Same data, the GPU budget shrunk to 1/1, 1/8 and 1/64 of level 0, LOD 1 px.
@@ -591,7 +599,7 @@ static int run(int argc, char** argv) {
     rs.width = size;
     rs.height = size;
     rs.lodTolerancePx = c.lodTolerance;
-    rs.ertThreshold = c.ert ? ertOn : 1.0;
+    rs.ertThreshold = !c.ert ? 1.0 : c.ertThreshold > 0 ? c.ertThreshold : ertOn;
     rs.emptySpaceSkipping = c.ess;
     rs.stepFactor = c.step;
     rs.shading = c.data->shaded;
