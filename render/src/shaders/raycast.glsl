@@ -222,6 +222,9 @@ vec4 castRay(vec2 pixel) {
   float h = 0.0;  // the current step (0 until the first node)
   float ts = t0;  // the next grid sample
   float t = t0;   // where the current node segment starts
+  // Nested loops (node -> sub-block -> samples). (One flat loop, an iteration
+  // being one sample or one traversal step, measured 2.8x slower on llvmpipe:
+  // every iteration paid for both branches.)
   // A ray crosses at most cx + cy + cz lookup cells and every iteration leaves
   // at least one; the bound only stops a ray that cannot advance. (A fixed
   // 65536 here made llvmpipe run every SIMD group holding one such ray for
