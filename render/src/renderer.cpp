@@ -116,7 +116,7 @@ struct Renderer::Impl {
 
   GLuint program = 0;              // the variant of this frame (one of `programs`)
   std::map<int, GLuint> programs;  // by variantKey
-  GLuint vao = 0, atlas = 0, lookup = 0, tfTexture = 0, nodeBuffer = 0, counterBuffer = 0, fbo = 0,
+  GLuint vao = 0, atlas = 0, lookupBuffer = 0, tfTexture = 0, nodeBuffer = 0, counterBuffer = 0, fbo = 0,
          colour = 0, tfTableBuffer = 0;
   // Per-level classification tables (premultiplied colour, opacity corrected for
   // the level's step), rebuilt when the transfer function or the step changes.
@@ -139,10 +139,10 @@ struct Renderer::Impl {
       glUnmapNamedBuffer(pbo);
       glDeleteBuffers(1, &pbo);
     }
-    const GLuint textures[] = {atlas, lookup, tfTexture, colour};
-    glDeleteTextures(4, textures);
-    const GLuint buffers[] = {nodeBuffer, counterBuffer, tfTableBuffer};
-    glDeleteBuffers(3, buffers);
+    const GLuint textures[] = {atlas, tfTexture, colour};
+    glDeleteTextures(3, textures);
+    const GLuint buffers[] = {nodeBuffer, counterBuffer, tfTableBuffer, lookupBuffer};
+    glDeleteBuffers(4, buffers);
     glDeleteFramebuffers(1, &fbo);
     glDeleteVertexArrays(1, &vao);
     for (const auto& [key, p] : programs) glDeleteProgram(p);
@@ -215,10 +215,9 @@ struct Renderer::Impl {
     const auto& n0 = layout.bricksPerAxis(0);
     cellGrid = {n0[0], n0[1], n0[2]};
     cells.resize(std::size_t(n0[0]) * n0[1] * n0[2]);
-    glCreateTextures(GL_TEXTURE_3D, 1, &lookup);
-    glTextureStorage3D(lookup, 1, GL_R32I, GLsizei(n0[0]), GLsizei(n0[1]), GLsizei(n0[2]));
-    glTextureParameteri(lookup, GL_TEXTURE_MIN_FILTER, GL_NEAREST);
-    glTextureParameteri(lookup, GL_TEXTURE_MAG_FILTER, GL_NEAREST);
+    glCreateBuffers(1, &lookupBuffer);
+    glNamedBufferStorage(lookupBuffer, GLsizeiptr(cells.size() * sizeof(cells[0])), nullptr,
+                         GL_DYNAMIC_STORAGE_BIT);
     spdlog::info(
         "GPU brick atlas: {} slots ({}x{}x{}) of {}^3 {}, {:.1f} MiB of a {:.1f} MiB budget",
         pageTable.slotCount(), nx, ny, nz, edge, codec::toString(store->header().type),
@@ -640,8 +639,8 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
     if (!d.source) ++stats.holes;
   }
   if (gpuNodes.empty()) gpuNodes.push_back(GpuNode{});  // a zero-sized SSBO cannot be bound
-  glTextureSubImage3D(lookup, 0, 0, 0, 0, GLsizei(cellGrid[0]), GLsizei(cellGrid[1]),
-                      GLsizei(cellGrid[2]), GL_RED_INTEGER, GL_INT, cells.data());
+  glNamedBufferSubData(lookupBuffer, 0, GLsizeiptr(cells.size() * sizeof(cells[0])),
+                       cells.data());
   const std::uint64_t nodeBytes = gpuNodes.size() * sizeof(GpuNode);
   if (nodeBytes > nodeBufferBytes) {
     glDeleteBuffers(1, &nodeBuffer);
@@ -707,11 +706,11 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
   glProgramUniform4f(program, uniform("uLighting"), float(light.ambient), float(light.diffuse),
                      float(light.specular), float(light.power));
   glBindTextureUnit(0, atlas);
-  glBindTextureUnit(1, lookup);
   glBindTextureUnit(2, tfTexture);
   glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 0, nodeBuffer);
   glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 1, counterBuffer);
   glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 2, tfTableBuffer);
+  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 3, lookupBuffer);
   if (options.caster == RayCaster::kCompute) {
     glBindImageTexture(0, colour, 0, GL_FALSE, 0, GL_WRITE_ONLY, GL_RGBA32F);
     glDispatchCompute(GLuint((settings.width + 7) / 8), GLuint((settings.height + 7) / 8), 1);

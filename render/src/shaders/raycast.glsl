@@ -6,9 +6,9 @@
 //   VS_SHADING     1: Blinn-Phong with on-the-fly gradients (DVR; iso always shades)
 //   VS_NAN_VOXELS  1: the store may hold NaN (f32): NaN samples are skipped
 //
-// Traversal: uLookup is a 3D integer texture with one cell per level-0 brick;
-// each cell holds the index of the selected node covering it (or -1 where the
-// frustum culled everything). A ray looks up the node at its current position,
+// Traversal: `lookup` (an SSBO; measured no slower than an R32I 3D texture)
+// has one cell per level-0 brick holding the index of the selected node
+// covering it (or -1 where the frustum culled everything). A ray looks up the node at its current position,
 // integrates the whole segment inside the node's box, and continues at the box
 // exit; nodes marked empty are leapt over whole, and inside a node so is every
 // sub-block whose value range is invisible (ch. 6 "Empty-Space Skipping",
@@ -55,7 +55,6 @@ uniform vec4 uIsoColour;      // iso mode: the surface colour (tf at the iso val
 uniform vec4 uLighting;       // ambient, diffuse, specular, specular power
 
 layout(binding = 0) uniform sampler3D uAtlas;
-layout(binding = 1) uniform isampler3D uLookup;
 layout(binding = 2) uniform sampler1D uTf;
 
 struct Node {
@@ -74,6 +73,9 @@ layout(std430, binding = 1) buffer CounterBuffer {
   uint rays;
 };
 layout(std430, binding = 2) readonly buffer TfTable { vec4 tfTable[]; };
+// One cell per level-0 brick (x fastest): the index of the node covering it,
+// or -1 where the frustum culled everything.
+layout(std430, binding = 3) readonly buffer Lookup { int lookup[]; };
 
 // The atlas, trilinearly filtered by the texture unit at normalised position
 // qa. (Measured on llvmpipe: two bilinear lookups in a 2D array texture and a
@@ -233,7 +235,7 @@ vec4 castRay(vec2 pixel) {
   for (int guard = 0; guard < maxIterations && t < t1 && gAcc.a < uErt; ++guard) {
     const vec3 p = o + d * (t + uEpsilon);
     const ivec3 cell = clamp(ivec3(floor((p - uBoxLo) * uInvCellSize)), ivec3(0), uCellCount - 1);
-    const int index = texelFetch(uLookup, cell, 0).r;
+    const int index = lookup[(cell.z * uCellCount.y + cell.y) * uCellCount.x + cell.x];
     float tNext;
     if (index < 0) {
       const vec3 cellLo = uBoxLo + vec3(cell) * uCellSize;
