@@ -82,9 +82,9 @@ struct Renderer::Impl {
   RendererOptions options;
   LodSelector selector;
   TexelFormat texel;
-  std::uint32_t edge = 0;  // stored brick edge E = B + 2A
-  std::size_t brickBytes = 0;  // one decoded brick in memory (what an upload reads)
-  std::size_t slotBytes = 0;   // one brick in the atlas (less for f32 as R16F)
+  std::uint32_t edge = 0;                   // stored brick edge E = B + 2A
+  std::size_t brickBytes = 0;               // one decoded brick in memory (what an upload reads)
+  std::size_t slotBytes = 0;                // one brick in the atlas (less for f32 as R16F)
   std::array<std::uint32_t, 3> slotGrid{};  // slots per atlas axis
   PageTable pageTable{1};
   std::unordered_set<BrickKey, brickstore::BrickKeyHash> failed;  // not retried
@@ -116,8 +116,8 @@ struct Renderer::Impl {
 
   GLuint program = 0;              // the variant of this frame (one of `programs`)
   std::map<int, GLuint> programs;  // by variantKey
-  GLuint vao = 0, atlas = 0, lookupBuffer = 0, tfTexture = 0, nodeBuffer = 0, counterBuffer = 0, fbo = 0,
-         colour = 0, tfTableBuffer = 0;
+  GLuint vao = 0, atlas = 0, lookupBuffer = 0, tfTexture = 0, nodeBuffer = 0, counterBuffer = 0,
+         fbo = 0, colour = 0, tfTableBuffer = 0;
   // Per-level classification tables (premultiplied colour, opacity corrected for
   // the level's step), rebuilt when the transfer function or the step changes.
   static constexpr int kTfTableSize = 4096;
@@ -639,8 +639,7 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
     if (!d.source) ++stats.holes;
   }
   if (gpuNodes.empty()) gpuNodes.push_back(GpuNode{});  // a zero-sized SSBO cannot be bound
-  glNamedBufferSubData(lookupBuffer, 0, GLsizeiptr(cells.size() * sizeof(cells[0])),
-                       cells.data());
+  glNamedBufferSubData(lookupBuffer, 0, GLsizeiptr(cells.size() * sizeof(cells[0])), cells.data());
   const std::uint64_t nodeBytes = gpuNodes.size() * sizeof(GpuNode);
   if (nodeBytes > nodeBufferBytes) {
     glDeleteBuffers(1, &nodeBuffer);

@@ -520,8 +520,8 @@ static int run(int argc, char** argv) {
     // Trade-offs at full resolution: the step (speed against error), the ERT
     // threshold, and the compute entry point.
     for (double step : {0.75, 1.0, 1.25, 1.5})
-      if (Config* c = addConfig(mri, fmt::format("full res, {:g} voxel step", step), all, 0,
-                                true, true))
+      if (Config* c =
+              addConfig(mri, fmt::format("full res, {:g} voxel step", step), all, 0, true, true))
         c->step = step;
     for (double ert : {0.99, 0.995, 0.999})
       if (Config* c = addConfig(mri, fmt::format("full res, ERT {:g}", ert), all, 0, true, true))
@@ -810,8 +810,9 @@ static int run(int argc, char** argv) {
     const double ms = median(full->repMedianMs);
     // Issue 5's target: <= 130 ms per frame at full resolution with a PSNR no
     // worse than VTK's OpenGL mapper, judged for each full-resolution row.
-    for (const char* label : {"full res (LOD 0), ESS+ERT on", "full res (LOD 0), ESS on, ERT off",
-                              "full res, 1.0 voxel step", "full res, compute shader"}) {
+    for (const char* label :
+         {"full res (LOD 0), ESS+ERT on", "full res (LOD 0), ESS on, ERT off",
+          "full res, 1 voxel step", "full res, 1.25 voxel step", "full res, compute shader"}) {
       const Config* c = find("mri", label);
       if (!c) continue;
       const double t = median(c->repMedianMs);
@@ -901,6 +902,28 @@ static int run(int argc, char** argv) {
           median(one->repMedianMs), r, r <= 1.5 ? "MET" : "NOT MET");
     }
   }
+  // ---- Uploads: the PBO ring against uploads from client memory ----
+  if (mri) {
+    fmt::print("\nuploads (view 0 of the MRI from an empty GPU cache; upload time only)\n");
+    for (bool pbo : {true, false}) {
+      std::vector<double> mbps;
+      for (int r = 0; r < 3; ++r) {
+        vr::RendererOptions ro;
+        ro.gpuBudgetBytes = wholeStoreBudget(*mri->store);
+        ro.uploadBytesPerFrame = ro.gpuBudgetBytes;
+        ro.pboUploads = pbo;
+        vr::Renderer renderer(context, mri->store, codecs, ro);
+        vr::RenderSettings rs;
+        rs.width = rs.height = 64;
+        const vr::Frame f =
+            renderer.render(peerCamera(mri->store->header(), 0, views), mri->tf, rs);
+        mbps.push_back(double(f.stats.bytesUploaded) / 1048576.0 / (f.stats.uploadMs / 1000.0));
+      }
+      fmt::print("  {:<28} {:8.0f} MiB/s (median of 3)\n",
+                 pbo ? "PBO ring (persistent map)" : "from client memory", median(mbps));
+    }
+  }
+
   // ---- Larger than RAM: time to the first frame and to a complete frame ----
   nlohmann::json huge = nlohmann::json::array();
   if (!hugePath.empty()) {
