@@ -63,6 +63,7 @@ if(VS_BUILD_TESTS)
     # GL tests run on whatever EGL gives (llvmpipe without a GPU).
     vs_add_test_binary(render_tests LABEL render
       SOURCES
+        render/brick_gradients_test.cpp
         render/brick_occupancy_test.cpp
         render/camera_test.cpp
         render/gl_context_test.cpp

@@ -14,6 +14,7 @@
 
 #include <volstream/brickstore/brick_cache.h>
 #include <volstream/codec/check.h>
+#include <volstream/render/brick_gradients.h>
 #include <volstream/render/brick_occupancy.h>
 #include <volstream/render/errc.h>
 #include <volstream/render/lod_selection.h>
@@ -117,7 +118,8 @@ struct Renderer::Impl {
   GLuint program = 0;              // the variant of this frame (one of `programs`)
   std::map<int, GLuint> programs;  // by variantKey
   GLuint vao = 0, atlas = 0, lookupBuffer = 0, tfTexture = 0, nodeBuffer = 0, counterBuffer = 0,
-         fbo = 0, colour = 0, tfTableBuffer = 0;
+         fbo = 0, colour = 0, tfTableBuffer = 0, gradientAtlas = 0;
+  std::vector<std::int8_t> gradientScratch;  // RGBA8_SNORM directions of one brick
   // Per-level classification tables (premultiplied colour, opacity corrected for
   // the level's step), rebuilt when the transfer function or the step changes.
   static constexpr int kTfTableSize = 4096;
@@ -139,8 +141,8 @@ struct Renderer::Impl {
       glUnmapNamedBuffer(pbo);
       glDeleteBuffers(1, &pbo);
     }
-    const GLuint textures[] = {atlas, tfTexture, colour};
-    glDeleteTextures(3, textures);
+    const GLuint textures[] = {atlas, tfTexture, colour, gradientAtlas};
+    glDeleteTextures(4, textures);
     const GLuint buffers[] = {nodeBuffer, counterBuffer, tfTableBuffer, lookupBuffer};
     glDeleteBuffers(4, buffers);
     glDeleteFramebuffers(1, &fbo);
@@ -159,6 +161,8 @@ struct Renderer::Impl {
     // R16F holds 2 bytes per voxel whatever the upload type.
     if (options.halfFloatAtlas && store->header().type == codec::VoxelType::kF32)
       slotBytes = brickBytes / 2;
+    // Pre-computed gradients: 4 more bytes per voxel in a second atlas.
+    if (options.precomputedGradients) slotBytes += std::size_t(edge) * edge * edge * 4;
     const std::uint64_t wanted = options.gpuBudgetBytes / slotBytes;
     if (wanted < 1)
       throw Error(Errc::kInvalidArgument,
@@ -185,6 +189,15 @@ struct Renderer::Impl {
     glTextureParameteri(atlas, GL_TEXTURE_MAG_FILTER, GL_LINEAR);
     for (GLenum wrap : {GL_TEXTURE_WRAP_S, GL_TEXTURE_WRAP_T, GL_TEXTURE_WRAP_R})
       glTextureParameteri(atlas, wrap, GL_CLAMP_TO_EDGE);
+    if (options.precomputedGradients) {
+      glCreateTextures(GL_TEXTURE_3D, 1, &gradientAtlas);
+      glTextureStorage3D(gradientAtlas, 1, GL_RGBA8_SNORM, GLsizei(nx * edge), GLsizei(ny * edge),
+                         GLsizei(nz * edge));
+      glTextureParameteri(gradientAtlas, GL_TEXTURE_MIN_FILTER, GL_LINEAR);
+      glTextureParameteri(gradientAtlas, GL_TEXTURE_MAG_FILTER, GL_LINEAR);
+      for (GLenum wrap : {GL_TEXTURE_WRAP_S, GL_TEXTURE_WRAP_T, GL_TEXTURE_WRAP_R})
+        glTextureParameteri(gradientAtlas, wrap, GL_CLAMP_TO_EDGE);
+    }
     scratch.resize(brickBytes);
     const std::string& glRenderer = context.renderer();
     const bool software = glRenderer.find("llvmpipe") != std::string::npos ||
@@ -236,12 +249,14 @@ struct Renderer::Impl {
   GLuint variant(RenderMode mode, bool shading) {
     const bool nan = store->header().type == codec::VoxelType::kF32;
     const bool compute = options.caster == RayCaster::kCompute;
-    const int key = int(mode) * 8 + (shading ? 4 : 0) + (nan ? 2 : 0) + (compute ? 1 : 0);
+    const bool gradients = options.precomputedGradients;
+    const int key = int(mode) * 16 + (gradients ? 8 : 0) + (shading ? 4 : 0) + (nan ? 2 : 0) +
+                    (compute ? 1 : 0);
     if (const auto it = programs.find(key); it != programs.end()) return it->second;
     const std::string prelude = fmt::format(
         "#version 450 core\n#define VS_MODE {}\n#define VS_SHADING {}\n"
-        "#define VS_NAN_VOXELS {}\n#line 1\n",
-        int(mode), shading ? 1 : 0, nan ? 1 : 0);
+        "#define VS_NAN_VOXELS {}\n#define VS_GRADIENTS {}\n#line 1\n",
+        int(mode), shading ? 1 : 0, nan ? 1 : 0, gradients ? 1 : 0);
     const std::string body = prelude + std::string(detail::embeddedShader("raycast.glsl"));
     const std::string name =
         fmt::format("raycast ({}{}, {})", toString(mode), shading ? ", shaded" : "",
@@ -356,6 +371,13 @@ struct Renderer::Impl {
     glTextureSubImage3D(atlas, 0, GLint(o[0]), GLint(o[1]), GLint(o[2]), GLsizei(edge),
                         GLsizei(edge), GLsizei(edge), texel.format, texel.type, source);
     if (pboMap) glBindBuffer(GL_PIXEL_UNPACK_BUFFER, 0);
+    if (gradientAtlas) {
+      brickGradients(voxels, store->header().type, edge, store->header().spacing,
+                     gradientScratch);
+      glTextureSubImage3D(gradientAtlas, 0, GLint(o[0]), GLint(o[1]), GLint(o[2]), GLsizei(edge),
+                          GLsizei(edge), GLsizei(edge), GL_RGBA, GL_BYTE, gradientScratch.data());
+      stats.bytesUploaded += gradientScratch.size();
+    }
     stats.uploadMs +=
         std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
     subBlockRanges(voxels, store->header().type, edge, store->layout().apron(), subBlocks,
@@ -706,6 +728,7 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
                      float(light.specular), float(light.power));
   glBindTextureUnit(0, atlas);
   glBindTextureUnit(2, tfTexture);
+  if (gradientAtlas) glBindTextureUnit(4, gradientAtlas);
   glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 0, nodeBuffer);
   glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 1, counterBuffer);
   glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 2, tfTableBuffer);

@@ -57,6 +57,7 @@ struct RenderArgs {
   bool noWait = false;
   std::string pbo = "auto";
   bool half = false;
+  bool precomputedGradients = false;
   bool reference = false;
   double referenceStep = 0.25;
   int maxPasses = 16;
@@ -128,6 +129,7 @@ int runRender(const RenderArgs& args) {
   options.waitForBricks = !args.noWait;
   if (args.pbo != "auto") options.pboUploads = args.pbo == "on";
   options.halfFloatAtlas = args.half;
+  options.precomputedGradients = args.precomputedGradients;
   render::Renderer renderer(context, store, codecs, options);
   fmt::print("store     {} {} {}, {} levels; GPU cache {} slots ({})\n", args.store,
              store->header().dims.toString(), codec::toString(store->header().type),
@@ -245,6 +247,9 @@ Command addRenderCommand(CLI::App& app) {
                   "Upload through a PBO ring: on | off | auto (default auto: off on llvmpipe)")
       ->check(CLI::IsMember({"on", "off", "auto"}));
   cmd->add_flag("--half", args->half, "f32 stores: R16F atlas texels instead of R32F");
+  cmd->add_flag("--precomputed-gradients", args->precomputedGradients,
+                "Shading: gradients computed once per brick on upload (RGBA8 atlas, 4 more "
+                "GPU bytes per voxel) instead of six extra samples per shaded sample");
   cmd->add_option(
       "--lod-tolerance", args->lodTolerance,
       "Refine while a voxel projects to more than PX pixels (default 1; 0 = full resolution)");

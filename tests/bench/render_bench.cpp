@@ -277,6 +277,7 @@ struct Config {
   double ertThreshold = 0;      // 0: --ert
   vr::RayCaster caster = vr::RayCaster::kFragment;
   bool halfFloat = false;  // f32 as R16F
+  bool gradients = false;  // pre-computed gradients (shaded rows)
   std::string scaleTag;    // "1x", "8x", "64x" for the budget series
   double volumeOverBudget = 0;
 
@@ -541,6 +542,14 @@ static int run(int argc, char** argv) {
     if (Config* c = addConfig(shaded, "shaded full res, 1.0 voxel step", all, 0, true, true))
       c->step = 1.0;
     addConfig(shaded, "shaded LOD 1 px", all, 1, true, true);
+    // Gradients computed once per brick on upload (RGBA8_SNORM atlas).
+    if (Config* c = addConfig(shaded, "shaded, pre-computed gradients", 5 * all, 0, true, true))
+      c->gradients = true;
+    if (Config* c =
+            addConfig(shaded, "shaded, pre-computed gradients, 1.0 step", 5 * all, 0, true, true)) {
+      c->gradients = true;
+      c->step = 1.0;
+    }
   }
   if (!floatPath.empty()) {
     // f32 data in the atlas as R32F and as R16F (half the GPU memory).
@@ -613,6 +622,7 @@ static int run(int argc, char** argv) {
     ro.gpuBudgetBytes = c->budgetBytes;
     ro.caster = c->caster;
     ro.halfFloatAtlas = c->halfFloat;
+    ro.precomputedGradients = c->gradients;
     c->renderer = std::make_unique<vr::Renderer>(context, c->data->store, codecs, ro);
     const vr::RenderSettings rs = settingsFor(*c);
     vr::Frame f;
@@ -848,7 +858,8 @@ static int run(int argc, char** argv) {
                  lod1->psnr.full - full->psnr.full);
   }
   for (const char* label :
-       {"shaded full res", "shaded full res, 1.0 voxel step", "shaded LOD 1 px"})
+       {"shaded full res", "shaded full res, 1.0 voxel step", "shaded LOD 1 px",
+        "shaded, pre-computed gradients", "shaded, pre-computed gradients, 1.0 step"})
     if (const Config* c = find("mri-sh", label)) {
       const double t = median(c->repMedianMs);
       fmt::print(

@@ -166,6 +166,15 @@ TEST(Renderer, ShadedAndIsoMatchReference) {
                 vsUnshaded.toString().c_str());
     EXPECT_GT(diff.psnr, 45.0);
     EXPECT_LT(vsUnshaded.psnr, 30.0);  // the shading is really there
+    // Gradients pre-computed per brick (8-bit unit directions, interpolated).
+    RendererOptions pre;
+    pre.precomputedGradients = true;
+    Renderer withGradients(glContext(), ml, codecs(), pre);
+    const Frame g = renderConverged(withGradients, camera, tf, shaded);
+    const ImageDiff preDiff = compareImages(g.image, ref);
+    std::printf("  shaded DVR, pre-computed gradients: %s\n", preDiff.toString().c_str());
+    EXPECT_GT(preDiff.psnr, 40.0);
+    EXPECT_LT(withGradients.slotCount(), renderer.slotCount());  // 4 more bytes per voxel
   }
   auto head = buildPhantomStore(dir, "head", "phantom:shepp-logan:64x64x64:u8", 16);
   Renderer renderer(glContext(), head, codecs());

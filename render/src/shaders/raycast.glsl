@@ -5,6 +5,7 @@
 //   VS_MODE        0: DVR, 1: MIP, 2: first-hit isosurface
 //   VS_SHADING     1: Blinn-Phong with on-the-fly gradients (DVR; iso always shades)
 //   VS_NAN_VOXELS  1: the store may hold NaN (f32): NaN samples are skipped
+//   VS_GRADIENTS   1: gradients from the pre-computed atlas uGradients
 //
 // Traversal: `lookup` (an SSBO; measured no slower than an R32I 3D texture)
 // has one cell per level-0 brick holding the index of the selected node
@@ -56,6 +57,9 @@ uniform vec4 uLighting;       // ambient, diffuse, specular, specular power
 
 layout(binding = 0) uniform sampler3D uAtlas;
 layout(binding = 2) uniform sampler1D uTf;
+#if VS_GRADIENTS
+layout(binding = 4) uniform sampler3D uGradients;  // pre-computed unit directions, world space
+#endif
 
 struct Node {
   vec3 lo;        // world box
@@ -114,11 +118,16 @@ float leap(float ts, float h, float te) {
 // = 4 I); half-texel offsets keep the taps inside a one-voxel apron. `texelWorld`
 // converts a per-texel difference into a per-world-unit one.
 vec3 gradient(vec3 qa, vec3 texelWorld) {
+#if VS_GRADIENTS
+  // Interpolated unit directions (lighting() normalises again).
+  return textureLod(uGradients, qa, 0.0).xyz;
+#else
   const vec3 e = 0.5 / uAtlasSize;
   return vec3(voxelAt(qa + vec3(e.x, 0, 0)) - voxelAt(qa - vec3(e.x, 0, 0)),
               voxelAt(qa + vec3(0, e.y, 0)) - voxelAt(qa - vec3(0, e.y, 0)),
               voxelAt(qa + vec3(0, 0, e.z)) - voxelAt(qa - vec3(0, 0, e.z))) *
          texelWorld;
+#endif
 }
 
 // Blinn-Phong with a headlight (light along -ray direction), two-sided as in

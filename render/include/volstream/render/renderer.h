@@ -46,6 +46,11 @@ struct RendererOptions {
   /// f32 stores: atlas texels as R16F (half the GPU memory per brick, 11-bit
   /// mantissa, finite up to 65504) instead of R32F.
   bool halfFloatAtlas = false;
+  /// Shading reads gradients from a second, RGBA8_SNORM atlas computed once
+  /// per uploaded brick (central differences, unit directions) instead of six
+  /// extra samples per shaded sample: 4 more GPU bytes per voxel (counted in
+  /// the budget), and 8-bit directions.
+  bool precomputedGradients = false;
   /// A CPU cache of decoded bricks (brickstore::BrickCache) between the store
   /// and the GPU, of this many bytes; 0: none (bricks are read and decoded on
   /// the render thread when a frame wants them). With a cache, the bricks a
