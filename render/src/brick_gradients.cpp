@@ -48,10 +48,14 @@ void brickGradients(std::span<const std::byte> brick, codec::VoxelType type,
   const std::size_t E = storedEdge;
   VS_CHECK(brick.size() == E * E * E * codec::bytesPerVoxel(type));
   switch (type) {
-    case codec::VoxelType::kU8: return gradientsOf<std::uint8_t>(brick.data(), E, spacing, out);
-    case codec::VoxelType::kU16: return gradientsOf<std::uint16_t>(brick.data(), E, spacing, out);
-    case codec::VoxelType::kI16: return gradientsOf<std::int16_t>(brick.data(), E, spacing, out);
-    case codec::VoxelType::kF32: return gradientsOf<float>(brick.data(), E, spacing, out);
+    case codec::VoxelType::kU8:
+      return gradientsOf<std::uint8_t>(brick.data(), E, spacing, out);
+    case codec::VoxelType::kU16:
+      return gradientsOf<std::uint16_t>(brick.data(), E, spacing, out);
+    case codec::VoxelType::kI16:
+      return gradientsOf<std::int16_t>(brick.data(), E, spacing, out);
+    case codec::VoxelType::kF32:
+      return gradientsOf<float>(brick.data(), E, spacing, out);
   }
 }
 

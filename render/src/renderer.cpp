@@ -120,6 +120,11 @@ struct Renderer::Impl {
   GLuint vao = 0, atlas = 0, lookupBuffer = 0, tfTexture = 0, nodeBuffer = 0, counterBuffer = 0,
          fbo = 0, colour = 0, tfTableBuffer = 0, gradientAtlas = 0;
   std::vector<std::int8_t> gradientScratch;  // RGBA8_SNORM directions of one brick
+  // u8 stores with pre-computed gradients: value and gradient share one RGBA8
+  // texel (one trilinear fetch gives both); packScratch is one brick of them.
+  bool packedGradients = false;
+  std::vector<std::byte> packScratch;
+  std::size_t uploadUnitBytes = 0;  // bytes one brick upload sends
   // Per-level classification tables (premultiplied colour, opacity corrected for
   // the level's step), rebuilt when the transfer function or the step changes.
   static constexpr int kTfTableSize = 4096;
@@ -158,11 +163,18 @@ struct Renderer::Impl {
     brickBytes = store->brickShape().byteSize();
     slotBytes = brickBytes;
     texel = texelFormat(store->header().type, options.halfFloatAtlas);
+    packedGradients = options.precomputedGradients && store->header().type == codec::VoxelType::kU8;
+    if (packedGradients) texel = {GL_RGBA8, GL_RGBA, GL_UNSIGNED_BYTE, 255.0};
+    uploadUnitBytes = packedGradients ? 4 * brickBytes : brickBytes;
     // R16F holds 2 bytes per voxel whatever the upload type.
     if (options.halfFloatAtlas && store->header().type == codec::VoxelType::kF32)
       slotBytes = brickBytes / 2;
-    // Pre-computed gradients: 4 more bytes per voxel in a second atlas.
-    if (options.precomputedGradients) slotBytes += std::size_t(edge) * edge * edge * 4;
+    // Pre-computed gradients: 4 more bytes per voxel in a second atlas, or
+    // (u8) 4 bytes per voxel holding value and gradient together.
+    if (packedGradients)
+      slotBytes = 4 * brickBytes;
+    else if (options.precomputedGradients)
+      slotBytes += std::size_t(edge) * edge * edge * 4;
     const std::uint64_t wanted = options.gpuBudgetBytes / slotBytes;
     if (wanted < 1)
       throw Error(Errc::kInvalidArgument,
@@ -189,7 +201,7 @@ struct Renderer::Impl {
     glTextureParameteri(atlas, GL_TEXTURE_MAG_FILTER, GL_LINEAR);
     for (GLenum wrap : {GL_TEXTURE_WRAP_S, GL_TEXTURE_WRAP_T, GL_TEXTURE_WRAP_R})
       glTextureParameteri(atlas, wrap, GL_CLAMP_TO_EDGE);
-    if (options.precomputedGradients) {
+    if (options.precomputedGradients && !packedGradients) {
       glCreateTextures(GL_TEXTURE_3D, 1, &gradientAtlas);
       glTextureStorage3D(gradientAtlas, 1, GL_RGBA8_SNORM, GLsizei(nx * edge), GLsizei(ny * edge),
                          GLsizei(nz * edge));
@@ -204,8 +216,8 @@ struct Renderer::Impl {
                           glRenderer.find("softpipe") != std::string::npos;
     if (options.pboUploads.value_or(!software)) {
       pboBytes = std::max<std::size_t>(
-          2 * brickBytes, std::min<std::uint64_t>(options.uploadBytesPerFrame, 64u << 20) /
-                              brickBytes * brickBytes);
+          2 * uploadUnitBytes, std::min<std::uint64_t>(options.uploadBytesPerFrame, 64u << 20) /
+                                   uploadUnitBytes * uploadUnitBytes);
       glCreateBuffers(1, &pbo);
       const GLbitfield flags = GL_MAP_WRITE_BIT | GL_MAP_PERSISTENT_BIT | GL_MAP_COHERENT_BIT;
       glNamedBufferStorage(pbo, GLsizeiptr(pboBytes), nullptr, flags);
@@ -256,7 +268,10 @@ struct Renderer::Impl {
     const std::string prelude = fmt::format(
         "#version 450 core\n#define VS_MODE {}\n#define VS_SHADING {}\n"
         "#define VS_NAN_VOXELS {}\n#define VS_GRADIENTS {}\n#line 1\n",
-        int(mode), shading ? 1 : 0, nan ? 1 : 0, gradients ? 1 : 0);
+        int(mode), shading ? 1 : 0, nan ? 1 : 0,
+        packedGradients ? 2
+        : gradients     ? 1
+                        : 0);
     const std::string body = prelude + std::string(detail::embeddedShader("raycast.glsl"));
     const std::string name =
         fmt::format("raycast ({}{}, {})", toString(mode), shading ? ", shaded" : "",
@@ -353,9 +368,22 @@ struct Renderer::Impl {
   void uploadBrick(std::uint32_t slot, std::span<const std::byte> voxels, FrameStats& stats) {
     const auto start = std::chrono::steady_clock::now();
     const auto o = slotOrigin(slot);
-    const void* source = voxels.data();
+    std::span<const std::byte> payload = voxels;
+    if (packedGradients) {
+      // R: the voxel; G, B, A: its gradient direction, [-127, 127] + 128.
+      brickGradients(voxels, store->header().type, edge, store->header().spacing, gradientScratch);
+      packScratch.resize(4 * voxels.size());
+      for (std::size_t i = 0; i < voxels.size(); ++i) {
+        packScratch[4 * i] = voxels[i];
+        for (int a = 0; a < 3; ++a)
+          packScratch[4 * i + 1 + std::size_t(a)] =
+              std::byte(std::uint8_t(int(gradientScratch[4 * i + std::size_t(a)]) + 128));
+      }
+      payload = packScratch;
+    }
+    const void* source = payload.data();
     if (pboMap) {
-      if (pboOffset + brickBytes > pboBytes) {
+      if (pboOffset + payload.size() > pboBytes) {
         // The ring is full within this frame: wait until the GPU has consumed it.
         waitForPbo();
         pboFence = glFenceSync(GL_SYNC_GPU_COMMANDS_COMPLETE, 0);
@@ -363,17 +391,16 @@ struct Renderer::Impl {
         pboOffset = 0;
       }
       if (pboOffset == 0) waitForPbo();  // the previous frame's uploads
-      std::memcpy(pboMap + pboOffset, voxels.data(), brickBytes);
+      std::memcpy(pboMap + pboOffset, payload.data(), payload.size());
       glBindBuffer(GL_PIXEL_UNPACK_BUFFER, pbo);
       source = reinterpret_cast<const void*>(std::uintptr_t(pboOffset));
-      pboOffset += brickBytes;
+      pboOffset += payload.size();
     }
     glTextureSubImage3D(atlas, 0, GLint(o[0]), GLint(o[1]), GLint(o[2]), GLsizei(edge),
                         GLsizei(edge), GLsizei(edge), texel.format, texel.type, source);
     if (pboMap) glBindBuffer(GL_PIXEL_UNPACK_BUFFER, 0);
     if (gradientAtlas) {
-      brickGradients(voxels, store->header().type, edge, store->header().spacing,
-                     gradientScratch);
+      brickGradients(voxels, store->header().type, edge, store->header().spacing, gradientScratch);
       glTextureSubImage3D(gradientAtlas, 0, GLint(o[0]), GLint(o[1]), GLint(o[2]), GLsizei(edge),
                           GLsizei(edge), GLsizei(edge), GL_RGBA, GL_BYTE, gradientScratch.data());
       stats.bytesUploaded += gradientScratch.size();
@@ -409,7 +436,7 @@ struct Renderer::Impl {
         return std::nullopt;
       }
       uploadBrick(insertion->slot, scratch, stats);
-      stats.bytesUploaded += brickBytes;
+      stats.bytesUploaded += uploadUnitBytes;
       return insertion->slot;
     }
     brickstore::PinnedBrick brick;
@@ -429,7 +456,7 @@ struct Renderer::Impl {
     const auto insertion = pageTable.insert(key);
     if (!insertion) return std::nullopt;
     uploadBrick(insertion->slot, brick.voxels(), stats);
-    stats.bytesUploaded += brickBytes;
+    stats.bytesUploaded += uploadUnitBytes;
     return insertion->slot;
   }
 
@@ -562,7 +589,7 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
     }
     if (failed.count(node.key)) continue;
     if (!uploadsDone && stats.bytesUploaded > 0 &&
-        stats.bytesUploaded + brickBytes > options.uploadBytesPerFrame)
+        stats.bytesUploaded + uploadUnitBytes > options.uploadBytesPerFrame)
       uploadsDone = true;
     if (!uploadsDone) {
       if (const auto slot = load(node.key, stats, wait)) {

@@ -237,8 +237,9 @@ Command addRenderCommand(CLI::App& app) {
   cmd->add_option("--gpu-budget", args->gpuBudgetMb, "GPU brick cache in MB (default 256)");
   cmd->add_option("--upload-budget", args->uploadBudgetMb,
                   "Bricks uploaded per frame, in MB (default 64)");
-  cmd->add_option("--cpu-cache", args->cpuCacheMb,
-                  "CPU cache of decoded bricks in MB, fed by loader threads (default 1024; 0: none)");
+  cmd->add_option(
+      "--cpu-cache", args->cpuCacheMb,
+      "CPU cache of decoded bricks in MB, fed by loader threads (default 1024; 0: none)");
   cmd->add_option("--loaders", args->loaders, "Loader threads of the CPU cache (default 2)");
   cmd->add_flag("--no-wait", args->noWait,
                 "Never wait for the disk: draw ancestors until the loaders deliver (needs "

@@ -5,8 +5,8 @@
 #include <exception>
 #include <vector>
 
-#include <CLI/CLI.hpp>
 #include <fmt/format.h>
+#include <CLI/CLI.hpp>
 
 #include <volstream/brickstore/errc.h>
 
@@ -29,12 +29,9 @@ int main(int argc, char** argv) {
   });
 
   const std::vector<volstream::app::Command> commands = {
-      volstream::app::addImportInfoCommand(app),
-      volstream::app::addPhantomCommand(app),
-      volstream::app::addBuildCommand(app),
-      volstream::app::addInfoCommand(app),
-      volstream::app::addVerifyCommand(app),
-      volstream::app::addExtractCommand(app),
+      volstream::app::addImportInfoCommand(app), volstream::app::addPhantomCommand(app),
+      volstream::app::addBuildCommand(app),      volstream::app::addInfoCommand(app),
+      volstream::app::addVerifyCommand(app),     volstream::app::addExtractCommand(app),
       volstream::app::addRenderCommand(app),
   };
 

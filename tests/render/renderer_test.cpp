@@ -172,9 +172,29 @@ TEST(Renderer, ShadedAndIsoMatchReference) {
     Renderer withGradients(glContext(), ml, codecs(), pre);
     const Frame g = renderConverged(withGradients, camera, tf, shaded);
     const ImageDiff preDiff = compareImages(g.image, ref);
-    std::printf("  shaded DVR, pre-computed gradients: %s\n", preDiff.toString().c_str());
+    std::printf("  shaded DVR, pre-computed gradients (u8: packed with the value): %s\n",
+                preDiff.toString().c_str());
     EXPECT_GT(preDiff.psnr, 40.0);
-    EXPECT_LT(withGradients.slotCount(), renderer.slotCount());  // 4 more bytes per voxel
+    EXPECT_LT(withGradients.slotCount(), renderer.slotCount());  // 4 bytes per voxel
+  }
+  {
+    // Other types keep their format and get a second, RGBA8_SNORM atlas.
+    auto ml16 = buildPhantomStore(dir, "ml16", "phantom:marschner-lobb:64x64x64:u16", 16);
+    const ReferenceRenderer reference(*ml16, codecs());
+    const TransferFunction tf = *TransferFunctionPresets::builtin().find("grayscale");
+    const Camera camera = obliqueCamera(*ml16);
+    RenderSettings shaded = fullResolution();
+    shaded.shading = true;
+    ReferenceSettings rs{kSize, kSize};
+    rs.shading = true;
+    RendererOptions pre;
+    pre.precomputedGradients = true;
+    Renderer withGradients(glContext(), ml16, codecs(), pre);
+    const ImageDiff diff = compareImages(renderConverged(withGradients, camera, tf, shaded).image,
+                                         reference.render(camera, tf, rs));
+    std::printf("  shaded DVR, u16, pre-computed gradients in a second atlas: %s\n",
+                diff.toString().c_str());
+    EXPECT_GT(diff.psnr, 40.0);
   }
   auto head = buildPhantomStore(dir, "head", "phantom:shepp-logan:64x64x64:u8", 16);
   Renderer renderer(glContext(), head, codecs());

@@ -5,7 +5,8 @@
 //   VS_MODE        0: DVR, 1: MIP, 2: first-hit isosurface
 //   VS_SHADING     1: Blinn-Phong with on-the-fly gradients (DVR; iso always shades)
 //   VS_NAN_VOXELS  1: the store may hold NaN (f32): NaN samples are skipped
-//   VS_GRADIENTS   1: gradients from the pre-computed atlas uGradients
+//   VS_GRADIENTS   1: gradients from the pre-computed atlas uGradients; 2: from
+//                  the G, B, A channels of an RGBA8 atlas (u8 stores: value in R)
 //
 // Traversal: `lookup` (an SSBO; measured no slower than an R32I 3D texture)
 // has one cell per level-0 brick holding the index of the selected node
@@ -57,7 +58,7 @@ uniform vec4 uLighting;       // ambient, diffuse, specular, specular power
 
 layout(binding = 0) uniform sampler3D uAtlas;
 layout(binding = 2) uniform sampler1D uTf;
-#if VS_GRADIENTS
+#if VS_GRADIENTS == 1
 layout(binding = 4) uniform sampler3D uGradients;  // pre-computed unit directions, world space
 #endif
 
@@ -117,10 +118,17 @@ float leap(float ts, float h, float te) {
 // four-tap tetrahedral difference sum_i v_i f(qa + v_i / 2 texel) (sum v_i v_i^T
 // = 4 I); half-texel offsets keep the taps inside a one-voxel apron. `texelWorld`
 // converts a per-texel difference into a per-world-unit one.
+// A packed texel's gradient direction (stored as 128 + 127 g, in unorm).
+vec3 unpackGradient(vec3 gba) {
+  return gba * (255.0 / 127.0) - 128.0 / 127.0;
+}
+
 vec3 gradient(vec3 qa, vec3 texelWorld) {
-#if VS_GRADIENTS
+#if VS_GRADIENTS == 1
   // Interpolated unit directions (lighting() normalises again).
   return textureLod(uGradients, qa, 0.0).xyz;
+#elif VS_GRADIENTS == 2
+  return unpackGradient(textureLod(uAtlas, qa, 0.0).gba);
 #else
   const vec3 e = 0.5 / uAtlasSize;
   return vec3(voxelAt(qa + vec3(e.x, 0, 0)) - voxelAt(qa - vec3(e.x, 0, 0)),
@@ -158,7 +166,12 @@ float gPrevT;
 // which sets the opacity to 1).
 bool takeSample(vec3 qa, float tq, float fraction, int tfBase, vec3 texelWorld, vec3 oa, vec3 da,
                 vec3 d) {
+#if VS_GRADIENTS == 2
+  const vec4 texel = textureLod(uAtlas, qa, 0.0);  // value and gradient in one fetch
+  const float v = texel.r;
+#else
   const float v = voxelAt(qa);
+#endif
   ++gCount;
 #if VS_NAN_VOXELS
   if (isnan(v)) return false;
@@ -188,7 +201,11 @@ bool takeSample(vec3 qa, float tq, float fraction, int tfBase, vec3 texelWorld, 
   if (fraction < 1.0 && c.a > 0.0) c *= (1.0 - pow(1.0 - c.a, fraction)) / c.a;
 #if VS_SHADING
   if (c.a > 0.0) {
+#if VS_GRADIENTS == 2
+    const vec2 l = lighting(unpackGradient(texel.gba), d);
+#else
     const vec2 l = lighting(gradient(qa, texelWorld), d);
+#endif
     gAcc.rgb += (1.0 - gAcc.a) * (c.rgb * l.x + vec3(l.y * c.a));
     gAcc.a += (1.0 - gAcc.a) * c.a;
   }
