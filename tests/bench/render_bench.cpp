@@ -623,6 +623,9 @@ static int run(int argc, char** argv) {
     ro.caster = c->caster;
     ro.halfFloatAtlas = c->halfFloat;
     ro.precomputedGradients = c->gradients;
+    // The GPU-budget series runs out of core as a server would: bricks come
+    // through a 256 MiB CPU cache with 2 loader threads (frames still wait).
+    if (!c->scaleTag.empty()) ro.cpuCacheBytes = std::uint64_t{256} << 20;
     c->renderer = std::make_unique<vr::Renderer>(context, c->data->store, codecs, ro);
     const vr::RenderSettings rs = settingsFor(*c);
     vr::Frame f;
