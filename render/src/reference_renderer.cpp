@@ -67,9 +67,10 @@ double ReferenceRenderer::sample(double cx, double cy, double cz) const {
 
 Vec3 ReferenceRenderer::gradient(const Vec3& c) const {
   const double h = 0.5;
-  return Vec3{(sample(c.x + h, c.y, c.z) - sample(c.x - h, c.y, c.z)) / (2 * h * header_.spacing[0]),
-              (sample(c.x, c.y + h, c.z) - sample(c.x, c.y - h, c.z)) / (2 * h * header_.spacing[1]),
-              (sample(c.x, c.y, c.z + h) - sample(c.x, c.y, c.z - h)) / (2 * h * header_.spacing[2])};
+  return Vec3{
+      (sample(c.x + h, c.y, c.z) - sample(c.x - h, c.y, c.z)) / (2 * h * header_.spacing[0]),
+      (sample(c.x, c.y + h, c.z) - sample(c.x, c.y - h, c.z)) / (2 * h * header_.spacing[1]),
+      (sample(c.x, c.y, c.z + h) - sample(c.x, c.y, c.z - h)) / (2 * h * header_.spacing[2])};
 }
 
 namespace {

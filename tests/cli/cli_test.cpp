@@ -7,11 +7,11 @@
 
 #include <array>
 #include <chrono>
-#include <filesystem>
-#include <thread>
 #include <cstdio>
 #include <cstdlib>
+#include <filesystem>
 #include <string>
+#include <thread>
 
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
@@ -90,7 +90,8 @@ TEST(Cli, BadOptionValueIsAOneLineError) {
 TEST(Cli, PhantomWrittenAsRawImportsWithTheSameStatistics) {
   volstream::testing::TestDir dir;
   const std::string raw = dir.file("sl.raw");
-  ASSERT_EQ(run("phantom --kind shepp-logan --dims 33 30 17 --type u16 -q -o " + raw, dir).status, 0);
+  ASSERT_EQ(run("phantom --kind shepp-logan --dims 33 30 17 --type u16 -q -o " + raw, dir).status,
+            0);
   EXPECT_EQ(std::filesystem::file_size(raw), 33u * 30 * 17 * 2);
   RunResult a = run("import-info phantom:shepp-logan:33x30x17:u16 --json", dir);
   RunResult b = run("import-info " + raw + " --dims 33 30 17 --type u16 --json", dir);
@@ -185,15 +186,19 @@ TEST(Cli, KilledRebuildLeavesTheExistingStoreUnchanged) {
 TEST(Cli, BuildInfoVerifyExtractRoundTrip) {
   volstream::testing::TestDir dir;
   const std::string store = dir.file("sl.vbs"), raw = dir.file("sl.raw"), ex = dir.file("ex.raw");
-  ASSERT_EQ(run("phantom --kind shepp-logan --dims 45 38 29 --type i16 -q -o " + raw, dir).status, 0);
-  RunResult b = run("build " + raw + " --dims 45 38 29 --type i16 --brick 16 --codec zstd --level 9 -q -o " + store, dir);
+  ASSERT_EQ(run("phantom --kind shepp-logan --dims 45 38 29 --type i16 -q -o " + raw, dir).status,
+            0);
+  RunResult b =
+      run("build " + raw + " --dims 45 38 29 --type i16 --brick 16 --codec zstd --level 9 -q -o " +
+              store,
+          dir);
   ASSERT_EQ(b.status, 0) << b.err;
   EXPECT_NE(b.out.find("built " + store), std::string::npos) << b.out;
   RunResult info = run("info --json " + store, dir);
   ASSERT_EQ(info.status, 0) << info.err;
   auto j = nlohmann::json::parse(info.out);
-  for (const char* key : {"dims", "type", "levels", "brick", "apron", "bricks_total", "bricks_stored",
-                          "bricks_empty", "input_bytes", "stored_bytes", "ratio"})
+  for (const char* key : {"dims", "type", "levels", "brick", "apron", "bricks_total",
+                          "bricks_stored", "bricks_empty", "input_bytes", "stored_bytes", "ratio"})
     EXPECT_TRUE(j.contains(key)) << key;
   EXPECT_EQ(j["dims"], nlohmann::json({45, 38, 29}));
   EXPECT_EQ(j["type"], "i16");
@@ -220,10 +225,13 @@ TEST(Cli, StoreCommandErrorsAreOneLine) {
   volstream::testing::TestDir dir;
   const std::string store = dir.file("s.vbs");
   ASSERT_EQ(run("build phantom:cloud:32x32x32 -q --brick 8 -o " + store, dir).status, 0);
-  expectOneLineError(run("extract " + store + " --level 9 -o " + dir.file("x.raw"), dir), "--level 9 does not exist");
-  expectOneLineError(run("extract " + store + " --level 0 --box 0 0 0 64 8 8 -o " + dir.file("x.raw"), dir),
-                     "outside level 0");
-  expectOneLineError(run("build phantom:cloud:32x32x32 -q --codec zstd --level 40 -o " + store, dir), "level");
+  expectOneLineError(run("extract " + store + " --level 9 -o " + dir.file("x.raw"), dir),
+                     "--level 9 does not exist");
+  expectOneLineError(
+      run("extract " + store + " --level 0 --box 0 0 0 64 8 8 -o " + dir.file("x.raw"), dir),
+      "outside level 0");
+  expectOneLineError(
+      run("build phantom:cloud:32x32x32 -q --codec zstd --level 40 -o " + store, dir), "level");
   expectOneLineError(run("build phantom:cloud:32x32x32 -q --codec zstd --psnr 40 -o " + store, dir),
                      "unknown parameter 'psnr'");
   expectOneLineError(run("info " + dir.file("absent.vbs"), dir), "absent.vbs: cannot open");
@@ -246,10 +254,10 @@ TEST(Cli, ConfigFileSetsDefaultsAndTheCommandLineWins) {
   const std::string store = dir.file("c.vbs");
   ASSERT_EQ(run("build phantom:cloud:48x48x48:u8 -q -o " + store, dir).status, 0);
   // The shipped file holds the built-in defaults and parses.
-  RunResult shipped = run(std::string("--config ") + VS_SOURCE_DIR +
-                              "/config/volstream.toml render " + store + " --size 16 16 -o " +
-                              dir.file("a.png"),
-                          dir);
+  RunResult shipped =
+      run(std::string("--config ") + VS_SOURCE_DIR + "/config/volstream.toml render " + store +
+              " --size 16 16 -o " + dir.file("a.png"),
+          dir);
   ASSERT_EQ(shipped.status, 0) << shipped.err;
   const std::string cfg = dir.file("small.toml");
   {
@@ -261,12 +269,11 @@ TEST(Cli, ConfigFileSetsDefaultsAndTheCommandLineWins) {
     const auto at = out.find("GPU cache ");
     return at == std::string::npos ? -1 : std::stoi(out.substr(at + 10));
   };
-  RunResult small = run("--config " + cfg + " render " + store + " --size 16 16 -o " +
-                            dir.file("b.png"),
-                        dir);
+  RunResult small =
+      run("--config " + cfg + " render " + store + " --size 16 16 -o " + dir.file("b.png"), dir);
   ASSERT_EQ(small.status, 0) << small.err;
-  RunResult wins = run("--config " + cfg + " render " + store +
-                           " --gpu-budget 4 --size 16 16 -o " + dir.file("c.png"),
+  RunResult wins = run("--config " + cfg + " render " + store + " --gpu-budget 4 --size 16 16 -o " +
+                           dir.file("c.png"),
                        dir);
   ASSERT_EQ(wins.status, 0) << wins.err;
   EXPECT_LT(slots(small.out), slots(wins.out));

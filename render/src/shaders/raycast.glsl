@@ -10,9 +10,10 @@
 //
 // Traversal: `lookup` (an SSBO; measured no slower than an R32I 3D texture)
 // has one cell per level-0 brick holding the index of the selected node
-// covering it (or -1 where the frustum culled everything). A ray looks up the node at its current position,
-// integrates the whole segment inside the node's box, and continues at the box
-// exit; nodes marked empty are leapt over whole, and inside a node so is every
+// covering it (or -1 where the frustum culled everything). A ray looks up the
+// node at its current position, integrates the whole segment inside the
+// node's box, and continues at the box exit; nodes marked empty are leapt
+// over whole, and inside a node so is every
 // sub-block whose value range is invisible (ch. 6 "Empty-Space Skipping",
 // ch. 50.2). Samples come from the node's brick slot in the atlas with
 // hardware trilinear filtering; the apron makes brick borders seamless
@@ -26,7 +27,7 @@
 // Leaping an empty region skips exactly the grid samples inside it. Because h
 // is constant per level, the opacity correction of ch. 20,
 // a' = 1 - (1 - a)^(h / dx0), is baked into one classification table per
-// level (uTfTable: premultiplied colour and corrected opacity): no pow per
+// level (tfTable: premultiplied colour and corrected opacity): no pow per
 // sample. Front-to-back compositing (eq. 5.1) with early ray termination
 // (ch. 50.3).
 
