@@ -95,9 +95,6 @@ Image ReferenceRenderer::render(const Camera& camera, const TransferFunction& tf
   const TransferFunction tf = bindToStore(tfIn, header_);
   const bool iso = settings.mode == RenderMode::kIso;
   const double isoValue = iso ? resolveIsoValue(settings.isoValue, tf) : 0.0;
-  if (iso && !std::isfinite(isoValue))
-    throw Error(Errc::kInvalidArgument,
-                "iso mode needs an iso value: the transfer function is transparent everywhere");
   const auto isoColour = iso ? tf.sample(tf.normalise(isoValue)) : std::array<double, 4>{};
   const Box3 box = worldBox(header_);
   const double dx0 = referenceStep(header_);

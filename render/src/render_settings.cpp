@@ -2,8 +2,9 @@
 
 #include <algorithm>
 #include <cmath>
-#include <limits>
 #include <vector>
+
+#include <volstream/render/errc.h>
 
 namespace volstream::render {
 
@@ -36,7 +37,8 @@ double resolveIsoValue(double requested, const TransferFunction& tf) {
       const double x = i == 0 ? 0.0 : double(i - 1) / double(table.size() - 1);
       return lo + x * (hi - lo);
     }
-  return std::numeric_limits<double>::quiet_NaN();
+  throw Error(Errc::kInvalidArgument,
+              "iso mode needs an iso value: the transfer function is transparent everywhere");
 }
 
 TransferFunction isoCullingFunction(const TransferFunction& tf, double iso) {

@@ -56,22 +56,28 @@ static_assert(sizeof(GpuNode) == 64);
 
 struct TexelFormat {
   GLenum internal, format, type;
-  double valueScale;  // texel value (normalised for integer formats) -> store value
+  double valueScale;        // texel value (normalised for integer formats) -> store value
+  std::size_t gpuBytes;     // per texel in the atlas
+  std::size_t uploadBytes;  // per texel sent by an upload
 };
 
-TexelFormat texelFormat(codec::VoxelType type, bool halfFloat) {
+// The voxel atlas's format. `packedGradients`: u8 value and its gradient
+// direction in one RGBA8 texel (see RendererOptions::precomputedGradients).
+TexelFormat texelFormat(codec::VoxelType type, bool halfFloat, bool packedGradients) {
   switch (type) {
     case codec::VoxelType::kU8:
-      return {GL_R8, GL_RED, GL_UNSIGNED_BYTE, 255.0};
+      if (packedGradients) return {GL_RGBA8, GL_RGBA, GL_UNSIGNED_BYTE, 255.0, 4, 4};
+      return {GL_R8, GL_RED, GL_UNSIGNED_BYTE, 255.0, 1, 1};
     case codec::VoxelType::kU16:
-      return {GL_R16, GL_RED, GL_UNSIGNED_SHORT, 65535.0};
+      return {GL_R16, GL_RED, GL_UNSIGNED_SHORT, 65535.0, 2, 2};
     // SNORM maps -32768 and -32767 both to -1: one value of 65536 is off by one.
     case codec::VoxelType::kI16:
-      return {GL_R16_SNORM, GL_RED, GL_SHORT, 32767.0};
+      return {GL_R16_SNORM, GL_RED, GL_SHORT, 32767.0, 2, 2};
     case codec::VoxelType::kF32:  // R16F: converted on upload (11-bit mantissa, max 65504)
-      return {halfFloat ? GLenum(GL_R16F) : GLenum(GL_R32F), GL_RED, GL_FLOAT, 1.0};
+      if (halfFloat) return {GL_R16F, GL_RED, GL_FLOAT, 1.0, 2, 4};
+      return {GL_R32F, GL_RED, GL_FLOAT, 1.0, 4, 4};
   }
-  return {GL_R8, GL_RED, GL_UNSIGNED_BYTE, 255.0};
+  return {GL_R8, GL_RED, GL_UNSIGNED_BYTE, 255.0, 1, 1};
 }
 
 }  // namespace
@@ -85,12 +91,11 @@ struct Renderer::Impl {
   TexelFormat texel;
   std::uint32_t edge = 0;                   // stored brick edge E = B + 2A
   std::size_t brickBytes = 0;               // one decoded brick in memory (what an upload reads)
-  std::size_t slotBytes = 0;                // one brick in the atlas (less for f32 as R16F)
+  std::size_t slotBytes = 0;                // one brick in the atlas(es): texelFormat, gradients
   std::array<std::uint32_t, 3> slotGrid{};  // slots per atlas axis
   PageTable pageTable{1};
   std::unordered_set<BrickKey, brickstore::BrickKeyHash> failed;  // not retried
-  std::unique_ptr<brickstore::BrickCache> cpuCache;   // decoded bricks between store and GPU
-  std::vector<brickstore::PrefetchRequest> requests;  // this frame's, for the loaders
+  std::unique_ptr<brickstore::BrickCache> cpuCache;  // decoded bricks between store and GPU
   // Persistently mapped pixel-unpack ring for uploads (RendererOptions::pboUploads).
   GLuint pbo = 0;
   std::byte* pboMap = nullptr;
@@ -128,7 +133,6 @@ struct Renderer::Impl {
   // Per-level classification tables (premultiplied colour, opacity corrected for
   // the level's step), rebuilt when the transfer function or the step changes.
   static constexpr int kTfTableSize = 4096;
-  std::vector<std::array<float, 4>> tfTable;
   std::optional<std::pair<std::uint64_t, double>> tfTableKey;  // tf revision, step factor
   int fboWidth = 0, fboHeight = 0;
   int tfResolution = 0;
@@ -161,20 +165,13 @@ struct Renderer::Impl {
     const auto& layout = store->layout();
     edge = layout.storedEdge();
     brickBytes = store->brickShape().byteSize();
-    slotBytes = brickBytes;
-    texel = texelFormat(store->header().type, options.halfFloatAtlas);
     packedGradients = options.precomputedGradients && store->header().type == codec::VoxelType::kU8;
-    if (packedGradients) texel = {GL_RGBA8, GL_RGBA, GL_UNSIGNED_BYTE, 255.0};
-    uploadUnitBytes = packedGradients ? 4 * brickBytes : brickBytes;
-    // R16F holds 2 bytes per voxel whatever the upload type.
-    if (options.halfFloatAtlas && store->header().type == codec::VoxelType::kF32)
-      slotBytes = brickBytes / 2;
-    // Pre-computed gradients: 4 more bytes per voxel in a second atlas, or
-    // (u8) 4 bytes per voxel holding value and gradient together.
-    if (packedGradients)
-      slotBytes = 4 * brickBytes;
-    else if (options.precomputedGradients)
-      slotBytes += std::size_t(edge) * edge * edge * 4;
+    texel = texelFormat(store->header().type, options.halfFloatAtlas, packedGradients);
+    // Pre-computed gradients of other types: 4 more bytes per voxel in a second atlas.
+    const std::size_t voxels = std::size_t(edge) * edge * edge;
+    const bool gradientAtlasNeeded = options.precomputedGradients && !packedGradients;
+    slotBytes = voxels * (texel.gpuBytes + (gradientAtlasNeeded ? 4 : 0));
+    uploadUnitBytes = voxels * (texel.uploadBytes + (gradientAtlasNeeded ? 4 : 0));
     const std::uint64_t wanted = options.gpuBudgetBytes / slotBytes;
     if (wanted < 1)
       throw Error(Errc::kInvalidArgument,
@@ -201,7 +198,7 @@ struct Renderer::Impl {
     glTextureParameteri(atlas, GL_TEXTURE_MAG_FILTER, GL_LINEAR);
     for (GLenum wrap : {GL_TEXTURE_WRAP_S, GL_TEXTURE_WRAP_T, GL_TEXTURE_WRAP_R})
       glTextureParameteri(atlas, wrap, GL_CLAMP_TO_EDGE);
-    if (options.precomputedGradients && !packedGradients) {
+    if (gradientAtlasNeeded) {
       glCreateTextures(GL_TEXTURE_3D, 1, &gradientAtlas);
       glTextureStorage3D(gradientAtlas, 1, GL_RGBA8_SNORM, GLsizei(nx * edge), GLsizei(ny * edge),
                          GLsizei(nz * edge));
@@ -300,7 +297,7 @@ struct Renderer::Impl {
     if (tfTableKey == key) return;
     tfTableKey = key;
     const int levels = store->layout().levelCount();
-    tfTable.resize(std::size_t(levels) * kTfTableSize);
+    std::vector<std::array<float, 4>> tfTable(std::size_t(levels) * kTfTableSize);
     for (int i = 0; i < kTfTableSize; ++i) {
       const auto c = tf.sample(double(i) / double(kTfTableSize - 1));
       for (int L = 0; L < levels; ++L) {
@@ -403,7 +400,6 @@ struct Renderer::Impl {
       brickGradients(voxels, store->header().type, edge, store->header().spacing, gradientScratch);
       glTextureSubImage3D(gradientAtlas, 0, GLint(o[0]), GLint(o[1]), GLint(o[2]), GLsizei(edge),
                           GLsizei(edge), GLsizei(edge), GL_RGBA, GL_BYTE, gradientScratch.data());
-      stats.bytesUploaded += gradientScratch.size();
     }
     stats.uploadMs +=
         std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
@@ -493,12 +489,11 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
   const TransferFunction tf = bindToStore(tfIn, header);
   const bool iso = settings.mode == RenderMode::kIso;
   const double isoValue = iso ? resolveIsoValue(settings.isoValue, tf) : 0.0;
-  if (iso && !std::isfinite(isoValue))
-    throw Error(Errc::kInvalidArgument,
-                "iso mode needs an iso value: the transfer function is transparent everywhere");
   // What empty-space culling classifies against: the tf, or in iso mode
   // "at or above the iso value".
-  const TransferFunction cullTf = iso ? isoCullingFunction(tf, isoValue) : tf;
+  std::optional<TransferFunction> isoTf;
+  if (iso) isoTf = isoCullingFunction(tf, isoValue);
+  const TransferFunction& cullTf = iso ? *isoTf : tf;
   uploadTransferFunction(tf);
   uploadClassificationTables(tf, settings.stepFactor);
   if (occupancyTfRevision != cullTf.revision()) {
@@ -578,7 +573,7 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
   // and without waitForBricks a frame uploads only bricks already decoded.
   const bool wait = !cpuCache || options.waitForBricks;
   bool uploadsDone = false;  // the upload budget is spent, or no slot is free of pins
-  requests.clear();
+  std::vector<brickstore::PrefetchRequest> requests;  // for the CPU cache's loaders
   for (std::size_t m : missing) {
     Draw& d = draws[m];
     const SelectedNode& node = selection.nodes[d.node];
@@ -607,7 +602,6 @@ Frame Renderer::Impl::render(const Camera& camera, const TransferFunction& tfIn,
   if (cpuCache) {
     stats.requested = std::uint32_t(requests.size());
     cpuCache->prefetch(std::move(requests));
-    requests = {};
   }
   if (pboMap && pboOffset > 0) {
     waitForPbo();

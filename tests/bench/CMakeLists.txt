@@ -2,7 +2,6 @@
 add_executable(import_bench import_bench.cpp)
 target_link_libraries(import_bench PRIVATE volstream::brickstore volstream::options fmt::fmt
                       OpenImageIO::OpenImageIO ZLIB::ZLIB)
-target_include_directories(import_bench PRIVATE ${PROJECT_SOURCE_DIR}/tests/support)
 
 add_executable(build_bench build_bench.cpp)
 target_link_libraries(build_bench PRIVATE volstream::brickstore volstream::options fmt::fmt)
@@ -16,3 +15,9 @@ if(TARGET volstream::render)
   target_link_libraries(render_bench PRIVATE volstream::render volstream::brickstore volstream::options
                         fmt::fmt spdlog::spdlog nlohmann_json::nlohmann_json OpenImageIO::OpenImageIO)
 endif()
+
+foreach(bench import_bench build_bench codec_rd render_bench)
+  if(TARGET ${bench})
+    target_include_directories(${bench} PRIVATE ${PROJECT_SOURCE_DIR}/tests/support)
+  endif()
+endforeach()

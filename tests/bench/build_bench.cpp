@@ -25,13 +25,17 @@
 #include <volstream/brickstore/importer.h>
 #include <volstream/brickstore/store.h>
 
+#include "bench_support.h"
+
 namespace bs = volstream::brickstore;
 namespace fs = std::filesystem;
 using Clock = std::chrono::steady_clock;
 
 namespace {
 
-double since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
+double since(Clock::time_point t) {
+  return volstream::testing::secondsSince(t);
+}
 
 struct ChildResult {
   double seconds = 0;
@@ -64,7 +68,8 @@ double readOnceSeconds(const std::string& input) {
   auto src = registry.open(input);
   const auto t = Clock::now();
   std::uint64_t sink = 0;
-  bs::forEachSlab(*src, 32u << 20, [&](std::uint64_t, std::uint64_t, auto b) { sink += std::uint64_t(b[0]); });
+  bs::forEachSlab(*src, 32u << 20,
+                  [&](std::uint64_t, std::uint64_t, auto b) { sink += std::uint64_t(b[0]); });
   if (sink == 1) std::puts("");
   return since(t);
 }
@@ -89,7 +94,8 @@ Latency randomReadLatency(const std::string& path, bool cold, int samples) {
     if (cold) ::posix_fadvise(fd, 0, 0, POSIX_FADV_DONTNEED);  // drop the file's cached pages
     const auto& key = keys[rng() % keys.size()];
     const auto t = Clock::now();
-    if (store->readBrick(key, codecs, out)) fmt::print(stderr, "read of {} failed\n", key.toString());
+    if (store->readBrick(key, codecs, out))
+      fmt::print(stderr, "read of {} failed\n", key.toString());
     us.push_back(since(t) * 1e6);
   }
   ::close(fd);
@@ -130,10 +136,12 @@ void benchInput(const std::string& input, const fs::path& dir) {
     const double storeMb = double(fs::file_size(out)) / 1e6;
     const Latency cold = randomReadLatency(out, true, 300);
     const Latency warm = randomReadLatency(out, false, 3000);
-    fmt::print("{:<10} {:>8.2f} {:>9.1f} {:>10.2f} {:>7.0f} MB {:>10.1f} {:>7.2f}: {:>7.0f} us {:>7.0f} us "
-               "{:>7.0f} us {:>7.0f} us\n",
-               s.name, r.seconds, double(bytes) / 1e6 / r.seconds, r.seconds / floorS, r.peakRssMb,
-               storeMb, double(bytes) / 1e6 / storeMb, cold.p50Us, cold.p99Us, warm.p50Us, warm.p99Us);
+    fmt::print(
+        "{:<10} {:>8.2f} {:>9.1f} {:>10.2f} {:>7.0f} MB {:>10.1f} {:>7.2f}: {:>7.0f} us {:>7.0f} "
+        "us "
+        "{:>7.0f} us {:>7.0f} us\n",
+        s.name, r.seconds, double(bytes) / 1e6 / r.seconds, r.seconds / floorS, r.peakRssMb,
+        storeMb, double(bytes) / 1e6 / storeMb, cold.p50Us, cold.p99Us, warm.p50Us, warm.p99Us);
     fs::remove(out);
   }
 }
@@ -148,13 +156,20 @@ int main(int argc, char** argv) {
   fs::path dir = fs::temp_directory_path() / "volstream-build-bench";
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
-    if (a == "--edge" && i + 1 < argc) edge = std::stoull(argv[++i]);
-    else if (a == "--mri" && i + 1 < argc) mri = argv[++i];
-    else if (a == "--huge" && i + 1 < argc) huge = argv[++i];
-    else if (a == "--skip-depth") depth = false;
-    else if (a == "--dir" && i + 1 < argc) dir = argv[++i];
+    if (a == "--edge" && i + 1 < argc)
+      edge = std::stoull(argv[++i]);
+    else if (a == "--mri" && i + 1 < argc)
+      mri = argv[++i];
+    else if (a == "--huge" && i + 1 < argc)
+      huge = argv[++i];
+    else if (a == "--skip-depth")
+      depth = false;
+    else if (a == "--dir" && i + 1 < argc)
+      dir = argv[++i];
     else {
-      fmt::print(stderr, "usage: build_bench [--edge N] [--mri PATH] [--skip-depth] [--huge SPEC] [--dir DIR]\n");
+      fmt::print(
+          stderr,
+          "usage: build_bench [--edge N] [--mri PATH] [--skip-depth] [--huge SPEC] [--dir DIR]\n");
       return 2;
     }
   }
@@ -173,7 +188,8 @@ int main(int argc, char** argv) {
       const std::string spec = fmt::format("phantom:cloud:512x512x{}:u8", z);
       const ChildResult r = inChild([&] {
         auto src = bs::ImporterRegistry::withBuiltins().open(spec);
-        bs::buildStore(*src, (dir / "depth.vbs").string(), {}, volstream::codec::CodecRegistry::withBuiltins());
+        bs::buildStore(*src, (dir / "depth.vbs").string(), {},
+                       volstream::codec::CodecRegistry::withBuiltins());
       });
       if (first == 0) first = r.peakRssMb;
       fmt::print("  {:<32} {:6.1f} s  peak RSS {:5.0f} MB  ({:.2f}x the 512-deep build)\n", spec,
@@ -183,7 +199,9 @@ int main(int argc, char** argv) {
   }
   if (!huge.empty()) {
     const std::string out = (dir / "huge.vbs").string();
-    fmt::print("\nout-of-core build of {} (zstd, --no-errors, background 0, memory limit 2048 MB)\n", huge);
+    fmt::print(
+        "\nout-of-core build of {} (zstd, --no-errors, background 0, memory limit 2048 MB)\n",
+        huge);
     const ChildResult r = inChild([&] {
       auto src = bs::ImporterRegistry::withBuiltins().open(huge);
       bs::BuildOptions o;

@@ -37,15 +37,15 @@
 #include <volstream/codec/codec.h>
 #include <volstream/codec/metrics.h>
 
+#include "bench_support.h"
+
 namespace bs = volstream::brickstore;
 namespace vc = volstream::codec;
 using Clock = std::chrono::steady_clock;
 
 namespace {
 
-double secondsSince(Clock::time_point t) {
-  return std::chrono::duration<double>(Clock::now() - t).count();
-}
+using volstream::testing::secondsSince;
 
 /// CPU time of the calling thread: codec speeds are single-thread figures, and
 /// CPU time keeps them meaningful on a machine that other jobs share.

@@ -21,21 +21,19 @@
 #include <volstream/brickstore/importer.h>
 #include <volstream/brickstore/phantom.h>
 
+#include "bench_support.h"
+
 namespace bs = volstream::brickstore;
 namespace fs = std::filesystem;
 using Clock = std::chrono::steady_clock;
 
 namespace {
 
-double seconds(Clock::time_point a) { return std::chrono::duration<double>(Clock::now() - a).count(); }
-
-std::uint64_t peakRss() {
-  std::ifstream s("/proc/self/status");
-  std::string line;
-  while (std::getline(s, line))
-    if (line.rfind("VmHWM:", 0) == 0) return std::stoull(line.substr(6)) * 1024;
-  return 0;
+double seconds(Clock::time_point a) {
+  return std::chrono::duration<double>(Clock::now() - a).count();
 }
+
+using volstream::testing::peakRssBytes;
 
 // Plain read() of every file into one reused 8 MiB buffer: the page-cache floor.
 double plainReadSeconds(const std::vector<std::string>& files, std::uint64_t* bytes) {
@@ -69,8 +67,7 @@ template <typename F>
 double median(int repeats, F&& f) {
   std::vector<double> v;
   for (int i = 0; i < repeats; ++i) v.push_back(f());
-  std::sort(v.begin(), v.end());
-  return v[v.size() / 2];
+  return volstream::testing::median(std::move(v));
 }
 
 }  // namespace
@@ -97,18 +94,20 @@ int main(int argc, char** argv) {
   // 1. Peak RSS while streaming a large phantom (first, before anything else grows RSS).
   {
     const auto t = Clock::now();
-    auto src = bs::makePhantomSource(
-        {bs::PhantomKind::kSheppLogan, {phantomEdge, phantomEdge, phantomEdge}, bs::VoxelType::kU8});
+    auto src = bs::makePhantomSource({bs::PhantomKind::kSheppLogan,
+                                      {phantomEdge, phantomEdge, phantomEdge},
+                                      bs::VoxelType::kU8});
     std::uint64_t nonzero = 0;
     bs::forEachSlab(*src, 16u << 20, [&](std::uint64_t, std::uint64_t, auto bytes) {
       nonzero += bytes[bytes.size() / 3] != std::byte{0};
     });
     const double s = seconds(t);
-    fmt::print("streamed phantom:shepp-logan:{0}x{0}x{0}:u8 ({1:.0f} MB) in {2:.1f} s "
-               "({3:.0f} MB/s), peak RSS {4:.1f} MB (limit 256 MB: {5})\n",
-               phantomEdge, double(src->desc().totalBytes()) / 1e6, s,
-               double(src->desc().totalBytes()) / 1e6 / s, double(peakRss()) / 1e6,
-               peakRss() < (256ull << 20) ? "ok" : "EXCEEDED");
+    fmt::print(
+        "streamed phantom:shepp-logan:{0}x{0}x{0}:u8 ({1:.0f} MB) in {2:.1f} s "
+        "({3:.0f} MB/s), peak RSS {4:.1f} MB (limit 256 MB: {5})\n",
+        phantomEdge, double(src->desc().totalBytes()) / 1e6, s,
+        double(src->desc().totalBytes()) / 1e6 / s, double(peakRssBytes()) / 1e6,
+        peakRssBytes() < (256ull << 20) ? "ok" : "EXCEEDED");
   }
 
   // 2. Test data: one phantom written as raw, .nii.gz and a TIFF stack.
@@ -130,7 +129,8 @@ int main(int argc, char** argv) {
     auto put16 = [&](int off, std::int16_t v) { std::memcpy(&hdr[off], &v, 2); };
     auto putF = [&](int off, float v) { std::memcpy(&hdr[off], &v, 4); };
     put32(0, 348);
-    const std::int16_t dim[8] = {3, std::int16_t(dims.x), std::int16_t(dims.y), std::int16_t(dims.z), 1, 1, 1, 1};
+    const std::int16_t dim[8] = {
+        3, std::int16_t(dims.x), std::int16_t(dims.y), std::int16_t(dims.z), 1, 1, 1, 1};
     std::memcpy(&hdr[40], dim, sizeof dim);
     put16(70, 512);  // NIFTI_TYPE_UINT16
     put16(72, 16);
@@ -167,10 +167,13 @@ int main(int argc, char** argv) {
   // uncompressed, from the page cache.
   std::uint64_t rawBytes = 0;
   plainReadSeconds({raw}, &rawBytes);
-  const double floorMBs = double(rawBytes) / 1e6 / median(3, [&] { return plainReadSeconds({raw}, &rawBytes); });
-  fmt::print("\nslab reading of {} ({:.0f} MB of voxels), 16 MiB slabs, median of 3, warm page cache\n",
-             spec.toString(), double(volumeBytes) / 1e6);
-  fmt::print("floor: read() of the {:.0f} MB raw file: {:.0f} MB/s\n", double(rawBytes) / 1e6, floorMBs);
+  const double floorMBs =
+      double(rawBytes) / 1e6 / median(3, [&] { return plainReadSeconds({raw}, &rawBytes); });
+  fmt::print(
+      "\nslab reading of {} ({:.0f} MB of voxels), 16 MiB slabs, median of 3, warm page cache\n",
+      spec.toString(), double(volumeBytes) / 1e6);
+  fmt::print("floor: read() of the {:.0f} MB raw file: {:.0f} MB/s\n", double(rawBytes) / 1e6,
+             floorMBs);
   fmt::print("{:<30} {:>9} {:>14} {:>12}\n", "format", "file MB", "slabs MB/s", "vs floor");
   auto bench = [&](const std::string& name, const std::vector<std::string>& files,
                    const std::string& input, const bs::ImportOptions& o, std::uint64_t voxelBytes) {
@@ -183,11 +186,13 @@ int main(int argc, char** argv) {
   };
   bench("raw", {raw}, raw, rawOptions, volumeBytes);
   bench("nifti .nii.gz (zlib -6)", {gz}, gz, {}, volumeBytes);
-  bench("tiff stack (uncompressed)", slices, (stackDir / "slice_%04d.tif").string(), {}, volumeBytes);
+  bench("tiff stack (uncompressed)", slices, (stackDir / "slice_%04d.tif").string(), {},
+        volumeBytes);
   const std::string mri = "/usr/share/mricron/templates/ch2better.nii.gz";
   if (fs::exists(mri)) bench("ch2better.nii.gz (real, u8)", {mri}, mri, {}, 301ull * 370 * 316);
-  fmt::print("\nvs floor = importer MB/s of voxels / read() MB/s of the same voxels uncompressed "
-             "(1.0 = as fast as the page cache; .nii.gz is bound by zlib inflate)\n");
+  fmt::print(
+      "\nvs floor = importer MB/s of voxels / read() MB/s of the same voxels uncompressed "
+      "(1.0 = as fast as the page cache; .nii.gz is bound by zlib inflate)\n");
   fs::remove_all(dir);
   return 0;
 }

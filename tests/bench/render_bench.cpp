@@ -60,6 +60,8 @@
 #include <volstream/render/renderer.h>
 #include <volstream/render/transfer_function.h>
 
+#include "bench_support.h"
+
 namespace bs = volstream::brickstore;
 namespace vr = volstream::render;
 namespace fs = std::filesystem;
@@ -67,28 +69,11 @@ using Clock = std::chrono::steady_clock;
 
 namespace {
 
+using volstream::testing::mean;
+using volstream::testing::median;
+using volstream::testing::peakRssBytes;
 double since(Clock::time_point t) {
-  return std::chrono::duration<double>(Clock::now() - t).count();
-}
-
-double median(std::vector<double> v) {
-  if (v.empty()) return std::numeric_limits<double>::quiet_NaN();
-  std::sort(v.begin(), v.end());
-  const std::size_t n = v.size();
-  return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
-}
-
-double mean(const std::vector<double>& v) {
-  if (v.empty()) return std::numeric_limits<double>::quiet_NaN();
-  double s = 0;
-  for (double x : v) s += x;
-  return s / double(v.size());
-}
-
-std::uint64_t peakRss() {
-  rusage ru{};
-  ::getrusage(RUSAGE_SELF, &ru);
-  return std::uint64_t(ru.ru_maxrss) * 1024;
+  return volstream::testing::secondsSince(t);
 }
 
 std::vector<std::string> splitList(const std::string& s) {
@@ -988,7 +973,7 @@ static int run(int argc, char** argv) {
           "MiB\n",
           wait ? "waiting for reads (sync)" : "never waiting (async loaders)", firstMs, firstCompl,
           frames, completeMs, last.ms, last.bricksDrawn, mib(double(uploaded)),
-          mib(double(peakRss())));
+          mib(double(peakRssBytes())));
       huge.push_back({{"mode", wait ? "sync" : "async"},
                       {"first_frame_ms", firstMs},
                       {"first_frame_completeness", firstCompl},

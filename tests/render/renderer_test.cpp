@@ -5,6 +5,8 @@
 #include <chrono>
 #include <cmath>
 #include <fstream>
+#include <functional>
+#include <limits>
 #include <thread>
 
 #include <fmt/format.h>
@@ -147,51 +149,45 @@ TEST(Renderer, MipMatchesReference) {
 // either side on both) and the first-hit iso-surface, against the reference.
 TEST(Renderer, ShadedAndIsoMatchReference) {
   TestDir dir;
-  auto ml = buildPhantomStore(dir, "ml", "phantom:marschner-lobb:64x64x64:u8", 16);
+  const TransferFunction grayscale = *TransferFunctionPresets::builtin().find("grayscale");
+  RenderSettings shaded = fullResolution();
+  shaded.shading = true;
+  ReferenceSettings shadedReference{kSize, kSize};
+  shadedReference.shading = true;
+  // The shaded GPU image of `store` under `options` against the shaded reference.
+  auto shadedDiff = [&](const std::shared_ptr<const brickstore::Store>& store,
+                        const RendererOptions& options, const Image& ref) {
+    Renderer renderer(glContext(), store, codecs(), options);
+    const Frame f = renderConverged(renderer, obliqueCamera(*store), grayscale, shaded);
+    return std::pair{compareImages(f.image, ref), renderer.slotCount()};
+  };
+  RendererOptions pre;
+  pre.precomputedGradients = true;
   {
-    Renderer renderer(glContext(), ml, codecs());
+    auto ml = buildPhantomStore(dir, "ml", "phantom:marschner-lobb:64x64x64:u8", 16);
     const ReferenceRenderer reference(*ml, codecs());
-    const TransferFunction tf = *TransferFunctionPresets::builtin().find("grayscale");
     const Camera camera = obliqueCamera(*ml);
-    RenderSettings shaded = fullResolution();
-    shaded.shading = true;
-    ReferenceSettings rs{kSize, kSize};
-    rs.shading = true;
-    const Frame gpu = renderConverged(renderer, camera, tf, shaded);
-    const Image ref = reference.render(camera, tf, rs);
-    const ImageDiff diff = compareImages(gpu.image, ref);
+    const Image ref = reference.render(camera, grayscale, shadedReference);
+    const auto [diff, slots] = shadedDiff(ml, {}, ref);
     const ImageDiff vsUnshaded =
-        compareImages(ref, reference.render(camera, tf, ReferenceSettings{kSize, kSize}));
+        compareImages(ref, reference.render(camera, grayscale, ReferenceSettings{kSize, kSize}));
     std::printf("  shaded DVR: %s (shading changes the reference by %s)\n", diff.toString().c_str(),
                 vsUnshaded.toString().c_str());
     EXPECT_GT(diff.psnr, 45.0);
     EXPECT_LT(vsUnshaded.psnr, 30.0);  // the shading is really there
     // Gradients pre-computed per brick (8-bit unit directions, interpolated).
-    RendererOptions pre;
-    pre.precomputedGradients = true;
-    Renderer withGradients(glContext(), ml, codecs(), pre);
-    const Frame g = renderConverged(withGradients, camera, tf, shaded);
-    const ImageDiff preDiff = compareImages(g.image, ref);
+    const auto [preDiff, preSlots] = shadedDiff(ml, pre, ref);
     std::printf("  shaded DVR, pre-computed gradients (u8: packed with the value): %s\n",
                 preDiff.toString().c_str());
     EXPECT_GT(preDiff.psnr, 40.0);
-    EXPECT_LT(withGradients.slotCount(), renderer.slotCount());  // 4 bytes per voxel
+    EXPECT_LT(preSlots, slots);  // 4 bytes per voxel
   }
   {
     // Other types keep their format and get a second, RGBA8_SNORM atlas.
     auto ml16 = buildPhantomStore(dir, "ml16", "phantom:marschner-lobb:64x64x64:u16", 16);
     const ReferenceRenderer reference(*ml16, codecs());
-    const TransferFunction tf = *TransferFunctionPresets::builtin().find("grayscale");
-    const Camera camera = obliqueCamera(*ml16);
-    RenderSettings shaded = fullResolution();
-    shaded.shading = true;
-    ReferenceSettings rs{kSize, kSize};
-    rs.shading = true;
-    RendererOptions pre;
-    pre.precomputedGradients = true;
-    Renderer withGradients(glContext(), ml16, codecs(), pre);
-    const ImageDiff diff = compareImages(renderConverged(withGradients, camera, tf, shaded).image,
-                                         reference.render(camera, tf, rs));
+    const auto [diff, slots] =
+        shadedDiff(ml16, pre, reference.render(obliqueCamera(*ml16), grayscale, shadedReference));
     std::printf("  shaded DVR, u16, pre-computed gradients in a second atlas: %s\n",
                 diff.toString().c_str());
     EXPECT_GT(diff.psnr, 40.0);
@@ -223,6 +219,22 @@ TEST(Renderer, ShadedAndIsoMatchReference) {
   // additions of h), which can move a grazing hit: a tolerance, not zero.
   EXPECT_GT(skipDiff.psnr, 60.0);
   EXPECT_LT(giso.stats.samplesPerRay, 0.5 * gisoAll.stats.samplesPerRay);
+  // Without an iso value and a transfer function visible nowhere: one error, both renderers.
+  const TransferFunction clear = TransferFunction::fromPoints({{0, {1, 1, 1, 0}}});
+  RenderSettings noIso = iso;
+  noIso.isoValue = std::numeric_limits<double>::quiet_NaN();
+  ReferenceSettings noIsoRef{16, 16, RenderMode::kIso};
+  for (auto draw : std::initializer_list<std::function<void()>>{
+           [&] { renderer.render(camera, clear, noIso); },
+           [&] { reference.render(camera, clear, noIsoRef); }}) {
+    try {
+      draw();
+      ADD_FAILURE() << "a transparent transfer function gave an iso value";
+    } catch (const Error& e) {
+      EXPECT_EQ(e.code(), make_error_code(Errc::kInvalidArgument));
+      EXPECT_NE(std::string(e.what()).find("iso value"), std::string::npos) << e.what();
+    }
+  }
   expectNoGlErrors();
 }
 

@@ -31,8 +31,9 @@ struct Lighting {
 };
 
 /// The iso value iso mode uses: `requested` when finite, else the lowest value
-/// (store units) the transfer function gives non-zero opacity; NaN when there
-/// is none. `tf` must have a domain (bindToStore).
+/// (store units) the transfer function gives non-zero opacity. Throws
+/// Error(kInvalidArgument) when there is none (a transparent transfer
+/// function). `tf` must have a domain (bindToStore).
 double resolveIsoValue(double requested, const TransferFunction& tf);
 
 /// What empty-space culling uses in iso mode: opacity 0 below `iso`, 1 from

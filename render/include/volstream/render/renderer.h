@@ -41,7 +41,8 @@ struct RendererOptions {
   /// Uploads go through a persistently mapped pixel-unpack buffer ring (of
   /// min(uploadBytesPerFrame, 64 MiB)) instead of straight from client memory.
   /// nullopt: on, except on software rasterisers (llvmpipe, softpipe), where
-  /// the ring is one more memory copy (measured: 970 vs 2300 MB/s on llvmpipe).
+  /// the ring is one more memory copy (render_bench "uploads": 970-1260 vs
+  /// 2230-2640 MiB/s on llvmpipe).
   std::optional<bool> pboUploads;
   /// f32 stores: atlas texels as R16F (half the GPU memory per brick, 11-bit
   /// mantissa, finite up to 65504) instead of R32F.
