@@ -23,6 +23,7 @@ add_subdirectory(server/protocol)
 if(VS_BUILD_SERVER)
   add_subdirectory(render)
   add_subdirectory(server)
+  add_subdirectory(client)
 endif()
 
 if(VS_BUILD_TESTS OR VS_FUZZ OR VS_BUILD_BENCH)

@@ -40,6 +40,12 @@ vs_require(zfp libzfp-dev CONFIG)
 
 if(VS_BUILD_SERVER)
   vs_require(Boost libboost-dev 1.74 CONFIG)
+  # Frame encoding (server): JPEG through libjpeg-turbo, PNG through libpng.
+  pkg_check_modules(TURBOJPEG QUIET IMPORTED_TARGET libturbojpeg)
+  if(NOT TURBOJPEG_FOUND)
+    message(FATAL_ERROR "volstream: libturbojpeg not found: install the Debian package 'libturbojpeg0-dev'")
+  endif()
+  vs_require(PNG libpng-dev)
   set(OpenGL_GL_PREFERENCE GLVND)
   find_package(OpenGL QUIET COMPONENTS OpenGL EGL)
   if(NOT OpenGL_OpenGL_FOUND OR NOT OpenGL_EGL_FOUND)

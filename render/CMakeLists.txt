@@ -40,8 +40,10 @@ add_library(volstream_render
   src/brick_occupancy.cpp
   src/camera.cpp
   src/errc.cpp
+  src/frame_renderer.cpp
   src/gl_context.cpp
   src/gl_program.cpp
+  src/gpu_brick_cache.cpp
   src/image.cpp
   src/lod_selection.cpp
   src/page_table.cpp

@@ -52,6 +52,12 @@ if(VS_BUILD_TESTS)
   # Private headers of brickstore (format parsers) are tested directly.
   target_include_directories(brickstore_tests PRIVATE ${PROJECT_SOURCE_DIR}/brickstore/src)
 
+  # The wire protocol (server/PROTOCOL.md): links only the protocol library, so it
+  # builds without EGL or Boost.
+  vs_add_test_binary(protocol_tests LABEL protocol
+    SOURCES protocol/protocol_test.cpp
+    LIBS volstream::protocol)
+
   if(VS_BUILD_SERVER)
     vs_add_test_binary(cli_tests LABEL cli
       SOURCES cli/cli_test.cpp
@@ -60,12 +66,20 @@ if(VS_BUILD_TESTS)
     target_compile_definitions(cli_tests PRIVATE VS_CLI_PATH="$<TARGET_FILE:volstream>"
                                                  VS_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
+    # The streaming server over real loopback sockets (render thread on llvmpipe).
+    vs_add_test_binary(server_tests LABEL server
+      SOURCES server/server_test.cpp
+      LIBS volstream::server volstream::render volstream::brickstore volstream::protocol
+           Boost::headers PNG::PNG)
+    target_compile_definitions(server_tests PRIVATE VS_WEB_ROOT="${PROJECT_SOURCE_DIR}/client/web")
+
     # GL tests run on whatever EGL gives (llvmpipe without a GPU).
     vs_add_test_binary(render_tests LABEL render
       SOURCES
         render/brick_gradients_test.cpp
         render/brick_occupancy_test.cpp
         render/camera_test.cpp
+        render/frame_renderer_test.cpp
         render/gl_context_test.cpp
         render/lod_selection_test.cpp
         render/page_table_test.cpp

@@ -30,9 +30,10 @@ struct CachedBrick {
   int pins = 0;  // live handles plus threads waiting for the load
   bool inLru = false;
   std::list<CachedBrick*>::iterator lruPos;
-  // The prefetch() call that last asked for this brick; prefetch does not evict
-  // bricks of its own current list (0: never asked for).
-  std::uint64_t prefetchGeneration = 0;
+  // The queues whose lists asked for this brick, with the prefetch() call
+  // (generation) of each; prefetch does not evict a brick while one of these is
+  // still its queue's current list. Stale pairs are pruned when one is added.
+  std::vector<std::pair<std::uint64_t, std::uint64_t>> wantedBy;
 };
 
 }  // namespace detail
@@ -40,9 +41,9 @@ struct CachedBrick {
 std::string BrickCacheCounters::toString() const {
   return fmt::format(
       "hits {} misses {} (shared {}) empty {} prefetched {} read {} B resident {} bricks / {} B "
-      "evictions {} errors {} over-budget {} cancelled {}",
+      "evictions {} errors {} over-budget {} cancelled {} pending {}",
       hits, misses, sharedLoads, emptyHits, prefetchLoads, bytesRead, bricksResident, bytesResident,
-      evictions, loadErrors, overBudgetLoads, cancelledPrefetches);
+      evictions, loadErrors, overBudgetLoads, cancelledPrefetches, pendingPrefetches);
 }
 
 PinnedBrick::PinnedBrick(PinnedBrick&& other) noexcept
@@ -88,8 +89,7 @@ BrickCache::~BrickCache() {
   {
     std::lock_guard lock(mutex_);
     stop_ = true;
-    counters_.cancelledPrefetches += pending_.size();
-    pending_.clear();
+    cancelAllLocked();
   }
   workAvailable_.notify_all();
   // A worker in the middle of a load finishes it before it sees stop_.
@@ -158,9 +158,13 @@ std::optional<PinnedBrick> BrickCache::tryAcquire(const BrickKey& key) {
 }
 
 void BrickCache::prefetch(std::vector<PrefetchRequest> requests) {
+  prefetch(0, std::move(requests));
+}
+
+void BrickCache::prefetch(std::uint64_t queue, std::vector<PrefetchRequest> requests) {
   // Sort outside the lock. NaN priorities sort last (a NaN in the comparator
   // would break its strict weak ordering). Highest first, ties in the given
-  // order, then reversed so that pending_.back() is the next to load.
+  // order, then reversed so that pending.back() is the next to load.
   auto rank = [](float p) { return std::isnan(p) ? -std::numeric_limits<float>::infinity() : p; };
   std::stable_sort(requests.begin(), requests.end(),
                    [&](const PrefetchRequest& a, const PrefetchRequest& b) {
@@ -169,34 +173,70 @@ void BrickCache::prefetch(std::vector<PrefetchRequest> requests) {
   std::reverse(requests.begin(), requests.end());
   {
     std::lock_guard lock(mutex_);
-    counters_.cancelledPrefetches += pending_.size();
-    pending_.clear();
+    PrefetchQueue& q = queues_[queue];
+    counters_.cancelledPrefetches += q.pending.size();
+    pendingCount_ -= q.pending.size();
+    q.pending.clear();
     if (workers_.empty() || stop_) {
       counters_.cancelledPrefetches += requests.size();
     } else {
-      pending_ = std::move(requests);
-      ++generation_;
+      pendingCount_ += requests.size();
+      q.pending = std::move(requests);
     }
+    q.generation = ++generation_;
     notifyIfIdleLocked();
   }
   workAvailable_.notify_all();
 }
 
+void BrickCache::cancelPrefetch(std::uint64_t queue) {
+  std::lock_guard lock(mutex_);
+  if (auto it = queues_.find(queue); it != queues_.end()) {
+    counters_.cancelledPrefetches += it->second.pending.size();
+    pendingCount_ -= it->second.pending.size();
+    queues_.erase(it);
+  }
+  notifyIfIdleLocked();
+}
+
 void BrickCache::cancelPrefetch() {
   std::lock_guard lock(mutex_);
-  counters_.cancelledPrefetches += pending_.size();
-  pending_.clear();
+  cancelAllLocked();
   notifyIfIdleLocked();
+}
+
+void BrickCache::cancelAllLocked() {
+  for (auto& [number, q] : queues_) counters_.cancelledPrefetches += q.pending.size();
+  queues_.clear();
+  pendingCount_ = 0;
+}
+
+std::uint64_t BrickCache::budgetBytes() const {
+  std::lock_guard lock(mutex_);
+  return budgetBytes_;
+}
+
+void BrickCache::setBudgetBytes(std::uint64_t budgetBytes) {
+  std::lock_guard lock(mutex_);
+  budgetBytes_ = budgetBytes;
+  trimToBudgetLocked();
+}
+
+void BrickCache::setLoadCallback(std::function<void(const BrickKey&, std::error_code)> callback) {
+  std::lock_guard lock(mutex_);
+  loadCallback_ = std::move(callback);
 }
 
 void BrickCache::waitIdle() {
   std::unique_lock lock(mutex_);
-  idle_.wait(lock, [&] { return pending_.empty() && inFlight_ == 0; });
+  idle_.wait(lock, [&] { return pendingCount_ == 0 && inFlight_ == 0 && callbacksRunning_ == 0; });
 }
 
 BrickCacheCounters BrickCache::counters() const {
   std::lock_guard lock(mutex_);
-  return counters_;
+  BrickCacheCounters c = counters_;
+  c.pendingPrefetches = pendingCount_;
+  return c;
 }
 
 std::optional<std::error_code> BrickCache::lastFailure(const BrickKey& key) const {
@@ -213,15 +253,32 @@ bool BrickCache::contains(const BrickKey& key) const {
 
 BrickCache::Room BrickCache::makeRoomLocked(bool forPrefetch) {
   while (counters_.bytesResident + brickBytes_ > budgetBytes_) {
-    // Oldest first; prefetch passes over the bricks of its own current list so
-    // that its lower-priority requests never push out its higher ones.
+    // Oldest first; prefetch passes over the bricks of the current lists so
+    // that lower-priority requests never push out higher ones (nor one
+    // view's requests another's).
     auto victim = lru_.begin();
     if (forPrefetch)
-      while (victim != lru_.end() && (*victim)->prefetchGeneration == generation_) ++victim;
+      while (victim != lru_.end() && wantedLocked(**victim)) ++victim;
     if (victim == lru_.end()) return forPrefetch ? Room::kNoRoom : Room::kOverBudget;
     evictLocked(**victim);
   }
   return Room::kFits;
+}
+
+bool BrickCache::wantedLocked(const Entry& entry) const {
+  for (const auto& [queue, generation] : entry.wantedBy)
+    if (const auto it = queues_.find(queue);
+        it != queues_.end() && it->second.generation == generation)
+      return true;
+  return false;
+}
+
+void BrickCache::markWantedLocked(Entry& entry, std::uint64_t queue) {
+  std::erase_if(entry.wantedBy, [&](const std::pair<std::uint64_t, std::uint64_t>& w) {
+    const auto it = queues_.find(w.first);
+    return w.first == queue || it == queues_.end() || it->second.generation != w.second;
+  });
+  entry.wantedBy.emplace_back(queue, queues_.at(queue).generation);
 }
 
 void BrickCache::evictLocked(Entry& entry) {
@@ -239,7 +296,7 @@ void BrickCache::trimToBudgetLocked() {
 }
 
 void BrickCache::notifyIfIdleLocked() {
-  if (pending_.empty() && inFlight_ == 0) idle_.notify_all();
+  if (pendingCount_ == 0 && inFlight_ == 0 && callbacksRunning_ == 0) idle_.notify_all();
 }
 
 PinnedBrick BrickCache::pinLocked(Entry& entry) {
@@ -254,7 +311,6 @@ PinnedBrick BrickCache::pinLocked(Entry& entry) {
 std::shared_ptr<BrickCache::Entry> BrickCache::startLoadLocked(const BrickKey& key, int pins) {
   auto entry = std::make_shared<Entry>(key);
   entry->pins = pins;
-  entry->prefetchGeneration = pins == 0 ? generation_ : 0;
   entries_.emplace(key, entry);
   // Counted from now on, so that the memory the load is about to allocate is
   // already within the budget.
@@ -315,39 +371,76 @@ void BrickCache::unpin(Entry* entry) {
   }
 }
 
+BrickCache::PrefetchQueue* BrickCache::nextQueueLocked(std::uint64_t& queue) {
+  auto rank = [](float p) { return std::isnan(p) ? -std::numeric_limits<float>::infinity() : p; };
+  PrefetchQueue* best = nullptr;
+  for (auto& [number, q] : queues_) {
+    if (q.pending.empty()) continue;
+    // Strictly higher: ties go to the lower queue number (map order).
+    if (!best || rank(q.pending.back().priority) > rank(best->pending.back().priority)) {
+      best = &q;
+      queue = number;
+    }
+  }
+  return best;
+}
+
 void BrickCache::workerLoop() {
   std::unique_lock lock(mutex_);
   for (;;) {
-    workAvailable_.wait(lock, [&] { return stop_ || !pending_.empty(); });
+    workAvailable_.wait(lock, [&] { return stop_ || pendingCount_ > 0; });
     if (stop_) return;
-    const PrefetchRequest request = pending_.back();
-    pending_.pop_back();
+    std::uint64_t queue = 0;
+    PrefetchQueue* q = nextQueueLocked(queue);
+    VS_CHECK(q != nullptr);
+    const PrefetchRequest request = q->pending.back();
+    q->pending.pop_back();
+    --pendingCount_;
     const BrickInfo* info = store_->find(request.key);
     if (!info || info->empty() || failures_.count(request.key)) {
       notifyIfIdleLocked();  // (a brick whose last load failed is retried by acquire only)
       continue;
     }
     if (auto it = entries_.find(request.key); it != entries_.end()) {
-      // Resident or in flight: it belongs to the current view now, so keep it
-      // from being evicted by this list and make it recently used.
+      // Resident or in flight (perhaps for another queue: loaded once): it
+      // belongs to this queue's current list now, so keep it from prefetch
+      // eviction and make it recently used.
       Entry& entry = *it->second;
-      entry.prefetchGeneration = generation_;
+      markWantedLocked(entry, queue);
       if (entry.inLru) lru_.splice(lru_.end(), lru_, entry.lruPos);
       notifyIfIdleLocked();
       continue;
     }
     if (makeRoomLocked(/*forPrefetch=*/true) != Room::kFits) {
-      // Every brick has the same size, so no lower-priority request fits either.
-      counters_.cancelledPrefetches += 1 + pending_.size();
-      pending_.clear();
+      // Every brick has the same size, and this was the highest request of
+      // every queue: nothing pending fits either.
+      ++counters_.cancelledPrefetches;
+      for (auto& [number, other] : queues_) {
+        counters_.cancelledPrefetches += other.pending.size();
+        other.pending.clear();
+      }
+      pendingCount_ = 0;
       notifyIfIdleLocked();
       continue;
     }
     std::shared_ptr<Entry> entry = startLoadLocked(request.key, /*pins=*/0);
+    markWantedLocked(*entry, queue);
     lock.unlock();
     const std::error_code ec = load(*entry);
     lock.lock();
+    if (!loadCallback_) {
+      finishLoadLocked(*entry, ec, /*prefetch=*/true);
+      continue;
+    }
+    // The cache is not idle until the callback has returned (waitIdle).
+    ++callbacksRunning_;
     finishLoadLocked(*entry, ec, /*prefetch=*/true);
+    const auto callback = loadCallback_;  // a copy: it may be replaced while it runs
+    lock.unlock();
+    callback(request.key, ec);
+    lock.lock();
+    --callbacksRunning_;
+    notifyIfIdleLocked();
   }
 }
 

@@ -76,7 +76,9 @@ Selection LodSelector::select(const CameraFrame& camera, const TransferFunction&
   auto consider = [&](const BrickKey& key, std::vector<Candidate>& candidates) {
     ++out.visited;
     const Box3 box = nodeBox(key);
-    if (!camera.mayBeVisible(box)) {
+    // (A node the plane only touches is kept: rounding must not open a gap.)
+    if (!camera.mayBeVisible(box) ||
+        (settings.plane && !settings.plane->intersects(box, 1e-6 * length(box.extent())))) {
       ++out.culledFrustum;
       return;
     }

@@ -8,6 +8,10 @@ namespace volstream::render {
 
 using brickstore::BrickKey;
 
+std::string PageKey::toString() const {
+  return fmt::format("S{}:{}", store, brick.toString());
+}
+
 std::string PageTableCounters::toString() const {
   return fmt::format("resident {} hits {} misses {} uploads {} evictions {}", resident, hits,
                      misses, uploads, evictions);
@@ -28,31 +32,31 @@ void PageTable::use(std::uint32_t slot) {
   lru_.splice(lru_.end(), lru_, s.lruPos);
 }
 
-std::optional<std::uint32_t> PageTable::acquire(const BrickKey& key) {
+std::optional<std::uint32_t> PageTable::acquire(const PageKey& key) {
   const auto slot = touch(key);
   ++(slot ? counters_.hits : counters_.misses);
   return slot;
 }
 
-std::optional<std::uint32_t> PageTable::touch(const BrickKey& key) {
+std::optional<std::uint32_t> PageTable::touch(const PageKey& key) {
   const auto it = map_.find(key);
   if (it == map_.end()) return std::nullopt;
   use(it->second);
   return it->second;
 }
 
-std::optional<std::uint32_t> PageTable::find(const BrickKey& key) const {
+std::optional<std::uint32_t> PageTable::find(const PageKey& key) const {
   const auto it = map_.find(key);
   if (it == map_.end()) return std::nullopt;
   return it->second;
 }
 
-bool PageTable::pinned(const BrickKey& key) const {
+bool PageTable::pinned(const PageKey& key) const {
   const auto it = map_.find(key);
   return it != map_.end() && slots_[it->second].lastUsed == frame_;
 }
 
-std::optional<PageTable::Insertion> PageTable::insert(const BrickKey& key) {
+std::optional<PageTable::Insertion> PageTable::insert(const PageKey& key) {
   VS_CHECK(map_.find(key) == map_.end());
   Insertion result;
   if (!free_.empty()) {
@@ -75,7 +79,7 @@ std::optional<PageTable::Insertion> PageTable::insert(const BrickKey& key) {
   return result;
 }
 
-void PageTable::erase(const BrickKey& key) {
+void PageTable::erase(const PageKey& key) {
   const auto it = map_.find(key);
   if (it == map_.end()) return;
   Slot& s = slots_[it->second];

@@ -103,8 +103,31 @@ Image ReferenceRenderer::render(const Camera& camera, const TransferFunction& tf
                         1.0 / header_.spacing[2]};
   Image image(settings.width, settings.height);
 
+  // Slice mode: the plane through the target, normal along the view direction.
+  const SlicePlane plane{camera.target, frame.forward()};
+  auto slicePixel = [&](const Ray& ray, float* out) {
+    const double dn = dot(ray.dir, plane.normal);
+    if (!(std::abs(dn) > 0)) return;
+    const double t = dot(plane.point - ray.origin, plane.normal) / dn;
+    if (t < 0) return;
+    const Vec3 p = ray.origin + ray.dir * t;
+    if (!box.contains(p)) return;
+    const Vec3 c = p * invSpacing;
+    const double v = sample(c.x - 0.5, c.y - 0.5, c.z - 0.5);
+    out[3] = 1;
+    if (std::isnan(v)) return;  // black, as a NaN sample is skipped elsewhere
+    const auto s = tf.sample(tf.normalise(v));
+    out[0] = float(s[0]);
+    out[1] = float(s[1]);
+    out[2] = float(s[2]);
+  };
+
   auto renderPixel = [&](int px, int py) {
     const Ray ray = frame.ray(px + 0.5, py + 0.5);
+    if (settings.mode == RenderMode::kSlice) {
+      slicePixel(ray, image.pixel(px, py));
+      return;
+    }
     double t0, t1;
     intersectBox(box, ray.origin, ray.dir, t0, t1);
     t0 = std::max(t0, 0.0);

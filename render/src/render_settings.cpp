@@ -16,6 +16,8 @@ std::string_view toString(RenderMode mode) {
       return "mip";
     case RenderMode::kIso:
       return "iso";
+    case RenderMode::kSlice:
+      return "slice";
   }
   return "?";
 }
@@ -24,6 +26,7 @@ std::optional<RenderMode> parseRenderMode(std::string_view s) {
   if (s == "dvr") return RenderMode::kDvr;
   if (s == "mip") return RenderMode::kMip;
   if (s == "iso") return RenderMode::kIso;
+  if (s == "slice") return RenderMode::kSlice;
   return std::nullopt;
 }
 
@@ -53,6 +56,14 @@ TransferFunction isoCullingFunction(const TransferFunction& tf, double iso) {
 
 TransferFunction bindToStore(const TransferFunction& tf, const brickstore::StoreHeader& header) {
   return tf.withDomain({header.valueMin, header.valueMax});
+}
+
+bool SlicePlane::intersects(const Box3& box, double slack) const {
+  // The box's extent along the normal around its centre (its support function).
+  const Vec3 half = box.extent() * 0.5;
+  const double radius =
+      std::abs(normal.x) * half.x + std::abs(normal.y) * half.y + std::abs(normal.z) * half.z;
+  return std::abs(distance(box.centre())) <= radius + slack;
 }
 
 Box3 worldBox(const brickstore::StoreHeader& h) {

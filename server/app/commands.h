@@ -21,5 +21,6 @@ Command addInfoCommand(CLI::App& app);
 Command addVerifyCommand(CLI::App& app);
 Command addExtractCommand(CLI::App& app);
 Command addRenderCommand(CLI::App& app);
+Command addServeCommand(CLI::App& app);
 
 }  // namespace volstream::app

@@ -1,5 +1,5 @@
-// `volstream`: the one command-line tool (import-info, phantom, and later build,
-// info, verify, extract, render, serve, demo).
+// `volstream`: the one command-line tool (import-info, phantom, build, info,
+// verify, extract, render, serve).
 #include <cstdio>
 #include <cstdlib>
 #include <exception>
@@ -32,7 +32,7 @@ int main(int argc, char** argv) {
       volstream::app::addImportInfoCommand(app), volstream::app::addPhantomCommand(app),
       volstream::app::addBuildCommand(app),      volstream::app::addInfoCommand(app),
       volstream::app::addVerifyCommand(app),     volstream::app::addExtractCommand(app),
-      volstream::app::addRenderCommand(app),
+      volstream::app::addRenderCommand(app),      volstream::app::addServeCommand(app),
   };
 
   try {

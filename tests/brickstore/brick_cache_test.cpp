@@ -455,6 +455,117 @@ TEST(BrickCache, CancelPrefetchDropsPendingRequests) {
   EXPECT_TRUE(cache.contains(ts.stored[0]));
 }
 
+// Per-view prefetch queues: a view's newer list replaces only its own queue.
+TEST(BrickCache, OneQueuesPrefetchDoesNotCancelAnothers) {
+  TestStore ts;
+  const codec::CodecRegistry gated = gatedRegistry();
+  BrickCache cache(ts.store, gated, 1ull << 30, 1);
+  GateOpener holdDecodes;
+  cache.prefetch(1, {{ts.stored[0], 9}, {ts.stored[1], 8}});
+  ASSERT_TRUE(gate().waitForHeld(1));  // stored[0] is decoding; stored[1] pending
+  cache.prefetch(2, {{ts.stored[2], 5}, {ts.stored[3], 4}});
+  cache.prefetch(2, {{ts.stored[4], 3}});  // replaces queue 2's list only
+  EXPECT_EQ(cache.counters().pendingPrefetches, 2u);
+  gate().open();
+  cache.waitIdle();
+  EXPECT_TRUE(cache.contains(ts.stored[0]) && cache.contains(ts.stored[1]));
+  EXPECT_FALSE(cache.contains(ts.stored[2]) || cache.contains(ts.stored[3]));
+  EXPECT_TRUE(cache.contains(ts.stored[4]));
+  const BrickCacheCounters c = cache.counters();
+  EXPECT_EQ(c.prefetchLoads, 3u);
+  EXPECT_EQ(c.cancelledPrefetches, 2u);
+  EXPECT_EQ(c.pendingPrefetches, 0u);
+}
+
+// Workers take the highest priority over all queues; a key two queues want is
+// loaded once.
+TEST(BrickCache, MergesQueuesByPriorityAndLoadsASharedKeyOnce) {
+  TestStore ts;
+  const codec::CodecRegistry gated = gatedRegistry();
+  BrickCache cache(ts.store, gated, 1ull << 30, 1);
+  std::mutex orderMutex;
+  std::vector<BrickKey> order;
+  cache.setLoadCallback([&](const BrickKey& key, std::error_code ec) {
+    EXPECT_FALSE(ec);
+    std::lock_guard lock(orderMutex);
+    order.push_back(key);
+  });
+  GateOpener holdDecodes;
+  cache.prefetch(3, {{ts.stored[9], 100}});
+  ASSERT_TRUE(gate().waitForHeld(1));  // the worker is held: the queues fill meanwhile
+  cache.prefetch(1, {{ts.stored[0], 1}, {ts.stored[1], 5}, {ts.stored[5], 2}});
+  cache.prefetch(2, {{ts.stored[2], 3}, {ts.stored[3], 7}, {ts.stored[5], 6}});
+  gate().open();
+  cache.waitIdle();
+  std::lock_guard lock(orderMutex);
+  const std::vector<BrickKey> expected = {ts.stored[9], ts.stored[3], ts.stored[5],
+                                          ts.stored[1], ts.stored[2], ts.stored[0]};
+  EXPECT_EQ(order, expected);
+  const BrickCacheCounters c = cache.counters();
+  EXPECT_EQ(c.prefetchLoads, 6u);  // stored[5] once
+  EXPECT_EQ(c.bytesRead, [&] {
+    std::uint64_t bytes = 0;
+    for (const BrickKey& k : expected) bytes += ts.store->find(k)->payloadSize;
+    return bytes;
+  }());
+  EXPECT_EQ(c.cancelledPrefetches, 0u);
+}
+
+TEST(BrickCache, CancelOfOneQueueKeepsTheOthers) {
+  TestStore ts;
+  const codec::CodecRegistry gated = gatedRegistry();
+  BrickCache cache(ts.store, gated, 1ull << 30, 1);
+  GateOpener holdDecodes;
+  cache.prefetch(3, {{ts.stored[9], 100}});
+  ASSERT_TRUE(gate().waitForHeld(1));
+  cache.prefetch(1, {{ts.stored[0], 9}, {ts.stored[1], 8}});
+  cache.prefetch(2, {{ts.stored[2], 5}, {ts.stored[3], 4}});
+  cache.cancelPrefetch(1);
+  EXPECT_EQ(cache.counters().pendingPrefetches, 2u);
+  gate().open();
+  cache.waitIdle();
+  EXPECT_FALSE(cache.contains(ts.stored[0]) || cache.contains(ts.stored[1]));
+  EXPECT_TRUE(cache.contains(ts.stored[2]) && cache.contains(ts.stored[3]));
+  const BrickCacheCounters c = cache.counters();
+  EXPECT_EQ(c.cancelledPrefetches, 2u);
+  EXPECT_EQ(c.prefetchLoads, 3u);
+}
+
+// One view's prefetch never pushes out the bricks of another view's current
+// list; once that view's queue is cancelled, they may go.
+TEST(BrickCache, PrefetchKeepsBricksOfOtherQueuesCurrentLists) {
+  TestStore ts;
+  BrickCache cache(ts.store, ts.codecs, 3 * ts.brickBytes(), 1);
+  cache.prefetch(1, {{ts.stored[0], 2}, {ts.stored[1], 1}});
+  cache.waitIdle();
+  cache.prefetch(2, {{ts.stored[2], 9}, {ts.stored[3], 8}, {ts.stored[4], 7}});
+  cache.waitIdle();
+  EXPECT_TRUE(cache.contains(ts.stored[0]) && cache.contains(ts.stored[1]) &&
+              cache.contains(ts.stored[2]));
+  EXPECT_FALSE(cache.contains(ts.stored[3]) || cache.contains(ts.stored[4]));
+  BrickCacheCounters c = cache.counters();
+  EXPECT_EQ(c.evictions, 0u);
+  EXPECT_EQ(c.cancelledPrefetches, 2u);
+  cache.cancelPrefetch(1);
+  cache.prefetch(2, {{ts.stored[2], 9}, {ts.stored[3], 8}});
+  cache.waitIdle();
+  EXPECT_TRUE(cache.contains(ts.stored[2]) && cache.contains(ts.stored[3]));
+  c = cache.counters();
+  EXPECT_EQ(c.evictions, 1u);
+  EXPECT_EQ(c.bytesResident, 3 * ts.brickBytes());
+}
+
+TEST(BrickCache, LoweringTheBudgetEvictsAtOnce) {
+  TestStore ts;
+  BrickCache cache(ts.store, ts.codecs, 4 * ts.brickBytes(), 0);
+  for (std::size_t n = 0; n < 4; ++n) ASSERT_TRUE(cache.acquire(ts.stored[n]));
+  cache.setBudgetBytes(2 * ts.brickBytes());
+  EXPECT_EQ(cache.budgetBytes(), 2 * ts.brickBytes());
+  EXPECT_FALSE(cache.contains(ts.stored[0]) || cache.contains(ts.stored[1]));
+  EXPECT_TRUE(cache.contains(ts.stored[2]) && cache.contains(ts.stored[3]));
+  EXPECT_EQ(cache.counters().evictions, 2u);
+}
+
 TEST(BrickCache, DestructorStopsWorkersWithALongQueue) {
   TestStore ts;
   const codec::CodecRegistry gated = gatedRegistry();
@@ -549,11 +660,17 @@ TEST(BrickCache, ConcurrentReadersAndPrefetchersSeeCorrectVoxels) {
         std::vector<PrefetchRequest> requests;
         for (int n = 0; n < 12; ++n)
           requests.push_back({keys[rng() % keys.size()], float(rng() % 8)});
-        cache.prefetch(std::move(requests));
+        if (rng() % 2)
+          cache.prefetch(std::move(requests));
+        else
+          cache.prefetch(seed % 3, std::move(requests));  // a queue per thread (some shared)
         continue;
       }
       if (action == 1) {
-        cache.cancelPrefetch();
+        if (rng() % 2)
+          cache.cancelPrefetch();
+        else
+          cache.cancelPrefetch(seed % 3);
         continue;
       }
       PinnedBrick brick;

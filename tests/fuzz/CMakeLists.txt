@@ -24,3 +24,4 @@ vs_add_fuzz_target(nifti_header_fuzz SOURCES nifti_header_fuzz.cpp LIBS volstrea
 vs_add_fuzz_target(sidecar_header_fuzz SOURCES sidecar_header_fuzz.cpp LIBS volstream::brickstore)
 vs_add_fuzz_target(codec_decode_fuzz SOURCES codec_decode_fuzz.cpp LIBS volstream::codec)
 vs_add_fuzz_target(store_open_fuzz SOURCES store_open_fuzz.cpp LIBS volstream::brickstore)
+vs_add_fuzz_target(protocol_parse_fuzz SOURCES protocol_parse_fuzz.cpp LIBS volstream::protocol)

@@ -121,8 +121,8 @@ TEST(PageTable, StaysConsistentWithAModelUnderRandomOperations) {
             if (full) {
               ASSERT_TRUE(ins->evicted);
               // Any brick last used in the oldest frame is a valid LRU victim.
-              ASSERT_EQ(model.at(*ins->evicted), oldest);
-              model.erase(*ins->evicted);
+              ASSERT_EQ(model.at(ins->evicted->brick), oldest);
+              model.erase(ins->evicted->brick);
             } else {
               ASSERT_FALSE(ins->evicted);
             }

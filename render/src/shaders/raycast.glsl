@@ -2,7 +2,8 @@
 // Casting", ch. 6 "Ray Casting in Uniform Grids"), one ray per pixel; shared by
 // the fragment (raycast.frag.glsl) and compute (raycast.comp.glsl) entry
 // points. The renderer prepends "#version" and the variant's defines:
-//   VS_MODE        0: DVR, 1: MIP, 2: first-hit isosurface
+//   VS_MODE        0: DVR, 1: MIP, 2: first-hit isosurface, 3: slice (one sample
+//                  per pixel on the plane through uPlanePoint normal to uForward)
 //   VS_SHADING     1: Blinn-Phong with on-the-fly gradients (DVR; iso always shades)
 //   VS_NAN_VOXELS  1: the store may hold NaN (f32): NaN samples are skipped
 //   VS_GRADIENTS   1: gradients from the pre-computed atlas uGradients; 2: from
@@ -56,6 +57,9 @@ uniform bool uSkipSubBlocks;  // leap sub-blocks whose range is invisible
 uniform float uIso;           // iso mode: the iso value, normalised tf position
 uniform vec4 uIsoColour;      // iso mode: the surface colour (tf at the iso value)
 uniform vec4 uLighting;       // ambient, diffuse, specular, specular power
+#if VS_MODE == 3
+uniform vec3 uPlanePoint;  // slice mode: the plane through it, normal uForward
+#endif
 
 layout(binding = 0) uniform sampler3D uAtlas;
 layout(binding = 2) uniform sampler1D uTf;
@@ -217,6 +221,32 @@ bool takeSample(vec3 qa, float tq, float fraction, int tfBase, vec3 texelWorld, 
 #endif
 }
 
+#if VS_MODE == 3
+// Slice mode: the transfer function's colour (not weighted by its opacity) of
+// the value where the ray meets the plane, opaque; transparent where the ray
+// meets the plane outside the volume (or behind the eye, or never).
+vec4 slice(vec3 o, vec3 d) {
+  const float dn = dot(d, uForward);
+  if (!(abs(dn) > 0.0)) return vec4(0.0);
+  const float t = dot(uPlanePoint - o, uForward) / dn;
+  if (t < 0.0) return vec4(0.0);
+  const vec3 p = o + d * t;
+  if (any(lessThan(p, uBoxLo)) || any(greaterThan(p, uBoxHi))) return vec4(0.0);
+  atomicAdd(rays, 1u);
+  atomicAdd(samples, 1u);
+  const ivec3 cell = clamp(ivec3(floor((p - uBoxLo) * uInvCellSize)), ivec3(0), uCellCount - 1);
+  const int index = lookup[(cell.z * uCellCount.y + cell.y) * uCellCount.x + cell.x];
+  if (index < 0) return vec4(0.0, 0.0, 0.0, 1.0);  // (the selection keeps every node the plane cuts)
+  const Node node = nodes[index];
+  if (node.level < 0.0) return vec4(0.0, 0.0, 0.0, 1.0);
+  const float v = voxelAt(p * (uLevel0Scale / exp2(node.level)) + node.offset);
+#if VS_NAN_VOXELS
+  if (isnan(v)) return vec4(0.0, 0.0, 0.0, 1.0);
+#endif
+  return vec4(classify(v * uTfMap.x + uTfMap.y).rgb, 1.0);
+}
+#endif
+
 vec4 castRay(vec2 pixel) {
   // Same ray setup as CameraFrame::ray (pixel centres; pixel.y counts from the
   // bottom, the image is flipped on read-back).
@@ -229,6 +259,9 @@ vec4 castRay(vec2 pixel) {
     o = uEye;
     d = normalize(uForward + uRight * ndc.x + uUp * ndc.y);
   }
+#if VS_MODE == 3
+  return slice(o, d);
+#endif
   const vec3 invD = mix(1.0 / d, vec3(0.0), equal(d, vec3(0.0)));
 
   // Rays outside a slab they do not move along miss the volume.

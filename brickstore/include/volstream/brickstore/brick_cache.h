@@ -6,7 +6,9 @@
 #include <condition_variable>
 #include <cstddef>
 #include <cstdint>
+#include <functional>
 #include <list>
+#include <map>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -40,12 +42,14 @@ struct BrickCacheCounters {
   std::uint64_t loadErrors = 0;  ///< reads or decodes that failed (by acquire or prefetch)
   /// acquire loads that had to go over the budget because every resident brick was pinned.
   std::uint64_t overBudgetLoads = 0;
-  /// Prefetch requests dropped unstarted: replaced by a newer prefetch(), cancelPrefetch(),
-  /// the destructor, or the budget being full of pinned and higher-priority bricks.
+  /// Prefetch requests dropped unstarted: replaced by a newer prefetch() into their queue,
+  /// cancelPrefetch(), the destructor, or the budget being full of pinned and wanted bricks.
   std::uint64_t cancelledPrefetches = 0;
+  /// Prefetch requests waiting now, over all queues.
+  std::uint64_t pendingPrefetches = 0;
 
   /// "hits 10 misses 2 (shared 0) empty 3 prefetched 4 read 1234 B resident 5 bricks / 233280 B
-  /// evictions 1 errors 0 over-budget 0 cancelled 7".
+  /// evictions 1 errors 0 over-budget 0 cancelled 7 pending 0".
   std::string toString() const;
 };
 
@@ -118,9 +122,20 @@ struct AcquireResult {
 ///
 /// Eviction: least recently used unpinned brick first; "used" is the last
 /// acquire or the release of the last pin (a brick in use is not stale).
-/// Prefetch evicts only bricks that are not part of its current request list,
-/// so a list longer than the budget keeps its highest-priority bricks rather
-/// than cycling through them.
+/// Prefetch evicts only bricks that are not part of any queue's current
+/// request list (a brick is part of a list once a worker has taken its request
+/// and loaded or found it), so a list longer than the budget keeps its
+/// highest-priority bricks rather than cycling through them, and one view's
+/// prefetch never pushes out bricks another view's current list loaded.
+///
+/// Prefetch queues: each view (renderer) owns a queue, named by a number the
+/// caller chooses; prefetch(queue, list) replaces only that queue's pending
+/// requests. Workers take the highest-priority request over all queues (ties:
+/// the lower queue number first, then the order given), so the queues are
+/// merged by priority; a key wanted by two queues is loaded once (the second
+/// request finds it resident or in flight). When a request finds the budget
+/// full of pinned and wanted bricks, every pending request of every queue is
+/// cancelled: all bricks are the same size and the rest rank no higher.
 ///
 /// Empty bricks (BrickInfo::empty()) are never read or cached: acquire() serves
 /// them from one background-filled brick the cache owns, outside the budget,
@@ -143,7 +158,7 @@ class BrickCache {
   BrickCache& operator=(const BrickCache&) = delete;
 
   const Store& store() const { return *store_; }
-  std::uint64_t budgetBytes() const { return budgetBytes_; }
+  std::uint64_t budgetBytes() const;
   /// Decoded size of one brick.
   std::size_t brickBytes() const { return brickBytes_; }
 
@@ -159,19 +174,35 @@ class BrickCache {
   /// a probe, the caller decides whether to fetch.
   std::optional<PinnedBrick> tryAcquire(const BrickKey& key);
 
-  /// Replaces the pending prefetch list with `requests` (the newest view wins:
-  /// requests not yet started are dropped and counted as cancelledPrefetches).
-  /// Workers load them highest priority first (ties in the given order), skipping
-  /// bricks that are resident, in flight, empty or outside the octree. A request
-  /// that finds the budget full of pinned bricks and bricks of this list ends
-  /// the list (the rest is cancelled): all bricks are the same size, so nothing
-  /// lower would fit either. Loads already in flight finish and stay cached.
+  /// prefetch(0, requests): queue 0, for callers with one view.
   void prefetch(std::vector<PrefetchRequest> requests);
-  /// Drops every pending prefetch request (counted as cancelledPrefetches).
+  /// Replaces `queue`'s pending requests with `requests` (the newest view wins:
+  /// that queue's requests not yet started are dropped and counted as
+  /// cancelledPrefetches; other queues keep theirs). Workers load them highest
+  /// priority first (merged with the other queues, see above), skipping bricks
+  /// that are resident, in flight, empty, outside the octree or whose last load
+  /// failed. Loads already in flight finish and stay cached. With no worker
+  /// threads every request is cancelled at once.
+  void prefetch(std::uint64_t queue, std::vector<PrefetchRequest> requests);
+  /// Drops `queue`'s pending requests (counted as cancelledPrefetches) and
+  /// forgets the queue: the bricks of its list are no longer kept from
+  /// prefetch eviction.
+  void cancelPrefetch(std::uint64_t queue);
+  /// cancelPrefetch for every queue.
   void cancelPrefetch();
-  /// Blocks until no prefetch request is pending and no load (prefetch or
-  /// acquire) is in flight. For tests and orderly shutdown.
+  /// Blocks until no prefetch request is pending, no load (prefetch or
+  /// acquire) is in flight and no load callback is running. For tests and
+  /// orderly shutdown.
   void waitIdle();
+
+  /// Changes the budget (a GpuBrickCache re-splits its CPU budget when stores
+  /// are added); lowering it evicts unpinned bricks at once, least recently
+  /// used first.
+  void setBudgetBytes(std::uint64_t budgetBytes);
+  /// Called on a worker thread after each prefetch load finished (ec set when
+  /// it failed), outside the cache's lock; may call back into the cache. The
+  /// callback must be thread-safe; setting it is.
+  void setLoadCallback(std::function<void(const BrickKey&, std::error_code)> callback);
 
   BrickCacheCounters counters() const;
   /// Whether `key` is resident now (ready, not in flight). Counts nothing.
@@ -188,8 +219,17 @@ class BrickCache {
 
   enum class Room { kFits, kOverBudget, kNoRoom };
 
+  struct PrefetchQueue {
+    std::vector<PrefetchRequest> pending;  // sorted so that back() is the next to load
+    std::uint64_t generation = 0;          // the prefetch() call that filled it
+  };
+
   // *Locked functions require mutex_ to be held by the caller.
   Room makeRoomLocked(bool forPrefetch);
+  // Whether a current list of some queue holds `entry` (prefetch does not evict it).
+  bool wantedLocked(const Entry& entry) const;
+  void markWantedLocked(Entry& entry, std::uint64_t queue);
+  void cancelAllLocked();
   void evictLocked(Entry& entry);
   void trimToBudgetLocked();
   void notifyIfIdleLocked();
@@ -201,26 +241,31 @@ class BrickCache {
   std::error_code load(Entry& entry) const;
   void unpin(Entry* entry);
   void workerLoop();
+  // The queue whose next request has the highest priority; nullptr if none is pending.
+  PrefetchQueue* nextQueueLocked(std::uint64_t& queue);
 
   const std::shared_ptr<const Store> store_;
   const codec::CodecRegistry& codecs_;
-  const std::uint64_t budgetBytes_;
+  std::uint64_t budgetBytes_;  // guarded by mutex_
   const std::size_t brickBytes_;
   // The background-filled brick every empty key shares; immutable after construction.
   std::vector<std::byte> emptyBrick_;
 
   mutable std::mutex mutex_;
   std::condition_variable loadDone_;       // an entry left the loading state
-  std::condition_variable workAvailable_;  // pending_ gained requests, or stop_
-  std::condition_variable idle_;           // pending_ empty and inFlight_ == 0
+  std::condition_variable workAvailable_;  // a queue gained requests, or stop_
+  std::condition_variable idle_;           // no request pending and inFlight_ == 0
   // shared_ptr: a thread waiting on a load keeps the entry alive if the load
   // fails and the entry leaves the map.
   std::unordered_map<BrickKey, std::shared_ptr<Entry>, BrickKeyHash> entries_;
-  std::list<Entry*> lru_;                 // ready, unpinned entries; front = least recently used
-  std::vector<PrefetchRequest> pending_;  // sorted so that back() is the next to load
+  std::list<Entry*> lru_;  // ready, unpinned entries; front = least recently used
+  std::map<std::uint64_t, PrefetchQueue> queues_;  // by queue number
+  std::uint64_t pendingCount_ = 0;                 // requests over all queues
   std::unordered_map<BrickKey, std::error_code, BrickKeyHash> failures_;  // see lastFailure()
   std::uint64_t generation_ = 0;  // bumped by every prefetch() call
+  std::function<void(const BrickKey&, std::error_code)> loadCallback_;
   int inFlight_ = 0;
+  int callbacksRunning_ = 0;       // load callbacks running outside the lock
   std::uint64_t liveHandles_ = 0;  // PinnedBricks alive, empty-brick ones included
   bool stop_ = false;
   BrickCacheCounters counters_;

@@ -10,12 +10,14 @@
 #include <cstddef>
 #include <cstdint>
 #include <limits>
+#include <optional>
 #include <utility>
 #include <vector>
 
 #include <volstream/brickstore/store.h>
 #include <volstream/render/camera.h>
 #include <volstream/render/geometry.h>
+#include <volstream/render/render_settings.h>
 #include <volstream/render/transfer_function.h>
 
 namespace volstream::render {
@@ -33,6 +35,9 @@ struct SelectionSettings {
   /// At most this many drawn (non-empty) nodes: the GPU cache's capacity. A node
   /// whose children would exceed it stays unrefined (Selection::budgetLimited).
   std::size_t maxBricks = std::numeric_limits<std::size_t>::max();
+  /// Slice mode: only nodes this plane cuts are kept (the others count as
+  /// culledFrustum).
+  std::optional<SlicePlane> plane;
 };
 
 struct SelectedNode {

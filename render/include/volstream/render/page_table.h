@@ -5,6 +5,7 @@
 // renderer pairs it with the 3D texture atlas whose slots it numbers.
 #pragma once
 
+#include <cstddef>
 #include <cstdint>
 #include <list>
 #include <optional>
@@ -15,6 +16,27 @@
 #include <volstream/brickstore/octree_layout.h>
 
 namespace volstream::render {
+
+/// A page-table key: a brick of one store. Stores whose bricks share an atlas
+/// (GpuBrickCache) are told apart by `store`; a BrickKey alone converts to a
+/// key of store 0 (one-store tables).
+struct PageKey {
+  std::uint32_t store = 0;
+  brickstore::BrickKey brick;
+
+  PageKey() = default;
+  PageKey(const brickstore::BrickKey& b) : brick(b) {}  // NOLINT: implicit, store 0
+  PageKey(std::uint32_t s, const brickstore::BrickKey& b) : store(s), brick(b) {}
+  auto operator<=>(const PageKey&) const = default;
+  /// "S1:L2(3,1,0)".
+  std::string toString() const;
+};
+
+struct PageKeyHash {
+  std::size_t operator()(const PageKey& key) const noexcept {
+    return brickstore::BrickKeyHash{}(key.brick) ^ (std::size_t(key.store) * 0x9E3779B97F4A7C15ull);
+  }
+};
 
 struct PageTableCounters {
   std::uint64_t hits = 0;       ///< acquire() found the brick resident
@@ -41,24 +63,24 @@ class PageTable {
 
   /// The slot of `key` if resident, marking it used (pinned) this frame; counts a
   /// hit or a miss.
-  std::optional<std::uint32_t> acquire(const brickstore::BrickKey& key);
+  std::optional<std::uint32_t> acquire(const PageKey& key);
   /// Like acquire() but counts nothing (for a fallback ancestor drawn in place of
   /// a missing brick).
-  std::optional<std::uint32_t> touch(const brickstore::BrickKey& key);
+  std::optional<std::uint32_t> touch(const PageKey& key);
   /// The slot of `key` if resident; changes nothing.
-  std::optional<std::uint32_t> find(const brickstore::BrickKey& key) const;
-  bool pinned(const brickstore::BrickKey& key) const;
+  std::optional<std::uint32_t> find(const PageKey& key) const;
+  bool pinned(const PageKey& key) const;
 
   struct Insertion {
     std::uint32_t slot = 0;
-    std::optional<brickstore::BrickKey> evicted;  ///< the brick that lost the slot
+    std::optional<PageKey> evicted;  ///< the brick that lost the slot
   };
   /// Gives `key` (not resident: VS_CHECK) a slot: a free one, else the least
   /// recently used slot whose brick is not pinned, evicting it. The key is
   /// pinned for this frame. nullopt (counting nothing) when every slot is pinned.
-  std::optional<Insertion> insert(const brickstore::BrickKey& key);
+  std::optional<Insertion> insert(const PageKey& key);
   /// Frees the slot of `key` (e.g. its upload failed); no-op if not resident.
-  void erase(const brickstore::BrickKey& key);
+  void erase(const PageKey& key);
 
   PageTableCounters counters() const;
   /// Checks every invariant (map and slots agree, LRU order by last use, free
@@ -67,14 +89,14 @@ class PageTable {
 
  private:
   struct Slot {
-    std::optional<brickstore::BrickKey> key;
+    std::optional<PageKey> key;
     std::uint64_t lastUsed = 0;
     std::list<std::uint32_t>::iterator lruPos;  // valid when key is set
   };
   void use(std::uint32_t slot);
 
   std::vector<Slot> slots_;
-  std::unordered_map<brickstore::BrickKey, std::uint32_t, brickstore::BrickKeyHash> map_;
+  std::unordered_map<PageKey, std::uint32_t, PageKeyHash> map_;
   std::list<std::uint32_t> lru_;     // occupied slots; front = least recently used
   std::vector<std::uint32_t> free_;  // unoccupied slots
   std::uint64_t frame_ = 1;

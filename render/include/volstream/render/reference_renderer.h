@@ -20,6 +20,8 @@ namespace volstream::render {
 
 struct ReferenceSettings {
   int width = 128, height = 128;
+  /// kSlice: one trilinear sample where each pixel's ray meets the plane
+  /// through camera.target normal to the view direction (see RenderMode).
   RenderMode mode = RenderMode::kDvr;
   /// Step along the ray in level-0 voxels of the smallest spacing (ch. 20: at
   /// least two samples per voxel; the default is four).

@@ -15,11 +15,18 @@ enum class RenderMode {
   kDvr,  ///< front-to-back emission-absorption compositing (course notes eq. 5.1)
   kMip,  ///< maximum intensity projection, classified after the maximum (ch. 1.3)
   kIso,  ///< first hit of the iso-surface, shaded, coloured by the TF at the iso value
+  /// One sample per pixel on the plane through camera.target perpendicular to
+  /// the view direction (axial / coronal / sagittal views with an orthographic
+  /// camera): rgb = the transfer function's colour of the value there (not
+  /// weighted by its opacity), alpha = 1 where the plane is inside the volume,
+  /// 0 elsewhere (opaque over black). No empty-space culling (a transparent
+  /// value still has a colour); the selection keeps only nodes the plane cuts.
+  kSlice,
 };
 
-/// "dvr", "mip", "iso".
+/// "dvr", "mip", "iso", "slice".
 std::string_view toString(RenderMode mode);
-/// Parses "dvr", "mip" or "iso"; nullopt otherwise.
+/// Parses "dvr", "mip", "iso" or "slice"; nullopt otherwise.
 std::optional<RenderMode> parseRenderMode(std::string_view s);
 
 /// Blinn-Phong with a headlight (course notes ch. 5 "Local Illumination"), the
@@ -43,6 +50,15 @@ TransferFunction isoCullingFunction(const TransferFunction& tf, double iso);
 
 /// `tf` with its default domain bound to the store's finite value range.
 TransferFunction bindToStore(const TransferFunction& tf, const brickstore::StoreHeader& header);
+
+/// Slice mode's plane: through camera.target, normal along the view direction.
+struct SlicePlane {
+  Vec3 point, normal;  ///< normal of unit length
+  /// Signed distance of p from the plane.
+  double distance(const Vec3& p) const { return dot(p - point, normal); }
+  /// Whether the plane cuts (or touches, within `slack` world units) `box`.
+  bool intersects(const Box3& box, double slack = 0) const;
+};
 
 /// The world box [0, dims * spacing] the store's volume occupies.
 Box3 worldBox(const brickstore::StoreHeader& header);

@@ -1,8 +1,8 @@
-// The out-of-core GPU renderer: per frame, multi-resolution selection with
-// culling (lod_selection.h), paging of the wanted bricks into a fixed 3D
-// texture atlas under a byte budget (page_table.h), and the GLSL ray caster.
-// A frame never has holes: a brick not resident yet is drawn from its nearest
-// resident ancestor, and the frame reports how complete it is.
+// The out-of-core GPU renderer of one store and one view: a thin owner of one
+// GpuBrickCache (gpu_brick_cache.h: atlas, page table, uploads, loaders) and
+// one FrameRenderer (frame_renderer.h: select, page, classify, cast, read
+// back), for the command line and tests. A server shares one cache between the
+// frame renderers of many views instead.
 #pragma once
 
 #include <cstdint>
@@ -15,19 +15,15 @@
 #include <volstream/brickstore/store.h>
 #include <volstream/codec/codec.h>
 #include <volstream/render/camera.h>
+#include <volstream/render/frame_renderer.h>
 #include <volstream/render/gl_context.h>
+#include <volstream/render/gpu_brick_cache.h>
 #include <volstream/render/image.h>
 #include <volstream/render/page_table.h>
 #include <volstream/render/render_settings.h>
 #include <volstream/render/transfer_function.h>
 
 namespace volstream::render {
-
-/// Which GLSL entry point casts the rays (the same code, raycast.glsl).
-enum class RayCaster {
-  kFragment,  ///< one fragment per pixel of a viewport-filling triangle
-  kCompute,   ///< one compute invocation per pixel, 8x8 work groups
-};
 
 struct RendererOptions {
   /// Bytes of brick slots in the GPU atlas (stored bricks are (B+2A)^3 voxels
@@ -65,64 +61,15 @@ struct RendererOptions {
   /// root when nothing at all is resident): the nearest resident ancestor
   /// stands in and completeness reports the rest.
   bool waitForBricks = true;
+
+  /// The two halves these options configure.
+  GpuCacheOptions cacheOptions() const;
+  FrameRendererOptions frameOptions() const;
 };
 
-struct RenderSettings {
-  int width = 256, height = 256;
-  RenderMode mode = RenderMode::kDvr;
-  double lodTolerancePx = 1.0;  ///< see SelectionSettings
-  double errorBudget = 0.0;     ///< see SelectionSettings (negative: ignore stored errors)
-  /// Ray step as a fraction of the sampled brick's voxel size (level L: 2^L
-  /// level-0 voxels of the smallest spacing); ch. 20 asks for at most 0.5.
-  double stepFactor = 0.5;
-  /// Early ray termination once accumulated opacity reaches this (>= 1: off).
-  /// The default leaves at most 0.2% of a pixel's colour out: below one step
-  /// of 8-bit output.
-  double ertThreshold = 0.998;
-  /// Empty-space culling and skipping: whole nodes and sub-blocks of bricks
-  /// whose value range is invisible (DVR; iso: below the iso value; MIP always
-  /// samples everything).
-  bool emptySpaceSkipping = true;
-  /// DVR: Blinn-Phong shading with on-the-fly gradients. Iso always shades.
-  bool shading = false;
-  Lighting lighting{};
-  /// Iso mode: the iso value in store units; NaN: resolveIsoValue's default.
-  double isoValue = std::numeric_limits<double>::quiet_NaN();
-};
-
-/// What one frame did; every field is for this frame alone unless it says so.
-struct FrameStats {
-  std::uint64_t frame = 0;
-  double ms = 0;                                   ///< wall time of render(), read-back included
-  std::vector<std::uint32_t> bricksDrawnPerLevel;  ///< by the level actually sampled
-  std::uint32_t bricksDrawn = 0;
-  std::uint32_t bricksWanted = 0;    ///< non-empty nodes the selection chose
-  std::uint32_t bricksResident = 0;  ///< of those, resident when drawn
-  std::uint32_t emptyNodes = 0;      ///< nodes skipped whole as empty
-  double completeness = 1;           ///< bricksResident / bricksWanted (1 when none wanted)
-  std::uint64_t bytesUploaded = 0, uploads = 0, hits = 0, misses = 0, evictions = 0;
-  std::uint64_t residentSlots = 0, slotCount = 0;
-  double cacheHitRate = 1;            ///< hits / (hits + misses) of the wanted bricks
-  std::uint32_t loadErrors = 0;       ///< bricks that failed to read or decode this frame
-  std::uint64_t totalLoadErrors = 0;  ///< since construction (failed bricks are not retried)
-  std::uint32_t holes = 0;  ///< wanted nodes with no resident brick at any level (root unreadable)
-  std::uint32_t requested = 0;  ///< bricks handed to the CPU cache's loaders (0 without one)
-  double uploadMs = 0;          ///< of ms: time in texture uploads (PBO copies included)
-  std::uint64_t rays = 0, samples = 0;  ///< rays that hit the volume, samples they took
-  double samplesPerRay = 0;
-  bool budgetLimited = false;  ///< the selection was capped by the GPU cache's capacity
-
-  /// One line: "frame 3: 12.3 ms, drawn L0 40 L1 2, uploaded 1.2 MiB, hit rate 0.95, ...".
-  std::string toString() const;
-};
-
-struct Frame {
-  Image image;
-  FrameStats stats;
-};
-
-/// Renders one store with one GL context. Construct and use on the context's
-/// thread; not thread-safe. The store and codecs must outlive the renderer.
+/// Renders one store with one GL context: one GpuBrickCache holding only this
+/// store and one FrameRenderer. Construct and use on the context's thread; not
+/// thread-safe. The store and codecs must outlive the renderer.
 class Renderer {
  public:
   /// Allocates the atlas and compiles the shaders. Throws Error(kInvalidArgument)
@@ -143,10 +90,13 @@ class Renderer {
   std::uint32_t slotCount() const;
   /// Bytes of the brick atlas texture (<= RendererOptions::gpuBudgetBytes).
   std::uint64_t atlasBytes() const;
+  GpuBrickCache& cache() { return cache_; }
+  FrameRenderer& frameRenderer() { return *view_; }
 
  private:
-  struct Impl;
-  std::unique_ptr<Impl> impl_;
+  GpuBrickCache cache_;
+  StoreId store_ = 0;
+  std::unique_ptr<FrameRenderer> view_;
 };
 
 }  // namespace volstream::render

@@ -1,0 +1,751 @@
+#include <volstream/render/frame_renderer.h>
+
+#include "gpu_brick_cache_impl.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstring>
+
+#include <fmt/format.h>
+
+#include <volstream/codec/check.h>
+#include <volstream/render/errc.h>
+
+namespace volstream::render {
+
+using brickstore::BrickKey;
+using detail::Atlas;
+using detail::StoreEntry;
+using Clock = std::chrono::steady_clock;
+
+std::string FrameStats::toString() const {
+  std::string levels;
+  for (std::size_t L = 0; L < bricksDrawnPerLevel.size(); ++L)
+    if (bricksDrawnPerLevel[L] > 0) levels += fmt::format(" L{} {}", L, bricksDrawnPerLevel[L]);
+  if (levels.empty()) levels = " none";
+  return fmt::format(
+      "frame {}: {:.1f} ms (select {:.2f}, page {:.2f}, classify {:.2f}, cast {:.2f}, read-back "
+      "{:.2f}), drawn{} ({} empty skipped), uploaded {} bricks / {:.2f} MiB, hit rate {:.3f}, "
+      "completeness {:.3f} ({}/{}, {} pending), samples/ray {:.1f}, resident {}/{}, evictions {}, "
+      "classified {}, load errors {}{}{}{}",
+      frame, ms, selectMs, pageMs, classifyMs, castMs, readbackMs, levels, emptyNodes, uploads,
+      double(bytesUploaded) / (1024.0 * 1024.0), cacheHitRate, completeness, bricksResident,
+      bricksWanted, pendingBricks, samplesPerRay, residentSlots, slotCount, evictions,
+      slotsClassified, loadErrors,
+      std::isnan(maxStoredError) ? "" : fmt::format(", max stored error {:.4g}", maxStoredError),
+      requested > 0 ? fmt::format(", requested {}", requested) : "",
+      budgetLimited ? ", capped by the GPU cache" : "");
+}
+
+namespace {
+
+double msSince(Clock::time_point start) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
+}
+
+// GPU-side node record; the layout of `Node` in raycast.glsl (std430).
+struct GpuNode {
+  float lo[3];
+  float level = -1;  // of the brick sampled; < 0: empty
+  float hi[3];
+  std::uint32_t maskLo = 0;  // visible sub-blocks, bits 0-31
+  float offset[3];           // world -> normalised atlas: p * level-0 scale * 2^-level + offset
+  std::uint32_t maskHi = 0;  // bits 32-63
+  float interior[3];         // the slot's interior origin, atlas texels
+  float unused = 0;
+};
+static_assert(sizeof(GpuNode) == 64);
+
+// Per-level classification tables: entries per level.
+constexpr int kTfTableSize = 4096;
+
+}  // namespace
+
+struct FrameRenderer::Impl {
+  GpuBrickCache::Impl& cache;
+  const StoreId storeId;
+  StoreEntry& entry;
+  const FrameRendererOptions options;
+  const std::uint64_t queue;  // this view's prefetch queue in the store's CPU cache
+  std::uint64_t frame = 0;
+
+  // Sub-block empty-space skipping under this view's culling function: per
+  // slot of the atlas, the mask of visible sub-blocks and what it was computed
+  // from (the slot's upload serial and this view's occupancy generation).
+  std::uint64_t atlasEpoch = 0;
+  std::vector<std::uint64_t> slotMasks, slotMaskUpload, slotMaskGeneration;
+  std::uint64_t occupancyGeneration = 0;
+  std::optional<std::uint64_t> occupancyTfRevision;
+
+  // GL objects of this view.
+  GLuint tfTexture = 0, tfTableBuffer = 0, nodeBuffer = 0, counterBuffer = 0, lookupBuffer = 0,
+         fbo = 0, colour = 0, packBuffer = 0;
+  GLsync readFence = nullptr;
+  int fboWidth = 0, fboHeight = 0, tfResolution = 0;
+  std::uint64_t tfRevision = 0, nodeBufferBytes = 0, packBufferBytes = 0;
+  std::optional<std::pair<std::uint64_t, double>> tfTableKey;  // tf revision, step factor
+  std::array<std::uint32_t, 3> cellGrid{};
+  std::vector<std::int32_t> cells;
+  std::vector<GpuNode> gpuNodes;
+
+  // The submitted frame, until collected.
+  struct InFlight {
+    FrameStats stats;
+    int width = 0, height = 0;
+  };
+  std::optional<InFlight> inFlight;
+
+  // What the last frame still waits for (refinement, canRefine).
+  std::vector<BrickKey> lastPending;
+
+  // One frame's inputs, validated.
+  struct Setup {
+    Clock::time_point start;
+    RenderSettings settings;
+    CameraFrame view;
+    TransferFunction tf;  // bound to the store's value range
+    // What empty-space culling classifies against: the tf, or in iso mode "at
+    // or above the iso value".
+    std::optional<TransferFunction> isoTf{};
+    bool iso = false, slice = false;
+    double isoValue = 0;
+    bool skipSubBlocks = false;
+    const TransferFunction& cullTf() const { return isoTf ? *isoTf : tf; }
+  };
+
+  // A wanted node and the brick drawn for it.
+  struct Draw {
+    std::size_t node;
+    std::optional<BrickKey> source;  // the brick sampled (the node's own or an ancestor)
+    std::uint32_t slot = 0;
+  };
+
+  Impl(GpuBrickCache::Impl& c, StoreId id, const FrameRendererOptions& o)
+      : cache(c), storeId(id), entry(c.storeEntry(id)), options(o), queue(c.nextQueue++) {
+    const auto& n0 = entry.store->layout().bricksPerAxis(0);
+    cellGrid = {n0[0], n0[1], n0[2]};
+    cells.resize(std::size_t(n0[0]) * n0[1] * n0[2]);
+    glCreateBuffers(1, &lookupBuffer);
+    glNamedBufferStorage(lookupBuffer, GLsizeiptr(cells.size() * sizeof(cells[0])), nullptr,
+                         GL_DYNAMIC_STORAGE_BIT);
+    glCreateBuffers(1, &counterBuffer);
+    glNamedBufferStorage(counterBuffer, 2 * sizeof(GLuint), nullptr,
+                         GL_DYNAMIC_STORAGE_BIT | GL_MAP_READ_BIT);
+    glCreateBuffers(1, &nodeBuffer);
+    glCreateTextures(GL_TEXTURE_1D, 1, &tfTexture);
+    glCreateFramebuffers(1, &fbo);
+  }
+
+  ~Impl() {
+    if (entry.cpuCache) entry.cpuCache->cancelPrefetch(queue);
+    discardInFlight();
+    const GLuint textures[] = {tfTexture, colour};
+    glDeleteTextures(2, textures);
+    const GLuint buffers[] = {nodeBuffer, counterBuffer, tfTableBuffer, lookupBuffer, packBuffer};
+    glDeleteBuffers(5, buffers);
+    glDeleteFramebuffers(1, &fbo);
+  }
+
+  Atlas& atlas() const { return *cache.atlases[entry.atlas]; }
+
+  void discardInFlight() {
+    if (readFence) glDeleteSync(readFence);
+    readFence = nullptr;
+    inFlight.reset();
+  }
+
+  // ---- The stages of a frame -------------------------------------------------
+
+  // Validates the inputs and binds the transfer function to the store.
+  Setup prepare(const Camera& camera, const TransferFunction& tfIn, const RenderSettings& s) {
+    const auto start = Clock::now();
+    if (!(s.stepFactor > 0) || !std::isfinite(s.stepFactor) || !(s.lodTolerancePx >= 0) ||
+        std::isnan(s.errorBudget) || !(s.ertThreshold > 0))
+      throw Error(Errc::kInvalidArgument,
+                  fmt::format("render settings out of range: step factor {} (> 0), LOD tolerance "
+                              "{} (>= 0), ERT threshold {} (> 0)",
+                              s.stepFactor, s.lodTolerancePx, s.ertThreshold));
+    Setup f{start, s, CameraFrame(camera, s.width, s.height),
+            bindToStore(tfIn, entry.store->header())};
+    f.iso = s.mode == RenderMode::kIso;
+    f.slice = s.mode == RenderMode::kSlice;
+    if (f.iso) {
+      f.isoValue = resolveIsoValue(s.isoValue, f.tf);
+      f.isoTf = isoCullingFunction(f.tf, f.isoValue);
+    }
+    // MIP samples everything; a slice shows the colour of transparent values too.
+    f.skipSubBlocks = s.emptySpaceSkipping && s.mode != RenderMode::kMip && !f.slice;
+    return f;
+  }
+
+  // Select: which nodes the view needs. One slot stays free of the wanted
+  // set, so that pins (wanted + fallback ancestors <= wanted) never fill the
+  // atlas and every frame can load at least one missing brick: a static view
+  // converges. (Other views' pins were released when this frame began.)
+  Selection select(const Setup& f, FrameStats& stats) {
+    const auto start = Clock::now();
+    SelectionSettings sel;
+    sel.lodTolerancePx = f.settings.lodTolerancePx;
+    sel.errorBudget = f.settings.errorBudget;
+    sel.emptySpaceCulling = f.skipSubBlocks;
+    sel.maxBricks = std::max<std::size_t>(1, atlas().pageTable.slotCount() - 1);
+    if (f.slice) sel.plane = SlicePlane{f.view.camera().target, f.view.forward()};
+    Selection selection = entry.selector->select(f.view, f.cullTf(), sel);
+    stats.budgetLimited = selection.budgetLimited;
+    stats.selectMs = msSince(start);
+    return selection;
+  }
+
+  // Page: pin what is resident, find a stand-in for what is not, load missing
+  // bricks within the upload budget, request the rest from the loaders.
+  std::vector<Draw> page(const Selection& selection, FrameStats& stats) {
+    const auto start = Clock::now();
+    const auto& layout = entry.store->layout();
+    PageTable& pages = atlas().pageTable;
+    auto pageKey = [&](const BrickKey& key) { return PageKey{storeId, key}; };
+    std::vector<Draw> draws;
+    std::vector<std::size_t> missing;  // indices into draws
+    for (std::size_t n = 0; n < selection.nodes.size(); ++n) {
+      const SelectedNode& node = selection.nodes[n];
+      if (node.empty) continue;
+      Draw d{n, std::nullopt, 0};
+      if (const auto slot = pages.acquire(pageKey(node.key))) {
+        d.source = node.key;
+        d.slot = *slot;
+      } else {
+        missing.push_back(draws.size());
+      }
+      draws.push_back(d);
+    }
+    const BrickKey root{std::uint32_t(layout.levelCount() - 1), 0, 0, 0};
+    auto fallback = [&](Draw& d) {
+      for (auto key = layout.parent(selection.nodes[d.node].key); key; key = layout.parent(*key))
+        if (const auto slot = pages.touch(pageKey(*key))) {
+          d.source = *key;
+          d.slot = *slot;
+          return true;
+        }
+      return false;
+    };
+    for (std::size_t m : missing)
+      if (!fallback(draws[m]) && !pages.find(pageKey(root)) && !entry.failed.count(root)) {
+        // Nothing resident above this node: the root is loaded now, whatever the
+        // upload budget, because otherwise the frame would have a hole.
+        cache.load(storeId, root, stats, /*wait=*/true);
+        fallback(draws[m]);
+      }
+
+    // Missing bricks, largest screen error first, within the per-frame byte
+    // budget (always at least one).
+    std::sort(missing.begin(), missing.end(), [&](std::size_t a, std::size_t b) {
+      const auto& na = selection.nodes[draws[a].node];
+      const auto& nb = selection.nodes[draws[b].node];
+      if (na.projectedVoxelPx != nb.projectedVoxelPx)
+        return na.projectedVoxelPx > nb.projectedVoxelPx;
+      return na.key < nb.key;
+    });
+    // With a CPU cache, what is not uploaded now is requested from its loader
+    // threads (the same priorities; this view's newest list replaces its
+    // older one, other views' lists stay), and without waitForBricks a frame
+    // uploads only bricks already decoded.
+    brickstore::BrickCache* cpu = entry.cpuCache.get();
+    const bool wait = !cpu || options.waitForBricks;
+    const std::size_t unit = atlas().uploadUnitBytes;
+    bool uploadsDone = false;  // the upload budget is spent, or no slot is free of pins
+    std::vector<brickstore::PrefetchRequest> requests;  // for the CPU cache's loaders
+    lastPending.clear();
+    for (std::size_t m : missing) {
+      Draw& d = draws[m];
+      const SelectedNode& node = selection.nodes[d.node];
+      if (const auto slot = pages.touch(pageKey(node.key))) {  // the root, loaded above
+        d.source = node.key;
+        d.slot = *slot;
+        continue;
+      }
+      if (entry.failed.count(node.key)) continue;
+      if (!uploadsDone && stats.bytesUploaded > 0 &&
+          stats.bytesUploaded + unit > cache.options.uploadBytesPerFrame)
+        uploadsDone = true;
+      if (!uploadsDone) {
+        if (const auto slot = cache.load(storeId, node.key, stats, wait)) {
+          d.source = node.key;
+          d.slot = *slot;
+          continue;
+        }
+        if (entry.failed.count(node.key)) continue;
+        // Waiting, nullopt means every slot is pinned (cannot happen while
+        // wanted < slots; defensive); else the brick is not decoded yet.
+        if (wait) uploadsDone = true;
+      }
+      lastPending.push_back(node.key);
+      if (cpu) requests.push_back({node.key, float(node.projectedVoxelPx)});
+    }
+    stats.pendingBricks = std::uint32_t(lastPending.size());
+    if (cpu) {
+      stats.requested = std::uint32_t(requests.size());
+      cpu->prefetch(queue, std::move(requests));
+    }
+    cache.finishUploads();
+
+    // A wanted brick that cannot be read is replaced by its nearest readable
+    // ancestor, loaded now if need be, rather than by whatever coarser brick
+    // happens to be resident.
+    for (std::size_t m : missing) {
+      Draw& d = draws[m];
+      const BrickKey& key = selection.nodes[d.node].key;
+      if (!entry.failed.count(key)) continue;
+      for (auto a = layout.parent(key); a; a = layout.parent(*a)) {
+        if (d.source && (*d.source == *a)) break;  // already the nearest
+        if (const auto slot = pages.touch(pageKey(*a))) {
+          d.source = *a;
+          d.slot = *slot;
+          break;
+        }
+        if (entry.failed.count(*a)) continue;
+        if (const auto slot = cache.load(storeId, *a, stats, /*wait=*/true)) {
+          d.source = *a;
+          d.slot = *slot;
+          break;
+        }
+        if (!entry.failed.count(*a)) break;  // no slot free of pins
+      }
+    }
+    // (Loads of ancestors above may have used the PBO ring again.)
+    cache.finishUploads();
+    stats.pageMs = msSince(start);
+    return draws;
+  }
+
+  // The visible sub-blocks of `slot` under `tf` (bit s set: something
+  // visible), classified again only when the slot was uploaded anew or this
+  // view's culling function changed.
+  std::uint64_t visibleSubBlocks(const Atlas& a, std::uint32_t slot, const TransferFunction& tf,
+                                 FrameStats& stats) {
+    if (slotMaskUpload[slot] == a.slotUpload[slot] &&
+        slotMaskGeneration[slot] == occupancyGeneration)
+      return slotMasks[slot];
+    slotMaskUpload[slot] = a.slotUpload[slot];
+    slotMaskGeneration[slot] = occupancyGeneration;
+    ++stats.slotsClassified;
+    std::uint64_t mask = 0;
+    const auto* range = a.slotRanges.data() + std::size_t(slot) * a.subBlocks.count();
+    for (std::uint32_t s = 0; s < a.subBlocks.count(); ++s, ++range)
+      if (range->first <= range->second && tf.anyVisible(range->first, range->second))
+        mask |= std::uint64_t{1} << s;
+    slotMasks[slot] = mask;
+    return mask;
+  }
+
+  // Rebuilds this view's TF texture when the transfer function changed.
+  void uploadTransferFunction(const TransferFunction& tf) {
+    if (tf.revision() == tfRevision && tfResolution == tf.resolution()) return;
+    if (tf.resolution() != tfResolution) {
+      glDeleteTextures(1, &tfTexture);
+      glCreateTextures(GL_TEXTURE_1D, 1, &tfTexture);
+      glTextureStorage1D(tfTexture, 1, GL_RGBA32F, tf.resolution());
+      glTextureParameteri(tfTexture, GL_TEXTURE_MIN_FILTER, GL_LINEAR);
+      glTextureParameteri(tfTexture, GL_TEXTURE_MAG_FILTER, GL_LINEAR);
+      glTextureParameteri(tfTexture, GL_TEXTURE_WRAP_S, GL_CLAMP_TO_EDGE);
+      tfResolution = tf.resolution();
+    }
+    glTextureSubImage1D(tfTexture, 0, 0, tf.resolution(), GL_RGBA, GL_FLOAT, tf.table().data());
+    tfRevision = tf.revision();
+  }
+
+  // Rebuilds the per-level tables when the transfer function or step changed:
+  // entry i of level L is the tf at i / (size - 1), colour premultiplied by the
+  // opacity corrected to a step of stepFactor * 2^L reference steps (ch. 20).
+  void uploadClassificationTables(const TransferFunction& tf, double stepFactor) {
+    const std::pair<std::uint64_t, double> key{tf.revision(), stepFactor};
+    if (tfTableKey == key) return;
+    tfTableKey = key;
+    const int levels = entry.store->layout().levelCount();
+    std::vector<std::array<float, 4>> tfTable(std::size_t(levels) * kTfTableSize);
+    for (int i = 0; i < kTfTableSize; ++i) {
+      const auto c = tf.sample(double(i) / double(kTfTableSize - 1));
+      for (int L = 0; L < levels; ++L) {
+        const double alpha = 1.0 - std::pow(1.0 - c[3], stepFactor * std::ldexp(1.0, L));
+        tfTable[std::size_t(L) * kTfTableSize + std::size_t(i)] = {
+            float(c[0] * alpha), float(c[1] * alpha), float(c[2] * alpha), float(alpha)};
+      }
+    }
+    glDeleteBuffers(1, &tfTableBuffer);
+    glCreateBuffers(1, &tfTableBuffer);
+    glNamedBufferStorage(tfTableBuffer, GLsizeiptr(tfTable.size() * sizeof(tfTable[0])),
+                         tfTable.data(), 0);
+  }
+
+  // Classify: this view's transfer-function texture and tables, the visible
+  // sub-blocks of every drawn slot, and the per-frame lookup grid (level-0
+  // brick cells -> node) and node records.
+  void classify(const Setup& f, const Selection& selection, const std::vector<Draw>& draws,
+                FrameStats& stats) {
+    const auto start = Clock::now();
+    const Atlas& a = atlas();
+    if (atlasEpoch != a.epoch) {  // a new or re-created atlas: nothing classified yet
+      atlasEpoch = a.epoch;
+      const std::size_t slots = a.pageTable.slotCount();
+      slotMasks.assign(slots, 0);
+      slotMaskUpload.assign(slots, 0);
+      slotMaskGeneration.assign(slots, 0);
+    }
+    uploadTransferFunction(f.tf);
+    uploadClassificationTables(f.tf, f.settings.stepFactor);
+    const TransferFunction& cullTf = f.cullTf();
+    if (occupancyTfRevision != cullTf.revision()) {
+      occupancyTfRevision = cullTf.revision();
+      ++occupancyGeneration;
+    }
+
+    const auto& layout = entry.store->layout();
+    std::fill(cells.begin(), cells.end(), -1);
+    gpuNodes.clear();
+    const std::uint32_t B = layout.brickSize(), A = layout.apron();
+    const std::array<double, 3> atlasSize = a.texels();
+    float maxError = -INFINITY;
+    auto addNode = [&](const SelectedNode& node, const Draw* d) {
+      const std::int32_t index = std::int32_t(gpuNodes.size());
+      const auto fp = layout.footprint(node.key);
+      const Box3 box = entry.selector->nodeBox(node.key);
+      GpuNode g{};
+      g.lo[0] = float(box.lo.x), g.lo[1] = float(box.lo.y), g.lo[2] = float(box.lo.z);
+      g.hi[0] = float(box.hi.x), g.hi[1] = float(box.hi.y), g.hi[2] = float(box.hi.z);
+      if (d && d->source) {
+        const BrickKey& s = *d->source;
+        const auto origin = a.slotOrigin(d->slot);
+        const std::uint32_t brickOrigin[3] = {s.i * B, s.j * B, s.k * B};
+        for (int axis = 0; axis < 3; ++axis) {
+          const auto ax = std::size_t(axis);
+          g.offset[axis] =
+              float((double(origin[ax]) + double(A) - double(brickOrigin[axis])) / atlasSize[ax]);
+          g.interior[axis] = float(origin[ax] + A);
+        }
+        g.level = float(s.level);
+        const std::uint64_t mask =
+            f.skipSubBlocks ? visibleSubBlocks(a, d->slot, cullTf, stats) : ~std::uint64_t{0};
+        g.maskLo = std::uint32_t(mask);
+        g.maskHi = std::uint32_t(mask >> 32);
+        ++stats.bricksDrawnPerLevel[s.level];
+        ++stats.bricksDrawn;
+        const int level = int(s.level);
+        if (stats.finestLevelDrawn < 0 || level < stats.finestLevelDrawn)
+          stats.finestLevelDrawn = level;
+        stats.coarsestLevelDrawn = std::max(stats.coarsestLevelDrawn, level);
+        const float error = entry.store->find(s)->maxError;
+        if (!std::isnan(error)) maxError = std::max(maxError, error);
+      }
+      gpuNodes.push_back(g);
+      for (std::uint64_t k = fp.lo[2] / B; k < (fp.hi[2] + B - 1) / B; ++k)
+        for (std::uint64_t j = fp.lo[1] / B; j < (fp.hi[1] + B - 1) / B; ++j)
+          for (std::uint64_t i = fp.lo[0] / B; i < (fp.hi[0] + B - 1) / B; ++i)
+            cells[std::size_t((k * cellGrid[1] + j) * cellGrid[0] + i)] = index;
+    };
+    for (const SelectedNode& node : selection.nodes)
+      if (node.empty) {
+        addNode(node, nullptr);
+        ++stats.emptyNodes;
+      }
+    for (const Draw& d : draws) {
+      addNode(selection.nodes[d.node], &d);
+      ++stats.bricksWanted;
+      if (d.source == selection.nodes[d.node].key) ++stats.bricksResident;
+      if (!d.source) ++stats.holes;
+    }
+    stats.maxStoredError = maxError == -INFINITY ? NAN : maxError;
+    if (gpuNodes.empty()) gpuNodes.push_back(GpuNode{});  // a zero-sized SSBO cannot be bound
+    glNamedBufferSubData(lookupBuffer, 0, GLsizeiptr(cells.size() * sizeof(cells[0])),
+                         cells.data());
+    const std::uint64_t nodeBytes = gpuNodes.size() * sizeof(GpuNode);
+    if (nodeBytes > nodeBufferBytes) {
+      glDeleteBuffers(1, &nodeBuffer);
+      glCreateBuffers(1, &nodeBuffer);
+      nodeBufferBytes = std::max<std::uint64_t>(nodeBytes, 2 * nodeBufferBytes);
+      glNamedBufferStorage(nodeBuffer, GLsizeiptr(nodeBufferBytes), nullptr,
+                           GL_DYNAMIC_STORAGE_BIT);
+    }
+    glNamedBufferSubData(nodeBuffer, 0, GLsizeiptr(nodeBytes), gpuNodes.data());
+    stats.classifyMs = msSince(start);
+  }
+
+  void ensureFramebuffer(int width, int height) {
+    if (width == fboWidth && height == fboHeight) return;
+    if (colour) glDeleteTextures(1, &colour);
+    glCreateTextures(GL_TEXTURE_2D, 1, &colour);
+    glTextureStorage2D(colour, 1, GL_RGBA32F, width, height);
+    glNamedFramebufferTexture(fbo, GL_COLOR_ATTACHMENT0, colour, 0);
+    if (glCheckNamedFramebufferStatus(fbo, GL_FRAMEBUFFER) != GL_FRAMEBUFFER_COMPLETE)
+      throw Error(Errc::kGlError,
+                  fmt::format("{}x{} RGBA32F framebuffer incomplete", width, height));
+    fboWidth = width;
+    fboHeight = height;
+  }
+
+  // Cast: the ray caster variant's uniforms and one draw (or dispatch).
+  void cast(const Setup& f, FrameStats& stats) {
+    const auto start = Clock::now();
+    const RenderSettings& s = f.settings;
+    const auto& header = entry.store->header();
+    const std::uint32_t B = entry.store->layout().brickSize();
+    const Atlas& a = atlas();
+    const std::array<double, 3> atlasSize = a.texels();
+    const double minSpacing = referenceStep(header);
+    const CameraFrame& view = f.view;
+    const GLuint program = cache.variant(s.mode, s.shading || f.iso, a, options.caster);
+    auto uniform = [&](const char* name) { return glGetUniformLocation(program, name); };
+    const GLuint zeros[2] = {0, 0};
+    glNamedBufferSubData(counterBuffer, 0, sizeof(zeros), zeros);
+    ensureFramebuffer(s.width, s.height);
+    glBindFramebuffer(GL_FRAMEBUFFER, fbo);
+    glViewport(0, 0, s.width, s.height);
+    glDisable(GL_DEPTH_TEST);
+    glDisable(GL_BLEND);
+    glUseProgram(program);
+    const Box3 volume = worldBox(header);
+    auto vec3 = [&](const char* name, const Vec3& v) {
+      glProgramUniform3f(program, uniform(name), float(v.x), float(v.y), float(v.z));
+    };
+    glProgramUniform2f(program, uniform("uViewport"), float(s.width), float(s.height));
+    vec3("uEye", view.eye());
+    vec3("uForward", view.forward());
+    vec3("uRight", view.rightScaled());
+    vec3("uUp", view.upScaled());
+    glProgramUniform1i(program, uniform("uOrtho"), view.orthographic() ? 1 : 0);
+    vec3("uBoxLo", volume.lo);
+    vec3("uBoxHi", volume.hi);
+    vec3("uCellSize", Vec3{header.spacing[0] * B, header.spacing[1] * B, header.spacing[2] * B});
+    vec3("uInvCellSize", Vec3{1.0 / (header.spacing[0] * B), 1.0 / (header.spacing[1] * B),
+                              1.0 / (header.spacing[2] * B)});
+    glProgramUniform3i(program, uniform("uCellCount"), GLint(cellGrid[0]), GLint(cellGrid[1]),
+                       GLint(cellGrid[2]));
+    // A nudge well above float rounding of t at this scene's distances, far
+    // below a voxel.
+    const double sceneScale = length(view.eye() - volume.centre()) + length(volume.extent());
+    glProgramUniform1f(program, uniform("uEpsilon"),
+                       float(std::max(sceneScale * 4e-6, minSpacing * 1e-5)));
+    glProgramUniform1f(program, uniform("uErt"), float(std::min(s.ertThreshold, 1.0)));
+    const auto [lo, hi] = f.tf.resolvedDomain();
+    glProgramUniform2f(program, uniform("uTfMap"), float(a.texel.valueScale / (hi - lo)),
+                       float(-lo / (hi - lo)));
+    glProgramUniform1f(program, uniform("uTfResolution"), float(f.tf.resolution()));
+    glProgramUniform3f(program, uniform("uAtlasSize"), float(atlasSize[0]), float(atlasSize[1]),
+                       float(atlasSize[2]));
+    glProgramUniform1f(program, uniform("uSubBlockEdge"), float(a.subBlocks.edge));
+    glProgramUniform1i(program, uniform("uSubBlockCount"), GLint(a.subBlocks.perAxis));
+    glProgramUniform1i(program, uniform("uSkipSubBlocks"), f.skipSubBlocks ? 1 : 0);
+    glProgramUniform1i(program, uniform("uTfTableSize"), kTfTableSize);
+    vec3("uLevel0Scale",
+         Vec3{1.0 / (header.spacing[0] * atlasSize[0]), 1.0 / (header.spacing[1] * atlasSize[1]),
+              1.0 / (header.spacing[2] * atlasSize[2])});
+    glProgramUniform1f(program, uniform("uLevel0Step"), float(s.stepFactor * minSpacing));
+    if (f.iso) {
+      const double x = f.tf.normalise(f.isoValue);
+      const auto c = f.tf.sample(x);
+      glProgramUniform1f(program, uniform("uIso"), float(x));
+      glProgramUniform4f(program, uniform("uIsoColour"), float(c[0]), float(c[1]), float(c[2]),
+                         1.0f);
+    }
+    if (f.slice) vec3("uPlanePoint", view.camera().target);
+    const Lighting& light = s.lighting;
+    glProgramUniform4f(program, uniform("uLighting"), float(light.ambient), float(light.diffuse),
+                       float(light.specular), float(light.power));
+    glBindTextureUnit(0, a.texture);
+    glBindTextureUnit(2, tfTexture);
+    if (a.gradients) glBindTextureUnit(4, a.gradients);
+    glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 0, nodeBuffer);
+    glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 1, counterBuffer);
+    glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 2, tfTableBuffer);
+    glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 3, lookupBuffer);
+    if (options.caster == RayCaster::kCompute) {
+      glBindImageTexture(0, colour, 0, GL_FALSE, 0, GL_WRITE_ONLY, GL_RGBA32F);
+      glDispatchCompute(GLuint((s.width + 7) / 8), GLuint((s.height + 7) / 8), 1);
+    } else {
+      glBindVertexArray(cache.vao);
+      glDrawArrays(GL_TRIANGLES, 0, 3);
+    }
+    glMemoryBarrier(GL_BUFFER_UPDATE_BARRIER_BIT | GL_FRAMEBUFFER_BARRIER_BIT |
+                    GL_TEXTURE_UPDATE_BARRIER_BIT | GL_PIXEL_BUFFER_BARRIER_BIT);
+    stats.castMs = msSince(start);
+  }
+
+  // Select, page, classify and cast one frame; the cache counters of the frame.
+  FrameStats draw(const Setup& f) {
+    ++frame;
+    // Frames are serial on the render thread: this one's pins replace every
+    // earlier frame's (any view's) in this atlas. An earlier draw still on the
+    // GPU is not disturbed by a slot overwritten now: GL orders the upload
+    // after it.
+    Atlas& a = atlas();
+    a.pageTable.beginFrame();
+    const PageTableCounters before = a.pageTable.counters();
+    FrameStats stats;
+    stats.frame = frame;
+    stats.bricksDrawnPerLevel.assign(std::size_t(entry.store->layout().levelCount()), 0);
+    const Selection selection = select(f, stats);
+    const std::vector<Draw> draws = page(selection, stats);
+    classify(f, selection, draws, stats);
+    cast(f, stats);
+
+    const PageTableCounters after = a.pageTable.counters();
+    stats.hits = after.hits - before.hits;
+    stats.misses = after.misses - before.misses;
+    stats.uploads = after.uploads - before.uploads;
+    stats.evictions = after.evictions - before.evictions;
+    stats.residentSlots = after.resident;
+    stats.slotCount = a.pageTable.slotCount();
+    stats.cacheHitRate = stats.hits + stats.misses > 0
+                             ? double(stats.hits) / double(stats.hits + stats.misses)
+                             : 1.0;
+    stats.completeness =
+        stats.bricksWanted > 0 ? double(stats.bricksResident) / double(stats.bricksWanted) : 1.0;
+    stats.totalLoadErrors = entry.totalLoadErrors;
+    return stats;
+  }
+
+  // The ray and sample counters of the frame just drawn (the read-back has
+  // waited for it), and the total time.
+  void finishStats(FrameStats& stats, Clock::time_point start) {
+    GLuint counters[2] = {0, 0};
+    glGetNamedBufferSubData(counterBuffer, 0, sizeof(counters), counters);
+    stats.samples = counters[0];
+    stats.rays = counters[1];
+    stats.samplesPerRay = stats.rays > 0 ? double(stats.samples) / double(stats.rays) : 0.0;
+    stats.ms += msSince(start);
+  }
+
+  // Read back (synchronous): the float image, rows flipped to top-first.
+  Frame render(const Camera& camera, const TransferFunction& tf, const RenderSettings& settings) {
+    discardInFlight();
+    const Setup f = prepare(camera, tf, settings);
+    Frame out;
+    out.stats = draw(f);
+    const auto readStart = Clock::now();
+    out.image = Image(settings.width, settings.height);
+    std::vector<float> rows(out.image.rgba.size());
+    glPixelStorei(GL_PACK_ALIGNMENT, 4);
+    glReadPixels(0, 0, settings.width, settings.height, GL_RGBA, GL_FLOAT, rows.data());
+    const std::size_t rowFloats = std::size_t(settings.width) * 4;
+    for (int y = 0; y < settings.height; ++y)  // GL rows start at the bottom
+      std::memcpy(out.image.rgba.data() + std::size_t(y) * rowFloats,
+                  rows.data() + std::size_t(settings.height - 1 - y) * rowFloats,
+                  rowFloats * sizeof(float));
+    glBindFramebuffer(GL_FRAMEBUFFER, 0);
+    out.stats.readbackMs = msSince(readStart);
+    finishStats(out.stats, f.start);
+    return out;
+  }
+
+  // Read back (asynchronous): starts the RGBA8 read into the pack buffer
+  // behind a fence; collect() maps it once the fence has signalled.
+  void submit(const Camera& camera, const TransferFunction& tf, const RenderSettings& settings) {
+    discardInFlight();
+    const Setup f = prepare(camera, tf, settings);
+    InFlight next{draw(f), settings.width, settings.height};
+    const std::uint64_t bytes = std::uint64_t(settings.width) * std::uint64_t(settings.height) * 4;
+    if (bytes > packBufferBytes) {
+      glDeleteBuffers(1, &packBuffer);
+      glCreateBuffers(1, &packBuffer);
+      glNamedBufferStorage(packBuffer, GLsizeiptr(bytes), nullptr, GL_MAP_READ_BIT);
+      packBufferBytes = bytes;
+    }
+    glPixelStorei(GL_PACK_ALIGNMENT, 4);
+    glBindBuffer(GL_PIXEL_PACK_BUFFER, packBuffer);
+    glReadPixels(0, 0, settings.width, settings.height, GL_RGBA, GL_UNSIGNED_BYTE, nullptr);
+    glBindBuffer(GL_PIXEL_PACK_BUFFER, 0);
+    glBindFramebuffer(GL_FRAMEBUFFER, 0);
+    readFence = glFenceSync(GL_SYNC_GPU_COMMANDS_COMPLETE, 0);
+    glFlush();  // so that the fence signals without a later call flushing it
+    next.stats.ms = msSince(f.start);
+    inFlight = std::move(next);
+  }
+
+  std::optional<Frame8> collect(bool wait) {
+    if (!inFlight) return std::nullopt;
+    const auto start = Clock::now();
+    for (;;) {
+      const GLenum r = glClientWaitSync(readFence, GL_SYNC_FLUSH_COMMANDS_BIT,
+                                        wait ? GLuint64{1'000'000'000} : GLuint64{0});
+      if (r == GL_ALREADY_SIGNALED || r == GL_CONDITION_SATISFIED) break;
+      if (r == GL_WAIT_FAILED)
+        throw Error(Errc::kGlError, "waiting for a frame's read-back failed");
+      if (!wait) return std::nullopt;
+    }
+    glDeleteSync(readFence);
+    readFence = nullptr;
+    InFlight done = std::move(*inFlight);
+    inFlight.reset();
+    Frame8 out;
+    out.width = done.width;
+    out.height = done.height;
+    const std::size_t rowBytes = std::size_t(done.width) * 4;
+    const std::size_t bytes = rowBytes * std::size_t(done.height);
+    out.rgba.resize(bytes);
+    const auto* mapped = static_cast<const std::uint8_t*>(
+        glMapNamedBufferRange(packBuffer, 0, GLsizeiptr(bytes), GL_MAP_READ_BIT));
+    if (!mapped) throw Error(Errc::kGlError, "cannot map a frame's pixel-pack buffer");
+    for (int y = 0; y < done.height; ++y)  // GL rows start at the bottom
+      std::memcpy(out.rgba.data() + std::size_t(y) * rowBytes,
+                  mapped + std::size_t(done.height - 1 - y) * rowBytes, rowBytes);
+    glUnmapNamedBuffer(packBuffer);
+    out.stats = std::move(done.stats);
+    out.stats.readbackMs = msSince(start);
+    finishStats(out.stats, start);
+    return out;
+  }
+
+  bool canRefine() const {
+    if (lastPending.empty()) return false;
+    const brickstore::BrickCache* cpu = entry.cpuCache.get();
+    if (!cpu || options.waitForBricks) return true;
+    for (const BrickKey& key : lastPending)
+      if (cpu->contains(key) || cpu->lastFailure(key)) return true;
+    return false;
+  }
+};
+
+FrameRenderer::FrameRenderer(GpuBrickCache& cache, StoreId store,
+                             const FrameRendererOptions& options) {
+  VS_CHECK_LT(store, cache.storeCount());
+  cache.impl_->context.makeCurrent();
+  impl_ = std::make_unique<Impl>(*cache.impl_, store, options);
+  // Fail at construction, not at the first frame.
+  cache.impl_->variant(RenderMode::kDvr, false, impl_->atlas(), options.caster);
+}
+
+FrameRenderer::~FrameRenderer() = default;
+
+Frame FrameRenderer::render(const Camera& camera, const TransferFunction& tf,
+                            const RenderSettings& settings) {
+  return impl_->render(camera, tf, settings);
+}
+
+void FrameRenderer::submit(const Camera& camera, const TransferFunction& tf,
+                           const RenderSettings& settings) {
+  impl_->submit(camera, tf, settings);
+}
+
+bool FrameRenderer::inFlight() const {
+  return impl_->inFlight.has_value();
+}
+
+std::optional<Frame8> FrameRenderer::collect(bool wait) {
+  return impl_->collect(wait);
+}
+
+bool FrameRenderer::canRefine() const {
+  return impl_->canRefine();
+}
+
+void FrameRenderer::cancelLoads() {
+  if (impl_->entry.cpuCache) impl_->entry.cpuCache->cancelPrefetch(impl_->queue);
+}
+
+StoreId FrameRenderer::storeId() const {
+  return impl_->storeId;
+}
+
+const FrameRendererOptions& FrameRenderer::options() const {
+  return impl_->options;
+}
+
+}  // namespace volstream::render

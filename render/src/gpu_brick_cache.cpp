@@ -1,0 +1,482 @@
+#include <volstream/render/gpu_brick_cache.h>
+
+#include "gl_program.h"
+#include "gpu_brick_cache_impl.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cstring>
+
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
+
+#include <volstream/codec/check.h>
+#include <volstream/render/brick_gradients.h>
+#include <volstream/render/errc.h>
+
+namespace volstream::render {
+
+using brickstore::BrickKey;
+using detail::Atlas;
+using detail::AtlasShape;
+using detail::StoreEntry;
+using detail::TexelFormat;
+
+std::string GpuCacheCounters::toString() const {
+  return fmt::format(
+      "atlases {}, resident {}/{} slots ({:.1f} MiB), hits {} misses {} uploads {} evictions {}; "
+      "cpu {}",
+      atlases, residentSlots, slotCount, double(atlasBytes) / 1048576.0, hits, misses, uploads,
+      evictions, cpu.toString());
+}
+
+namespace {
+
+// The voxel atlas's format. `packedGradients`: u8 value and its gradient
+// direction in one RGBA8 texel (see GpuCacheOptions::precomputedGradients).
+TexelFormat texelFormat(codec::VoxelType type, bool halfFloat, bool packedGradients) {
+  switch (type) {
+    case codec::VoxelType::kU8:
+      if (packedGradients) return {GL_RGBA8, GL_RGBA, GL_UNSIGNED_BYTE, 255.0, 4, 4};
+      return {GL_R8, GL_RED, GL_UNSIGNED_BYTE, 255.0, 1, 1};
+    case codec::VoxelType::kU16:
+      return {GL_R16, GL_RED, GL_UNSIGNED_SHORT, 65535.0, 2, 2};
+    // SNORM maps -32768 and -32767 both to -1: one value of 65536 is off by one.
+    case codec::VoxelType::kI16:
+      return {GL_R16_SNORM, GL_RED, GL_SHORT, 32767.0, 2, 2};
+    case codec::VoxelType::kF32:  // R16F: converted on upload (11-bit mantissa, max 65504)
+      if (halfFloat) return {GL_R16F, GL_RED, GL_FLOAT, 1.0, 2, 4};
+      return {GL_R32F, GL_RED, GL_FLOAT, 1.0, 4, 4};
+  }
+  return {GL_R8, GL_RED, GL_UNSIGNED_BYTE, 255.0, 1, 1};
+}
+
+// An atlas of `shape` without textures: its format and slot sizes.
+std::unique_ptr<Atlas> describeAtlas(const AtlasShape& shape, const GpuCacheOptions& options) {
+  auto atlas = std::make_unique<Atlas>();
+  atlas->shape = shape;
+  atlas->packedGradients = options.precomputedGradients && shape.type == codec::VoxelType::kU8;
+  atlas->texel = texelFormat(shape.type, options.halfFloatAtlas, atlas->packedGradients);
+  // Pre-computed gradients of other types: 4 more bytes per voxel in a second atlas.
+  const std::size_t voxels = std::size_t(shape.edge) * shape.edge * shape.edge;
+  const bool gradientAtlas = options.precomputedGradients && !atlas->packedGradients;
+  atlas->brickBytes = voxels * codec::bytesPerVoxel(shape.type);
+  atlas->slotBytes = voxels * (atlas->texel.gpuBytes + (gradientAtlas ? 4 : 0));
+  atlas->uploadUnitBytes = voxels * (atlas->texel.uploadBytes + (gradientAtlas ? 4 : 0));
+  atlas->subBlocks = subBlockGrid(shape.brickSize);
+  return atlas;
+}
+
+std::string describeShape(const AtlasShape& shape) {
+  return fmt::format("{}^3 {} (brick {})", shape.edge, codec::toString(shape.type),
+                     shape.brickSize);
+}
+
+}  // namespace
+
+GpuBrickCache::Impl::Impl(GlContext& ctx, const codec::CodecRegistry& c, const GpuCacheOptions& o)
+    : context(ctx), codecs(c), options(o) {
+  const std::string& glRenderer = context.renderer();
+  const bool software = glRenderer.find("llvmpipe") != std::string::npos ||
+                        glRenderer.find("softpipe") != std::string::npos;
+  pboWanted = options.pboUploads.value_or(!software);
+  glCreateVertexArrays(1, &vao);
+}
+
+GpuBrickCache::Impl::~Impl() {
+  // The loaders stop before anything they use goes (their callback uses us).
+  for (auto& entry : stores) entry->cpuCache.reset();
+  waitForPbo();
+  if (pbo) {
+    glUnmapNamedBuffer(pbo);
+    glDeleteBuffers(1, &pbo);
+  }
+  for (auto& atlas : atlases) releaseAtlas(*atlas);
+  glDeleteVertexArrays(1, &vao);
+  for (const auto& [key, p] : programs) glDeleteProgram(p);
+}
+
+StoreEntry& GpuBrickCache::Impl::storeEntry(StoreId id) const {
+  VS_CHECK_LT(id, stores.size());
+  return *stores[id];
+}
+
+StoreId GpuBrickCache::Impl::addStore(std::shared_ptr<const brickstore::Store> store) {
+  VS_CHECK(store != nullptr);
+  for (std::size_t id = 0; id < stores.size(); ++id)
+    if (stores[id]->store == store) return StoreId(id);
+  const auto& layout = store->layout();
+  const AtlasShape shape{store->header().type, layout.storedEdge(), layout.brickSize()};
+  auto found = std::find_if(atlases.begin(), atlases.end(),
+                            [&](const auto& a) { return a->shape == shape; });
+  std::size_t atlasIndex = std::size_t(found - atlases.begin());
+  if (found == atlases.end()) {
+    // A new shape: every shape gets an equal share of the budget. Check all
+    // shares before changing anything.
+    std::unique_ptr<Atlas> fresh = describeAtlas(shape, options);
+    const std::uint64_t share = options.gpuBudgetBytes / (atlases.size() + 1);
+    if (share < fresh->slotBytes)
+      throw Error(Errc::kInvalidArgument,
+                  fmt::format("GPU budget of {} bytes ({} bytes for each of {} atlas shapes) "
+                              "holds no brick of {} bytes ({})",
+                              options.gpuBudgetBytes, share, atlases.size() + 1, fresh->slotBytes,
+                              describeShape(fresh->shape)));
+    for (const auto& a : atlases)
+      if (share < a->slotBytes)
+        throw Error(
+            Errc::kInvalidArgument,
+            fmt::format("adding a store of a new atlas shape ({}) leaves {} bytes for "
+                        "{}, whose brick needs {} bytes",
+                        describeShape(shape), share, describeShape(a->shape), a->slotBytes));
+    for (auto& a : atlases) {
+      // Re-partitioned: the old atlas's bricks are dropped (they load again).
+      const PageTableCounters c = a->pageTable.counters();
+      retired.hits += c.hits;
+      retired.misses += c.misses;
+      retired.uploads += c.uploads;
+      retired.evictions += c.evictions;
+      releaseAtlas(*a);
+      allocateAtlas(*a, share);
+    }
+    allocateAtlas(*fresh, share);
+    atlases.push_back(std::move(fresh));
+    atlasIndex = atlases.size() - 1;
+    ensurePbo();  // large enough for the new shape's uploads
+  }
+  auto entry = std::make_unique<StoreEntry>();
+  entry->store = store;
+  entry->selector = std::make_unique<LodSelector>(*store);
+  entry->shape = shape;
+  entry->atlas = atlasIndex;
+  if (options.cpuCacheBytes > 0) {
+    entry->cpuCache = std::make_unique<brickstore::BrickCache>(
+        store, codecs,
+        std::max<std::uint64_t>(options.cpuCacheBytes, store->brickShape().byteSize()),
+        std::max(1, options.loaderThreads));
+    entry->cpuCache->setLoadCallback([this](const BrickKey&, std::error_code) { notifyArrived(); });
+  }
+  stores.push_back(std::move(entry));
+  resplitCpuBudget();
+  scratch.resize(std::max(scratch.size(), store->brickShape().byteSize()));
+  return StoreId(stores.size() - 1);
+}
+
+void GpuBrickCache::Impl::resplitCpuBudget() {
+  if (options.cpuCacheBytes == 0) return;
+  const std::uint64_t share = options.cpuCacheBytes / stores.size();
+  for (auto& entry : stores)
+    entry->cpuCache->setBudgetBytes(
+        std::max<std::uint64_t>(share, entry->store->brickShape().byteSize()));
+}
+
+void GpuBrickCache::Impl::allocateAtlas(Atlas& atlas, std::uint64_t budget) {
+  const std::uint32_t edge = atlas.shape.edge;
+  const std::uint64_t wanted = budget / atlas.slotBytes;
+  VS_CHECK_GE(wanted, 1u);
+  GLint maxSize = 0;
+  glGetIntegerv(GL_MAX_3D_TEXTURE_SIZE, &maxSize);
+  const std::uint64_t perAxis = std::max<std::uint64_t>(1, std::uint64_t(maxSize) / edge);
+  // A near-cubic grid of whole slots whose product never exceeds the budget.
+  std::uint64_t nx = 1;
+  while ((nx + 1) * (nx + 1) * (nx + 1) <= wanted) ++nx;
+  nx = std::min(nx, perAxis);
+  std::uint64_t ny = 1;
+  while (nx * (ny + 1) * (ny + 1) <= wanted) ++ny;
+  ny = std::min(ny, perAxis);
+  const std::uint64_t nz = std::min(perAxis, std::max<std::uint64_t>(1, wanted / (nx * ny)));
+  atlas.slotGrid = {std::uint32_t(nx), std::uint32_t(ny), std::uint32_t(nz)};
+  atlas.pageTable = PageTable(std::uint32_t(nx * ny * nz));
+  atlas.epoch = nextEpoch++;
+  glCreateTextures(GL_TEXTURE_3D, 1, &atlas.texture);
+  glTextureStorage3D(atlas.texture, 1, atlas.texel.internal, GLsizei(nx * edge), GLsizei(ny * edge),
+                     GLsizei(nz * edge));
+  auto linearClamped = [](GLuint texture) {
+    glTextureParameteri(texture, GL_TEXTURE_MIN_FILTER, GL_LINEAR);
+    glTextureParameteri(texture, GL_TEXTURE_MAG_FILTER, GL_LINEAR);
+    for (GLenum wrap : {GL_TEXTURE_WRAP_S, GL_TEXTURE_WRAP_T, GL_TEXTURE_WRAP_R})
+      glTextureParameteri(texture, wrap, GL_CLAMP_TO_EDGE);
+  };
+  linearClamped(atlas.texture);
+  if (options.precomputedGradients && !atlas.packedGradients) {
+    glCreateTextures(GL_TEXTURE_3D, 1, &atlas.gradients);
+    glTextureStorage3D(atlas.gradients, 1, GL_RGBA8_SNORM, GLsizei(nx * edge), GLsizei(ny * edge),
+                       GLsizei(nz * edge));
+    linearClamped(atlas.gradients);
+  }
+  const std::uint32_t slots = atlas.pageTable.slotCount();
+  atlas.slotRanges.assign(std::size_t(slots) * atlas.subBlocks.count(), {0.0f, -1.0f});
+  atlas.slotUpload.assign(slots, 0);
+  spdlog::info("GPU brick atlas: {} slots ({}x{}x{}) of {}, {:.1f} MiB of a {:.1f} MiB share",
+               slots, nx, ny, nz, describeShape(atlas.shape), double(atlas.bytes()) / 1048576.0,
+               double(budget) / 1048576.0);
+}
+
+void GpuBrickCache::Impl::releaseAtlas(Atlas& atlas) {
+  const GLuint textures[] = {atlas.texture, atlas.gradients};
+  glDeleteTextures(2, textures);
+  atlas.texture = atlas.gradients = 0;
+}
+
+void GpuBrickCache::Impl::ensurePbo() {
+  if (!pboWanted) return;
+  std::size_t unit = 0;
+  for (const auto& a : atlases) unit = std::max(unit, a->uploadUnitBytes);
+  if (unit == 0) return;
+  const std::size_t bytes = std::max<std::size_t>(
+      2 * unit, std::min<std::uint64_t>(options.uploadBytesPerFrame, 64u << 20) / unit * unit);
+  if (bytes <= pboBytes) return;
+  waitForPbo();
+  if (pbo) {
+    glUnmapNamedBuffer(pbo);
+    glDeleteBuffers(1, &pbo);
+  }
+  pboBytes = bytes;
+  pboOffset = 0;
+  glCreateBuffers(1, &pbo);
+  const GLbitfield flags = GL_MAP_WRITE_BIT | GL_MAP_PERSISTENT_BIT | GL_MAP_COHERENT_BIT;
+  glNamedBufferStorage(pbo, GLsizeiptr(pboBytes), nullptr, flags);
+  pboMap = static_cast<std::byte*>(glMapNamedBufferRange(pbo, 0, GLsizeiptr(pboBytes), flags));
+  if (!pboMap)
+    throw Error(Errc::kGlError, fmt::format("cannot map a {} byte pixel-unpack buffer", pboBytes));
+}
+
+GLuint GpuBrickCache::Impl::variant(RenderMode mode, bool shading, const Atlas& atlas,
+                                    RayCaster caster) {
+  const bool nan = atlas.shape.type == codec::VoxelType::kF32;
+  const bool compute = caster == RayCaster::kCompute;
+  const int gradients = atlas.packedGradients ? 2 : options.precomputedGradients ? 1 : 0;
+  const int key =
+      int(mode) * 32 + gradients * 8 + (shading ? 4 : 0) + (nan ? 2 : 0) + (compute ? 1 : 0);
+  if (const auto it = programs.find(key); it != programs.end()) return it->second;
+  const std::string prelude = fmt::format(
+      "#version 450 core\n#define VS_MODE {}\n#define VS_SHADING {}\n"
+      "#define VS_NAN_VOXELS {}\n#define VS_GRADIENTS {}\n#line 1\n",
+      int(mode), shading ? 1 : 0, nan ? 1 : 0, gradients);
+  const std::string body = prelude + std::string(detail::embeddedShader("raycast.glsl"));
+  const std::string name = fmt::format("raycast ({}{}, {})", toString(mode),
+                                       shading ? ", shaded" : "", compute ? "compute" : "fragment");
+  GLuint p = 0;
+  if (compute) {
+    p = detail::buildProgram(name,
+                             {{"raycast.glsl + raycast.comp.glsl", GL_COMPUTE_SHADER,
+                               body + std::string(detail::embeddedShader("raycast.comp.glsl"))}});
+  } else {
+    p = detail::buildProgram(name,
+                             {{"fullscreen.vert.glsl", GL_VERTEX_SHADER,
+                               std::string(detail::embeddedShader("fullscreen.vert.glsl"))},
+                              {"raycast.glsl + raycast.frag.glsl", GL_FRAGMENT_SHADER,
+                               body + std::string(detail::embeddedShader("raycast.frag.glsl"))}});
+  }
+  programs.emplace(key, p);
+  return p;
+}
+
+void GpuBrickCache::Impl::markFailed(StoreEntry& entry, const BrickKey& key, std::error_code ec,
+                                     FrameStats& stats) {
+  entry.failed.insert(key);
+  ++stats.loadErrors;
+  ++entry.totalLoadErrors;
+  spdlog::warn("{}: brick {} unreadable ({}); its ancestor is drawn instead", entry.store->path(),
+               key.toString(), ec.message());
+}
+
+void GpuBrickCache::Impl::uploadBrick(const StoreEntry& entry, Atlas& atlas, std::uint32_t slot,
+                                      std::span<const std::byte> voxels, FrameStats& stats) {
+  const auto start = std::chrono::steady_clock::now();
+  const auto& header = entry.store->header();
+  const std::uint32_t edge = atlas.shape.edge;
+  const auto o = atlas.slotOrigin(slot);
+  std::span<const std::byte> payload = voxels;
+  if (atlas.packedGradients) {
+    // R: the voxel; G, B, A: its gradient direction, [-127, 127] + 128.
+    brickGradients(voxels, header.type, edge, header.spacing, gradientScratch);
+    packScratch.resize(4 * voxels.size());
+    for (std::size_t i = 0; i < voxels.size(); ++i) {
+      packScratch[4 * i] = voxels[i];
+      for (int a = 0; a < 3; ++a)
+        packScratch[4 * i + 1 + std::size_t(a)] =
+            std::byte(std::uint8_t(int(gradientScratch[4 * i + std::size_t(a)]) + 128));
+    }
+    payload = packScratch;
+  }
+  const void* source = payload.data();
+  if (pboMap) {
+    if (pboOffset + payload.size() > pboBytes) {
+      // The ring is full within this frame: wait until the GPU has consumed it.
+      waitForPbo();
+      pboFence = glFenceSync(GL_SYNC_GPU_COMMANDS_COMPLETE, 0);
+      waitForPbo();
+      pboOffset = 0;
+    }
+    if (pboOffset == 0) waitForPbo();  // the previous frame's uploads
+    std::memcpy(pboMap + pboOffset, payload.data(), payload.size());
+    glBindBuffer(GL_PIXEL_UNPACK_BUFFER, pbo);
+    source = reinterpret_cast<const void*>(std::uintptr_t(pboOffset));
+    pboOffset += payload.size();
+  }
+  glTextureSubImage3D(atlas.texture, 0, GLint(o[0]), GLint(o[1]), GLint(o[2]), GLsizei(edge),
+                      GLsizei(edge), GLsizei(edge), atlas.texel.format, atlas.texel.type, source);
+  if (pboMap) glBindBuffer(GL_PIXEL_UNPACK_BUFFER, 0);
+  if (atlas.gradients) {
+    brickGradients(voxels, header.type, edge, header.spacing, gradientScratch);
+    glTextureSubImage3D(atlas.gradients, 0, GLint(o[0]), GLint(o[1]), GLint(o[2]), GLsizei(edge),
+                        GLsizei(edge), GLsizei(edge), GL_RGBA, GL_BYTE, gradientScratch.data());
+  }
+  stats.uploadMs +=
+      std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+  subBlockRanges(voxels, header.type, edge, entry.store->layout().apron(), atlas.subBlocks,
+                 rangeScratch);
+  std::copy(rangeScratch.begin(), rangeScratch.end(),
+            atlas.slotRanges.begin() + std::ptrdiff_t(slot) * atlas.subBlocks.count());
+  atlas.slotUpload[slot] = ++uploadSerial;
+}
+
+void GpuBrickCache::Impl::waitForPbo() {
+  if (!pboFence) return;
+  glClientWaitSync(pboFence, GL_SYNC_FLUSH_COMMANDS_BIT, GLuint64{10'000'000'000});
+  glDeleteSync(pboFence);
+  pboFence = nullptr;
+}
+
+void GpuBrickCache::Impl::finishUploads() {
+  if (!pboMap || pboOffset == 0) return;
+  waitForPbo();
+  pboFence = glFenceSync(GL_SYNC_GPU_COMMANDS_COMPLETE, 0);
+  pboOffset = 0;
+}
+
+void GpuBrickCache::Impl::notifyArrived() {
+  std::function<void()> callback;
+  {
+    std::lock_guard lock(arrivedMutex);
+    callback = arrived;
+  }
+  if (callback) callback();
+}
+
+std::optional<std::uint32_t> GpuBrickCache::Impl::load(StoreId id, const BrickKey& key,
+                                                       FrameStats& stats, bool wait) {
+  StoreEntry& entry = storeEntry(id);
+  Atlas& atlas = *atlases[entry.atlas];
+  const PageKey page{id, key};
+  if (entry.failed.count(key)) return std::nullopt;
+  if (!entry.cpuCache) {
+    const auto insertion = atlas.pageTable.insert(page);
+    if (!insertion) return std::nullopt;
+    const std::span<std::byte> voxels{scratch.data(), entry.store->brickShape().byteSize()};
+    if (const std::error_code ec = entry.store->readBrick(key, codecs, voxels)) {
+      atlas.pageTable.erase(page);
+      markFailed(entry, key, ec, stats);
+      return std::nullopt;
+    }
+    uploadBrick(entry, atlas, insertion->slot, voxels, stats);
+    stats.bytesUploaded += atlas.uploadUnitBytes;
+    return insertion->slot;
+  }
+  brickstore::PinnedBrick brick;
+  if (wait) {
+    brickstore::AcquireResult r = entry.cpuCache->acquire(key);
+    if (!r) {
+      markFailed(entry, key, r.error, stats);
+      return std::nullopt;
+    }
+    brick = std::move(r.brick);
+  } else if (auto resident = entry.cpuCache->tryAcquire(key)) {
+    brick = std::move(*resident);
+  } else {
+    if (const auto ec = entry.cpuCache->lastFailure(key)) markFailed(entry, key, *ec, stats);
+    return std::nullopt;
+  }
+  const auto insertion = atlas.pageTable.insert(page);
+  if (!insertion) return std::nullopt;
+  uploadBrick(entry, atlas, insertion->slot, brick.voxels(), stats);
+  stats.bytesUploaded += atlas.uploadUnitBytes;
+  return insertion->slot;
+}
+
+GpuBrickCache::GpuBrickCache(GlContext& context, const codec::CodecRegistry& codecs,
+                             const GpuCacheOptions& options) {
+  context.makeCurrent();
+  glPixelStorei(GL_UNPACK_ALIGNMENT, 1);
+  impl_ = std::make_unique<Impl>(context, codecs, options);
+}
+
+GpuBrickCache::~GpuBrickCache() = default;
+
+StoreId GpuBrickCache::addStore(std::shared_ptr<const brickstore::Store> store) {
+  return impl_->addStore(std::move(store));
+}
+
+std::uint32_t GpuBrickCache::storeCount() const {
+  return std::uint32_t(impl_->stores.size());
+}
+
+const brickstore::Store& GpuBrickCache::store(StoreId id) const {
+  return *impl_->storeEntry(id).store;
+}
+
+void GpuBrickCache::setBrickArrivedCallback(std::function<void()> callback) {
+  std::lock_guard lock(impl_->arrivedMutex);
+  impl_->arrived = std::move(callback);
+}
+
+GpuCacheCounters GpuBrickCache::counters() const {
+  GpuCacheCounters c;
+  c.hits = impl_->retired.hits;
+  c.misses = impl_->retired.misses;
+  c.uploads = impl_->retired.uploads;
+  c.evictions = impl_->retired.evictions;
+  for (const auto& atlas : impl_->atlases) {
+    const PageTableCounters p = atlas->pageTable.counters();
+    c.hits += p.hits;
+    c.misses += p.misses;
+    c.uploads += p.uploads;
+    c.evictions += p.evictions;
+    c.residentSlots += p.resident;
+    c.slotCount += atlas->pageTable.slotCount();
+    c.atlasBytes += atlas->bytes();
+  }
+  c.atlases = std::uint32_t(impl_->atlases.size());
+  for (const auto& entry : impl_->stores) {
+    if (!entry->cpuCache) continue;
+    const brickstore::BrickCacheCounters b = entry->cpuCache->counters();
+    c.cpu.hits += b.hits;
+    c.cpu.misses += b.misses;
+    c.cpu.sharedLoads += b.sharedLoads;
+    c.cpu.emptyHits += b.emptyHits;
+    c.cpu.prefetchLoads += b.prefetchLoads;
+    c.cpu.bytesRead += b.bytesRead;
+    c.cpu.bytesResident += b.bytesResident;
+    c.cpu.bricksResident += b.bricksResident;
+    c.cpu.evictions += b.evictions;
+    c.cpu.loadErrors += b.loadErrors;
+    c.cpu.overBudgetLoads += b.overBudgetLoads;
+    c.cpu.cancelledPrefetches += b.cancelledPrefetches;
+    c.cpu.pendingPrefetches += b.pendingPrefetches;
+  }
+  return c;
+}
+
+std::uint64_t GpuBrickCache::atlasBytes() const {
+  std::uint64_t bytes = 0;
+  for (const auto& atlas : impl_->atlases) bytes += atlas->bytes();
+  return bytes;
+}
+
+std::uint32_t GpuBrickCache::slotCount(StoreId id) const {
+  return impl_->atlasOf(id).pageTable.slotCount();
+}
+
+const PageTable& GpuBrickCache::pageTable(StoreId id) const {
+  return impl_->atlasOf(id).pageTable;
+}
+
+const brickstore::BrickCache* GpuBrickCache::cpuCache(StoreId id) const {
+  return impl_->storeEntry(id).cpuCache.get();
+}
+
+const GpuCacheOptions& GpuBrickCache::options() const {
+  return impl_->options;
+}
+
+}  // namespace volstream::render

@@ -1,0 +1,156 @@
+// The inside of GpuBrickCache, shared with FrameRenderer (frame_renderer.cpp):
+// atlases with their page tables and per-slot sub-block ranges, the stores
+// with their selectors, CPU caches and unreadable bricks, the upload path and
+// the shader variants. GL thread only, except `arrivedMutex` / `arrived`.
+#pragma once
+
+#include <volstream/render/gpu_brick_cache.h>
+
+#include <GL/glcorearb.h>
+
+#include <array>
+#include <cstddef>
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <span>
+#include <unordered_set>
+#include <utility>
+#include <vector>
+
+#include <volstream/brickstore/brick_cache.h>
+#include <volstream/render/brick_occupancy.h>
+#include <volstream/render/frame_renderer.h>
+#include <volstream/render/lod_selection.h>
+#include <volstream/render/page_table.h>
+#include <volstream/render/render_settings.h>
+
+namespace volstream::render {
+
+namespace detail {
+
+struct TexelFormat {
+  GLenum internal, format, type;
+  double valueScale;        // texel value (normalised for integer formats) -> store value
+  std::size_t gpuBytes;     // per texel in the atlas
+  std::size_t uploadBytes;  // per texel sent by an upload
+};
+
+// What decides whether two stores' bricks can share an atlas.
+struct AtlasShape {
+  codec::VoxelType type = codec::VoxelType::kU8;
+  std::uint32_t edge = 0;       // stored brick edge E = B + 2A
+  std::uint32_t brickSize = 0;  // B: the sub-block grid depends on it
+  auto operator<=>(const AtlasShape&) const = default;
+};
+
+// One 3D texture of brick slots (plus the gradient atlas of pre-computed
+// gradients for non-u8 types) and its page table.
+struct Atlas {
+  AtlasShape shape;
+  TexelFormat texel{};
+  bool packedGradients = false;     // u8 + pre-computed gradients: RGBA8 texels
+  std::size_t brickBytes = 0;       // one decoded brick in memory (what an upload reads)
+  std::size_t slotBytes = 0;        // one brick in the atlas(es)
+  std::size_t uploadUnitBytes = 0;  // bytes one brick upload sends
+  std::array<std::uint32_t, 3> slotGrid{};
+  PageTable pageTable{1};
+  GLuint texture = 0, gradients = 0;
+  // Per slot: the value range of each sub-block (computed on upload), and the
+  // upload that filled it (a cache-wide serial; 0: empty), so that each view
+  // re-classifies a slot exactly when its content or the view's transfer
+  // function changed.
+  SubBlockGrid subBlocks;
+  std::vector<std::pair<float, float>> slotRanges;  // slot * subBlocks.count() + s
+  std::vector<std::uint64_t> slotUpload;
+  // Changes when the atlas is re-created (a budget re-partition): per-slot
+  // state of the views is stale then.
+  std::uint64_t epoch = 0;
+
+  std::uint64_t bytes() const { return std::uint64_t(pageTable.slotCount()) * slotBytes; }
+  std::array<std::uint32_t, 3> slotOrigin(std::uint32_t slot) const {
+    return {slot % slotGrid[0] * shape.edge, slot / slotGrid[0] % slotGrid[1] * shape.edge,
+            slot / (slotGrid[0] * slotGrid[1]) * shape.edge};
+  }
+  std::array<double, 3> texels() const {
+    return {double(slotGrid[0] * shape.edge), double(slotGrid[1] * shape.edge),
+            double(slotGrid[2] * shape.edge)};
+  }
+};
+
+struct StoreEntry {
+  std::shared_ptr<const brickstore::Store> store;
+  std::unique_ptr<LodSelector> selector;
+  AtlasShape shape;
+  std::size_t atlas = 0;  // index into GpuBrickCache::Impl::atlases
+  std::unordered_set<brickstore::BrickKey, brickstore::BrickKeyHash> failed;  // not retried
+  std::uint64_t totalLoadErrors = 0;
+  std::unique_ptr<brickstore::BrickCache> cpuCache;  // decoded bricks between store and GPU
+};
+
+}  // namespace detail
+
+struct GpuBrickCache::Impl {
+  GlContext& context;
+  const codec::CodecRegistry& codecs;
+  GpuCacheOptions options;
+  std::vector<std::unique_ptr<detail::StoreEntry>> stores;  // by StoreId
+  std::vector<std::unique_ptr<detail::Atlas>> atlases;
+  PageTableCounters retired;  // counters of atlases dropped by re-partitions
+  std::uint64_t nextEpoch = 1, uploadSerial = 0;
+  std::uint64_t nextQueue = 1;  // prefetch queue numbers handed to views
+
+  std::map<int, GLuint> programs;  // shader variants, by variantKey
+  GLuint vao = 0;
+  // Persistently mapped pixel-unpack ring for uploads (GpuCacheOptions::pboUploads).
+  bool pboWanted = false;
+  GLuint pbo = 0;
+  std::byte* pboMap = nullptr;
+  std::size_t pboBytes = 0, pboOffset = 0;
+  GLsync pboFence = nullptr;
+  std::vector<std::byte> scratch;
+  std::vector<std::int8_t> gradientScratch;  // RGBA8_SNORM directions of one brick
+  std::vector<std::byte> packScratch;        // RGBA8 value + gradient texels of one brick
+  std::vector<std::pair<float, float>> rangeScratch;
+
+  std::mutex arrivedMutex;
+  std::function<void()> arrived;  // setBrickArrivedCallback
+
+  Impl(GlContext& ctx, const codec::CodecRegistry& c, const GpuCacheOptions& o);
+  ~Impl();
+
+  detail::StoreEntry& storeEntry(StoreId id) const;
+  detail::Atlas& atlasOf(StoreId id) const { return *atlases[storeEntry(id).atlas]; }
+
+  StoreId addStore(std::shared_ptr<const brickstore::Store> store);
+  // Creates `atlas`'s textures and page table for `budget` bytes (the slot
+  // geometry is already set). Throws nothing; the budget was checked.
+  void allocateAtlas(detail::Atlas& atlas, std::uint64_t budget);
+  void releaseAtlas(detail::Atlas& atlas);
+  void ensurePbo();
+  void resplitCpuBudget();
+
+  // The ray caster variant for this mode, shading, atlas and entry point,
+  // compiled on first use (raycast.glsl's defines).
+  GLuint variant(RenderMode mode, bool shading, const detail::Atlas& atlas, RayCaster caster);
+
+  // Reads (or takes from the CPU cache), decodes and uploads `key` of `id` into
+  // a fresh slot of its atlas. Returns the slot, or nullopt when no slot is free
+  // of pins, the brick is unreadable (counted, not retried), or — with `wait`
+  // false and a CPU cache — it is not decoded yet.
+  std::optional<std::uint32_t> load(StoreId id, const brickstore::BrickKey& key, FrameStats& stats,
+                                    bool wait);
+  void uploadBrick(const detail::StoreEntry& entry, detail::Atlas& atlas, std::uint32_t slot,
+                   std::span<const std::byte> voxels, FrameStats& stats);
+  void markFailed(detail::StoreEntry& entry, const brickstore::BrickKey& key, std::error_code ec,
+                  FrameStats& stats);
+  // Fences this frame's uploads from the PBO ring (the next frame's first
+  // upload waits for it before overwriting the ring).
+  void finishUploads();
+  void waitForPbo();
+  void notifyArrived();
+};
+
+}  // namespace volstream::render

@@ -1,0 +1,538 @@
+// The streaming server over a real loopback socket: a Server in this process
+// (port 0), WsTestClient connections, frames checked against the renderer.
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <csetjmp>
+#include <random>
+#include <thread>
+
+#include <gtest/gtest.h>
+#include <png.h>
+#include <boost/asio/connect.hpp>
+#include <boost/beast/http.hpp>
+#include <fmt/format.h>
+
+#include <volstream/brickstore/builder.h>
+#include <volstream/brickstore/phantom.h>
+#include <volstream/protocol/messages.h>
+#include <volstream/render/renderer.h>
+#include <volstream/server/server.h>
+
+#include "bench_support.h"
+#include "test_dir.h"
+#include "ws_test_client.h"
+
+namespace volstream::server {
+namespace {
+
+using namespace std::chrono_literals;
+using protocol::Errc;
+using protocol::FrameKind;
+using testing::TestDir;
+using testing::WsTestClient;
+
+const codec::CodecRegistry& codecs() {
+  static const codec::CodecRegistry registry = codec::CodecRegistry::withBuiltins();
+  return registry;
+}
+
+std::string buildPhantom(const TestDir& dir, const std::string& name, const std::string& spec) {
+  auto source = brickstore::makePhantomSource(*brickstore::parsePhantomSpec(spec));
+  brickstore::BuildOptions options;
+  options.brickSize = 16;
+  options.apron = 2;
+  options.threads = 2;
+  const std::string path = dir.file(name + ".vbs");
+  brickstore::buildStore(*source, path, options, codecs());
+  return path;
+}
+
+// A server on a free loopback port, run on its own thread.
+class TestServer {
+ public:
+  explicit TestServer(ServerConfig config) {
+    if (config.webRoot.empty()) config.webRoot = VS_WEB_ROOT;
+    config.port = 0;
+    config.cpuCacheBytes = std::uint64_t{64} << 20;
+    config.gpuBudgetBytes = std::uint64_t{64} << 20;
+    server_ = std::make_unique<Server>(std::move(config));
+    thread_ = std::thread([this] {
+      server_->run();
+      returned_ = true;
+    });
+  }
+  ~TestServer() { stopAndJoin(); }
+  std::uint16_t port() const { return server_->port(); }
+  bool stopAndJoin(std::chrono::seconds limit = 10s) {
+    if (!thread_.joinable()) return true;
+    server_->stop();
+    const auto deadline = std::chrono::steady_clock::now() + limit;
+    while (!returned_ && std::chrono::steady_clock::now() < deadline)
+      std::this_thread::sleep_for(10ms);
+    if (!returned_) return false;
+    thread_.join();
+    return true;
+  }
+
+ private:
+  std::unique_ptr<Server> server_;
+  std::thread thread_;
+  std::atomic<bool> returned_{false};
+};
+
+// A protocol-speaking client over WsTestClient.
+class Viewer {
+ public:
+  explicit Viewer(std::uint16_t port) {
+    if (!ws_.connect(port)) throw std::runtime_error("cannot connect");
+  }
+  WsTestClient& ws() { return ws_; }
+
+  void send(protocol::ClientBody body, std::optional<std::uint32_t> id = {}) {
+    ws_.sendText(protocol::encode(protocol::ClientMessage{id, std::move(body)}));
+  }
+  // The next text message (frames in between are acknowledged and counted).
+  std::optional<protocol::ServerMessage> nextText(std::chrono::milliseconds timeout = 10s) {
+    const auto deadline = std::chrono::steady_clock::now() + timeout;
+    while (true) {
+      const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(
+          deadline - std::chrono::steady_clock::now());
+      if (left <= 0ms) return std::nullopt;
+      auto m = ws_.next(left);
+      if (!m) return std::nullopt;
+      if (m->binary) {
+        onFrame(*m);
+        continue;
+      }
+      return protocol::parseServerMessage(m->text);
+    }
+  }
+  // Handshake and open: returns the opened message.
+  protocol::Opened openFirst(const std::string& token = "") {
+    protocol::Hello hello;
+    hello.token = token;
+    send(hello, 1);
+    auto w = nextText();
+    if (!w || !std::holds_alternative<protocol::Welcome>(w->body))
+      throw std::runtime_error("no welcome");
+    send(protocol::ListDatasets{}, 2);
+    auto d = nextText();
+    const auto& list = std::get<protocol::Datasets>(d->body);
+    send(protocol::Open{list.datasets.at(0).name}, 3);
+    auto o = nextText();
+    return std::get<protocol::Opened>(o->body);
+  }
+  struct ReceivedFrame {
+    protocol::FrameHeader header;
+    std::vector<std::uint8_t> payload;
+  };
+  // Frames until the final frame answering `requestId` (each acknowledged).
+  std::optional<ReceivedFrame> waitFinal(std::uint32_t requestId, std::chrono::milliseconds timeout = 30s) {
+    const auto deadline = std::chrono::steady_clock::now() + timeout;
+    while (std::chrono::steady_clock::now() < deadline) {
+      auto m = ws_.next(100ms);
+      if (!m) {
+        if (ws_.closed()) return std::nullopt;
+        continue;
+      }
+      if (!m->binary) {
+        texts.push_back(m->text);
+        continue;
+      }
+      ReceivedFrame f = onFrame(*m);
+      if (f.header.kind == FrameKind::kFinal && f.header.requestId == requestId) return f;
+    }
+    return std::nullopt;
+  }
+  ReceivedFrame onFrame(const WsTestClient::Message& m, bool ack = true) {
+    std::size_t offset = 0;
+    ReceivedFrame f;
+    f.header = protocol::decodeFrame(m.bytes, &offset);
+    f.payload.assign(m.bytes.begin() + std::ptrdiff_t(offset), m.bytes.end());
+    ++frames;
+    if (ack) send(protocol::Ack{f.header.frameId});
+    return f;
+  }
+
+  std::vector<std::string> texts;
+  int frames = 0;
+
+ private:
+  WsTestClient ws_;
+};
+
+protocol::CameraMsg orbit(const protocol::Opened& o, int i, int n) {
+  const render::Box3 box{{0, 0, 0},
+                         {double(o.dataset.dims[0]) * o.dataset.spacing[0],
+                          double(o.dataset.dims[1]) * o.dataset.spacing[1],
+                          double(o.dataset.dims[2]) * o.dataset.spacing[2]}};
+  const render::Camera c = render::orbitCamera(box, i, n);
+  protocol::CameraMsg m;
+  m.eye = {c.eye.x, c.eye.y, c.eye.z};
+  m.target = {c.target.x, c.target.y, c.target.z};
+  m.up = {c.up.x, c.up.y, c.up.z};
+  m.fovYDeg = c.fovYDegrees;
+  return m;
+}
+
+render::Camera toCamera(const protocol::CameraMsg& m) {
+  render::Camera c;
+  c.eye = {m.eye[0], m.eye[1], m.eye[2]};
+  c.target = {m.target[0], m.target[1], m.target[2]};
+  c.up = {m.up[0], m.up[1], m.up[2]};
+  c.fovYDegrees = m.fovYDeg;
+  return c;
+}
+
+// Decodes an 8-bit RGB PNG from memory.
+std::vector<std::uint8_t> decodePng(const std::vector<std::uint8_t>& bytes, int& width,
+                                    int& height) {
+  png_image image{};
+  image.version = PNG_IMAGE_VERSION;
+  if (!png_image_begin_read_from_memory(&image, bytes.data(), bytes.size()))
+    throw std::runtime_error(image.message);
+  image.format = PNG_FORMAT_RGB;
+  std::vector<std::uint8_t> rgb(PNG_IMAGE_SIZE(image));
+  if (!png_image_finish_read(&image, nullptr, rgb.data(), 0, nullptr))
+    throw std::runtime_error(image.message);
+  width = int(image.width);
+  height = int(image.height);
+  return rgb;
+}
+
+ServerConfig phantomConfig(const TestDir& dir, const std::string& spec = "phantom:shepp-logan:48x48x48:u8") {
+  ServerConfig config;
+  config.datasets.push_back({"phantom", buildPhantom(dir, "phantom", spec)});
+  return config;
+}
+
+std::string errorCode(const protocol::ServerMessage& m) {
+  if (const auto* e = std::get_if<protocol::ErrorMsg>(&m.body))
+    return std::string(protocol::toString(e->code));
+  return "(not an error)";
+}
+
+TEST(Server, ServesTheWebViewerAndHealthOverHttp) {
+  TestDir dir;
+  TestServer server(phantomConfig(dir));
+  namespace http = boost::beast::http;
+  auto get = [&](const std::string& target) {
+    boost::asio::io_context io;
+    boost::beast::tcp_stream stream(io);
+    boost::asio::ip::tcp::resolver resolver(io);
+    stream.connect(resolver.resolve("127.0.0.1", std::to_string(server.port())));
+    http::request<http::empty_body> req{http::verb::get, target, 11};
+    req.set(http::field::host, "127.0.0.1");
+    http::write(stream, req);
+    boost::beast::flat_buffer buffer;
+    http::response<http::string_body> res;
+    http::read(stream, buffer, res);
+    return res;
+  };
+  EXPECT_EQ(get("/").result_int(), 200);
+  EXPECT_NE(get("/").body().find("<html"), std::string::npos);
+  const auto health = get("/api/health");
+  EXPECT_EQ(health.result_int(), 200);
+  EXPECT_NE(health.body().find("\"ok\""), std::string::npos);
+  EXPECT_EQ(get("/../server/PROTOCOL.md").result_int(), 404);
+  EXPECT_EQ(get("/%2e%2e/etc/passwd").result_int(), 404);
+  EXPECT_EQ(get("/no-such-file.js").result_int(), 404);
+}
+
+// Final (lossless) frames of an orbit equal what the renderer draws for the
+// same cameras and settings, within the 8-bit read-back rounding.
+TEST(Server, OrbitFramesMatchTheRendererWithinOneLevel) {
+  TestDir dir;
+  ServerConfig config = phantomConfig(dir);
+  const std::string storePath = config.datasets[0].path;
+  TestServer server(std::move(config));
+  Viewer viewer(server.port());
+  const protocol::Opened opened = viewer.openFirst();
+  viewer.send(protocol::ResizeMsg{protocol::ViewKind::k3d, 96, 96}, 9);
+
+  render::GlContext context;
+  auto store = brickstore::Store::open(storePath);
+  render::Renderer renderer(context, store, codecs());
+  const render::TransferFunction tf = *render::TransferFunctionPresets::builtin().find(opened.tf);
+  render::RenderSettings settings;
+  settings.width = settings.height = 96;
+
+  constexpr int kViews = 4;
+  for (int i = 0; i < kViews; ++i) {
+    const std::uint32_t id = 100 + std::uint32_t(i);
+    const protocol::CameraMsg camera = orbit(opened, i, kViews);
+    viewer.send(camera, id);
+    const auto frame = viewer.waitFinal(id);
+    ASSERT_TRUE(frame) << "no final frame for view " << i;
+    EXPECT_EQ(frame->header.encoding, protocol::Encoding::kPng);
+    EXPECT_TRUE(frame->header.complete);
+    EXPECT_TRUE(frame->header.lossless);
+    int w = 0, h = 0;
+    const auto rgb = decodePng(frame->payload, w, h);
+    ASSERT_EQ(w, 96);
+    ASSERT_EQ(h, 96);
+
+    render::Frame expected;
+    for (int pass = 0; pass < 32; ++pass) {
+      expected = renderer.render(toCamera(camera), tf, settings);
+      if (expected.stats.completeness >= 1.0) break;
+    }
+    const auto rgba = expected.image.toRgba8();
+    int maxDiff = 0;
+    double sq = 0;
+    for (std::size_t p = 0; p < std::size_t(w) * h; ++p)
+      for (int c = 0; c < 3; ++c) {
+        const int d = std::abs(int(rgb[p * 3 + std::size_t(c)]) - int(rgba[p * 4 + std::size_t(c)]));
+        maxDiff = std::max(maxDiff, d);
+        sq += double(d) * d;
+      }
+    const double rmse = std::sqrt(sq / (double(w) * h * 3)) / 255.0;
+    EXPECT_LE(maxDiff, 1) << "view " << i;
+    EXPECT_TRUE(rmse == 0 || 20 * std::log10(1.0 / rmse) >= 50) << "view " << i << " rmse " << rmse;
+  }
+}
+
+TEST(Server, MalformedMessagesGetTheirErrorAndTheSessionStillRenders) {
+  TestDir dir;
+  TestServer server(phantomConfig(dir));
+  Viewer viewer(server.port());
+  // Before hello.
+  viewer.ws().sendText(R"({"type":"list"})");
+  EXPECT_EQ(errorCode(*viewer.nextText()), "not_ready");
+  const protocol::Opened opened = viewer.openFirst();
+  const std::vector<std::pair<std::string, std::string>> cases = {
+      {R"({"type":42})", "unknown_type"},
+      {R"({"type":"warp"})", "unknown_type"},
+      {R"({"type":"camera","target":[1,2,3]})", "missing_field"},
+      {R"({"type":"camera","eye":"far","target":[1,2,3]})", "bad_field"},
+      {R"({"type":"camera","eye":[1,1e999,1],"target":[0,0,0]})", "bad_field"},
+      {R"({"type":"camera","eye":[1,1,1],"target":[1,1,1]})", "bad_camera"},
+      {R"({"type":"open","dataset":"../phantom"})", "bad_name"},
+      {R"({"type":"open","dataset":"/etc/passwd"})", "bad_name"},
+      {R"({"type":"open","dataset":"elsewhere"})", "unknown_dataset"},
+      {R"({"type":"tf","points":[]})", "bad_tf"},
+      {R"({"type":"tf","preset":"no-such-preset"})", "unknown_preset"},
+      {R"({"type":"resize","width":100000,"height":64})", "bad_field"},
+      {R"({"type":"hello","protocol":[1]})", "bad_state"},
+      {"not json", "bad_json"},
+      {std::string(70 * 1024, ' ') + "{}", "too_large"},
+  };
+  for (const auto& [text, code] : cases) {
+    viewer.ws().sendText(text);
+    const auto reply = viewer.nextText();
+    ASSERT_TRUE(reply) << text.substr(0, 60);
+    EXPECT_EQ(errorCode(*reply), code) << text.substr(0, 60);
+  }
+  viewer.ws().sendBinary("\x01\x02\x03");
+  EXPECT_EQ(errorCode(*viewer.nextText()), "not_text");
+  // Still usable: a camera renders to a final frame.
+  viewer.send(orbit(opened, 1, 8), 77);
+  EXPECT_TRUE(viewer.waitFinal(77));
+}
+
+// RFC 6455 section 8.1: a text message that is not UTF-8 fails the connection
+// (close code 1007); the server goes on serving everyone else. (The parser's
+// own bad_utf8 check is tested in protocol_tests.)
+TEST(Server, InvalidUtf8ClosesOnlyThatConnection) {
+  TestDir dir;
+  TestServer server(phantomConfig(dir));
+  Viewer bad(server.port()), good(server.port());
+  bad.openFirst();
+  const protocol::Opened opened = good.openFirst();
+  bad.ws().sendText("{\"type\":\"list\",\"x\":\"\xff\xfe\"}");
+  for (int i = 0; i < 200 && !bad.ws().closed(); ++i) bad.ws().next(20ms);
+  EXPECT_TRUE(bad.ws().closed());
+  EXPECT_EQ(bad.ws().closeCode(), 1007);
+  good.send(orbit(opened, 2, 8), 50);
+  EXPECT_TRUE(good.waitFinal(50));
+}
+
+TEST(Server, ABurstOfCamerasCoalescesAndTheLastOneIsAnswered) {
+  TestDir dir;
+  TestServer server(phantomConfig(dir));
+  Viewer viewer(server.port());
+  const protocol::Opened opened = viewer.openFirst();
+  viewer.send(protocol::ResizeMsg{protocol::ViewKind::k3d, 64, 64}, 4);
+  const int before = viewer.frames;
+  for (int i = 0; i < 100; ++i) viewer.send(orbit(opened, i, 100), 1000 + std::uint32_t(i));
+  const auto last = viewer.waitFinal(1099);
+  ASSERT_TRUE(last);
+  const int frames = viewer.frames - before;
+  EXPECT_LT(frames, 30) << "100 cameras should coalesce";
+  EXPECT_EQ(last->header.requestId, 1099u);
+}
+
+TEST(Server, FramesInFlightAreBoundedUntilAcknowledged) {
+  TestDir dir;
+  ServerConfig config = phantomConfig(dir);
+  config.maxFramesInFlight = 2;
+  TestServer server(std::move(config));
+  Viewer viewer(server.port());
+  const protocol::Opened opened = viewer.openFirst();
+  // Never acknowledge: at most two frames arrive however many cameras follow.
+  int frames = 0;
+  std::uint32_t lastFrame = 0;
+  for (int i = 0; i < 10; ++i) viewer.send(orbit(opened, i, 10), 200 + std::uint32_t(i));
+  const auto deadline = std::chrono::steady_clock::now() + 4s;
+  while (std::chrono::steady_clock::now() < deadline)
+    if (auto m = viewer.ws().next(100ms); m && m->binary) {
+      ++frames;
+      lastFrame = protocol::decodeFrame(m->bytes).frameId;
+    }
+  EXPECT_EQ(frames, 2);
+  viewer.send(protocol::Ack{lastFrame});
+  EXPECT_TRUE(viewer.waitFinal(209));
+}
+
+TEST(Server, ASlowOrVanishedClientDoesNotStallTheOthers) {
+  TestDir dir;
+  TestServer server(phantomConfig(dir));
+  Viewer slow(server.port()), gone(server.port()), good(server.port());
+  const protocol::Opened opened = slow.openFirst();
+  gone.openFirst();
+  good.openFirst();
+  slow.ws().stopReading();
+  for (int i = 0; i < 20; ++i) slow.send(orbit(opened, i, 20), 300 + std::uint32_t(i));
+  gone.send(orbit(opened, 3, 8), 400);
+  gone.ws().vanish();  // mid-frame: the server is rendering or writing for it
+  for (int i = 0; i < 5; ++i) {
+    const std::uint32_t id = 500 + std::uint32_t(i);
+    good.send(orbit(opened, i, 5), id);
+    EXPECT_TRUE(good.waitFinal(id, 20s)) << "view " << i;
+  }
+}
+
+TEST(Server, TokenIsRequiredWhenConfigured) {
+  TestDir dir;
+  ServerConfig config = phantomConfig(dir);
+  config.token = "s3cret";
+  TestServer server(std::move(config));
+  for (const std::string token : {"", "wrong"}) {
+    Viewer viewer(server.port());
+    protocol::Hello hello;
+    hello.token = token;
+    viewer.send(hello, 1);
+    const auto reply = viewer.nextText();
+    ASSERT_TRUE(reply);
+    EXPECT_EQ(errorCode(*reply), "unauthorized");
+    const auto bye = viewer.nextText();
+    ASSERT_TRUE(bye && std::holds_alternative<protocol::Bye>(bye->body));
+    EXPECT_EQ(std::get<protocol::Bye>(bye->body).reason, "unauthorized");
+    for (int i = 0; i < 100 && !viewer.ws().closed(); ++i) std::this_thread::sleep_for(20ms);
+    EXPECT_TRUE(viewer.ws().closed());
+  }
+  Viewer viewer(server.port());
+  const protocol::Opened opened = viewer.openFirst("s3cret");
+  EXPECT_EQ(opened.dataset.name, "phantom");
+}
+
+TEST(Server, RefusesANonLoopbackAddressWithoutAToken) {
+  TestDir dir;
+  ServerConfig config = phantomConfig(dir);
+  config.bind = "0.0.0.0";
+  config.webRoot = VS_WEB_ROOT;
+  try {
+    Server server(config);
+    FAIL() << "a public bind without a token was accepted";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("token"), std::string::npos) << e.what();
+  }
+}
+
+TEST(Server, HandshakeAndIdleTimeoutsCloseTheSession) {
+  TestDir dir;
+  ServerConfig config = phantomConfig(dir);
+  config.handshakeTimeout = 300ms;
+  config.idleTimeout = 1500ms;
+  TestServer server(std::move(config));
+  Viewer silent(server.port());
+  auto bye = silent.nextText(3s);
+  ASSERT_TRUE(bye && std::holds_alternative<protocol::Bye>(bye->body));
+  EXPECT_EQ(std::get<protocol::Bye>(bye->body).reason, "handshake_timeout");
+
+  Viewer idle(server.port());
+  idle.openFirst();
+  std::optional<protocol::ServerMessage> m;
+  while ((m = idle.nextText(5s)) && !std::holds_alternative<protocol::Bye>(m->body)) {
+  }
+  ASSERT_TRUE(m);
+  EXPECT_EQ(std::get<protocol::Bye>(m->body).reason, "idle");
+}
+
+TEST(Server, ShutdownTellsConnectedClientsAndReturns) {
+  TestDir dir;
+  TestServer server(phantomConfig(dir));
+  std::vector<std::unique_ptr<Viewer>> viewers;
+  for (int i = 0; i < 3; ++i) {
+    viewers.push_back(std::make_unique<Viewer>(server.port()));
+    viewers.back()->openFirst();
+  }
+  EXPECT_TRUE(server.stopAndJoin(10s));
+  for (auto& v : viewers) {
+    std::optional<protocol::ServerMessage> m;
+    while ((m = v->nextText(3s)) && !std::holds_alternative<protocol::Bye>(m->body)) {
+    }
+    ASSERT_TRUE(m) << "no bye";
+    EXPECT_EQ(std::get<protocol::Bye>(m->body).reason, "shutdown");
+    for (int i = 0; i < 100 && !v->ws().closed(); ++i) std::this_thread::sleep_for(20ms);
+    EXPECT_TRUE(v->ws().closed());
+    EXPECT_EQ(v->ws().closeCode(), 1001);
+  }
+}
+
+// 16 viewers change camera and transfer function at random for a while: no
+// crash, no deadlock, every viewer keeps getting frames, memory stays bounded.
+TEST(Server, SixteenConcurrentClientsWithRandomChanges) {
+  TestDir dir;
+  TestServer server(phantomConfig(dir));
+  const char* env = std::getenv("VS_SERVER_SOAK_SECONDS");
+  const double seconds = env ? std::atof(env) : 20.0;
+  constexpr int kClients = 16;
+  std::vector<int> frames(kClients, 0);
+  std::vector<std::string> failures(kClients);
+  const std::uint64_t rssBefore = testing::peakRssBytes();
+  std::atomic<bool> stop{false};
+  std::vector<std::thread> threads;
+  for (int c = 0; c < kClients; ++c)
+    threads.emplace_back([&, c] {
+      try {
+        Viewer viewer(server.port());
+        const protocol::Opened opened = viewer.openFirst();
+        viewer.send(protocol::ResizeMsg{protocol::ViewKind::k3d, 64, 64}, 5);
+        std::mt19937 rng{std::uint32_t(c)};
+        std::uint32_t id = 10;
+        while (!stop) {
+          if (rng() % 8 == 0) {
+            protocol::TfMsg tf;
+            tf.preset = opened.presets[rng() % opened.presets.size()];
+            viewer.send(tf, ++id);
+          } else {
+            viewer.send(orbit(opened, int(rng() % 360), 360), ++id);
+          }
+          const auto until = std::chrono::steady_clock::now() + std::chrono::milliseconds(rng() % 200);
+          while (std::chrono::steady_clock::now() < until)
+            if (auto m = viewer.ws().next(20ms); m && m->binary) viewer.onFrame(*m);
+        }
+        frames[std::size_t(c)] = viewer.frames;
+      } catch (const std::exception& e) {
+        failures[std::size_t(c)] = e.what();
+      }
+    });
+  std::this_thread::sleep_for(std::chrono::duration<double>(seconds));
+  stop = true;
+  for (auto& t : threads) t.join();
+  const auto [lo, hi] = std::minmax_element(frames.begin(), frames.end());
+  for (int c = 0; c < kClients; ++c) {
+    EXPECT_EQ(failures[std::size_t(c)], "") << "client " << c;
+    EXPECT_GT(frames[std::size_t(c)], 0) << "client " << c << " got no frame";
+  }
+  const double growthMb = double(testing::peakRssBytes() - rssBefore) / 1e6;
+  EXPECT_LT(growthMb, 600.0);
+  std::printf("16 clients, %.0f s: frames per client min %d max %d, peak RSS growth %.0f MB\n",
+              seconds, *lo, *hi, growthMb);
+}
+
+}  // namespace
+}  // namespace volstream::server
