@@ -60,10 +60,11 @@ if(VS_BUILD_TESTS)
 
   if(VS_BUILD_SERVER)
     vs_add_test_binary(cli_tests LABEL cli
-      SOURCES cli/cli_test.cpp
+      SOURCES cli/cli_test.cpp cli/serve_cli_test.cpp
       LIBS nlohmann_json::nlohmann_json)
-    add_dependencies(cli_tests volstream)
+    add_dependencies(cli_tests volstream volstream-client)
     target_compile_definitions(cli_tests PRIVATE VS_CLI_PATH="$<TARGET_FILE:volstream>"
+                                                 VS_CLIENT_PATH="$<TARGET_FILE:volstream-client>"
                                                  VS_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
     # The streaming server over real loopback sockets (render thread on llvmpipe).

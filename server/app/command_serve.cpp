@@ -126,6 +126,10 @@ Command addServeCommand(CLI::App& app) {
                   "Seconds without a message before a session is closed (default 300)");
   cmd->add_option("--egl-platform", args->eglPlatform, "auto | surfaceless | device (default auto)");
   cmd->add_flag("--verbose", args->verbose, "Log sessions and shutdown on stderr");
+  cmd->footer(
+      "Every option can also come from a TOML file: --config FILE (before or after 'serve'), "
+      "its [serve] section, keys = long option names (config/volstream.toml lists them); the "
+      "command line wins.");
   return {cmd, [args] { return runServe(*args); }};
 }
 

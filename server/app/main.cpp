@@ -24,6 +24,9 @@ int main(int argc, char** argv) {
                  "$VOLSTREAM_CONFIG)",
                  configFromEnv != nullptr);
   app.allow_config_extras(CLI::config_extras_mode::error);
+  // `volstream serve STORE --config FILE`: options of the top level (--config)
+  // are accepted after the subcommand too.
+  app.fallthrough();
   app.failure_message([](const CLI::App*, const CLI::Error& e) {
     return fmt::format("error: {} (run with --help for usage)\n", e.what());
   });

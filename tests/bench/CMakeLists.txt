@@ -14,9 +14,21 @@ if(TARGET volstream::render)
   add_executable(render_bench render_bench.cpp)
   target_link_libraries(render_bench PRIVATE volstream::render volstream::brickstore volstream::options
                         fmt::fmt spdlog::spdlog nlohmann_json::nlohmann_json OpenImageIO::OpenImageIO)
+
+  # The streaming server end to end: an in-process Server on a loopback port,
+  # N WebSocket clients speaking the protocol (latencies, fps, fairness, bytes),
+  # and the frame encoders (libjpeg-turbo / libpng against OpenImageIO's).
+  if(TARGET volstream::server)
+    add_executable(stream_bench stream_bench.cpp)
+    target_link_libraries(stream_bench PRIVATE volstream::server volstream::render
+                          volstream::brickstore volstream::protocol volstream::options Boost::headers
+                          Threads::Threads fmt::fmt spdlog::spdlog nlohmann_json::nlohmann_json
+                          OpenImageIO::OpenImageIO PkgConfig::TURBOJPEG PNG::PNG)
+    target_compile_definitions(stream_bench PRIVATE VS_WEB_ROOT="${PROJECT_SOURCE_DIR}/client/web")
+  endif()
 endif()
 
-foreach(bench import_bench build_bench codec_rd render_bench)
+foreach(bench import_bench build_bench codec_rd render_bench stream_bench)
   if(TARGET ${bench})
     target_include_directories(${bench} PRIVATE ${PROJECT_SOURCE_DIR}/tests/support)
   endif()

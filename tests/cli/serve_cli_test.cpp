@@ -1,0 +1,187 @@
+// `volstream serve` and `volstream-client` as a user runs them: the URL on the
+// first stdout line, an orbit and a benchmark over a real socket, the one-line
+// error contract, and exit 0 on SIGTERM.
+#include <fcntl.h>
+#include <signal.h>
+#include <spawn.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <array>
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
+
+#include "test_dir.h"
+
+extern "C" char** environ;
+
+namespace {
+
+using namespace std::chrono_literals;
+using volstream::testing::TestDir;
+
+struct Output {
+  int status = -1;
+  std::string out, err;
+};
+
+Output runCommand(const std::string& command, const TestDir& dir) {
+  const std::string errFile = dir.file("stderr.txt");
+  Output r;
+  FILE* p = ::popen((command + " 2>" + errFile).c_str(), "r");
+  if (!p) return r;
+  std::array<char, 4096> buf{};
+  std::size_t n;
+  while ((n = std::fread(buf.data(), 1, buf.size(), p)) > 0) r.out.append(buf.data(), n);
+  const int st = ::pclose(p);
+  r.status = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+  auto bytes = volstream::testing::readBytes(errFile);
+  r.err.assign(reinterpret_cast<const char*>(bytes.data()), bytes.size());
+  return r;
+}
+
+// A `volstream serve` child process whose stdout we read.
+class ServeProcess {
+ public:
+  ServeProcess(const std::vector<std::string>& args) {
+    int fds[2];
+    if (::pipe(fds) != 0) throw std::runtime_error("pipe");
+    posix_spawn_file_actions_t actions;
+    posix_spawn_file_actions_init(&actions);
+    posix_spawn_file_actions_adddup2(&actions, fds[1], STDOUT_FILENO);
+    posix_spawn_file_actions_addclose(&actions, fds[0]);
+    std::vector<std::string> argv{VS_CLI_PATH, "serve"};
+    argv.insert(argv.end(), args.begin(), args.end());
+    std::vector<char*> cargv;
+    for (auto& a : argv) cargv.push_back(a.data());
+    cargv.push_back(nullptr);
+    if (posix_spawn(&pid_, VS_CLI_PATH, &actions, nullptr, cargv.data(), environ) != 0)
+      throw std::runtime_error("spawn");
+    posix_spawn_file_actions_destroy(&actions);
+    ::close(fds[1]);
+    out_ = ::fdopen(fds[0], "r");
+  }
+  ~ServeProcess() {
+    if (pid_ > 0) {
+      ::kill(pid_, SIGKILL);
+      ::waitpid(pid_, nullptr, 0);
+    }
+    if (out_) std::fclose(out_);
+  }
+  std::string readLine() {
+    std::string line;
+    int c;
+    while ((c = std::fgetc(out_)) != EOF && c != '\n') line.push_back(char(c));
+    return line;
+  }
+  // Sends `signal` and waits for the exit status (-1: killed or no exit in time).
+  int stop(int signal) {
+    ::kill(pid_, signal);
+    for (int i = 0; i < 200; ++i) {
+      int st = 0;
+      if (::waitpid(pid_, &st, WNOHANG) == pid_) {
+        pid_ = -1;
+        return WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+      }
+      std::this_thread::sleep_for(50ms);
+    }
+    return -1;
+  }
+
+ private:
+  pid_t pid_ = -1;
+  FILE* out_ = nullptr;
+};
+
+std::string buildStore(const TestDir& dir) {
+  const std::string store = dir.file("phantom.vbs");
+  const Output b = runCommand(std::string(VS_CLI_PATH) +
+                                  " build phantom:shepp-logan:48x48x48:u8 --brick 16 -o " + store,
+                              dir);
+  EXPECT_EQ(b.status, 0) << b.err;
+  return store;
+}
+
+TEST(ServeCli, PrintsTheUrlFirstStreamsToTheClientAndExitsZeroOnSigterm) {
+  TestDir dir;
+  const std::string store = buildStore(dir);
+  ServeProcess serve({store, "--port", "0"});
+  const std::string url = serve.readLine();
+  ASSERT_EQ(url.rfind("http://127.0.0.1:", 0), 0u) << url;
+
+  const std::string client = VS_CLIENT_PATH;
+  const Output list = runCommand(client + " " + url, dir);
+  EXPECT_EQ(list.status, 0) << list.err;
+  EXPECT_NE(list.out.find("phantom"), std::string::npos) << list.out;
+
+  const std::string out = dir.file("orbit");
+  const Output orbit =
+      runCommand(client + " " + url + " --orbit 3 --size 64 64 --out " + out, dir);
+  ASSERT_EQ(orbit.status, 0) << orbit.err;
+  for (int i = 0; i < 3; ++i) {
+    const auto frame = std::filesystem::path(out) / ("frame_000" + std::to_string(i) + ".png");
+    EXPECT_TRUE(std::filesystem::exists(frame)) << frame;
+    if (std::filesystem::exists(frame)) EXPECT_GT(std::filesystem::file_size(frame), 100u);
+  }
+  EXPECT_TRUE(std::filesystem::exists(std::filesystem::path(out) / "frames.json"));
+
+  const Output bench = runCommand(
+      client + " " + url + " --bench --json --seconds 2 --still-views 3 --size 64 64", dir);
+  ASSERT_EQ(bench.status, 0) << bench.err;
+  const auto j = nlohmann::json::parse(bench.out);
+  for (const char* key : {"frames", "first_frame_ms_p50", "first_frame_ms_p99", "converged_ms_p50",
+                          "fps", "bytes_per_frame"})
+    EXPECT_TRUE(j.contains(key)) << key;
+  EXPECT_GT(j["frames"].get<double>(), 0);
+  EXPECT_GT(j["fps"].get<double>(), 0);
+
+  const Output unknown = runCommand(client + " " + url + " --dataset nothing-here", dir);
+  EXPECT_NE(unknown.status, 0);
+  EXPECT_EQ(unknown.err.rfind("error: ", 0), 0u) << unknown.err;
+  EXPECT_NE(unknown.err.find("unknown_dataset"), std::string::npos) << unknown.err;
+
+  EXPECT_EQ(serve.stop(SIGTERM), 0);
+}
+
+TEST(ServeCli, PublicAddressWithoutTokenIsAOneLineError) {
+  TestDir dir;
+  const std::string store = buildStore(dir);
+  const Output r =
+      runCommand(std::string(VS_CLI_PATH) + " serve " + store + " --bind 0.0.0.0 --port 0", dir);
+  EXPECT_NE(r.status, 0);
+  EXPECT_EQ(r.err.rfind("error: ", 0), 0u) << r.err;
+  EXPECT_EQ(std::count(r.err.begin(), r.err.end(), '\n'), 1) << r.err;
+  EXPECT_NE(r.err.find("token"), std::string::npos) << r.err;
+}
+
+TEST(ServeCli, AMissingStoreIsAOneLineError) {
+  TestDir dir;
+  const Output r = runCommand(
+      std::string(VS_CLI_PATH) + " serve " + dir.file("absent.vbs") + " --port 0", dir);
+  EXPECT_NE(r.status, 0);
+  EXPECT_EQ(r.err.rfind("error: ", 0), 0u) << r.err;
+  EXPECT_EQ(std::count(r.err.begin(), r.err.end(), '\n'), 1) << r.err;
+  EXPECT_NE(r.err.find("absent.vbs"), std::string::npos) << r.err;
+}
+
+TEST(ServeCli, HelpListsTheContractOptions) {
+  TestDir dir;
+  const Output serve = runCommand(std::string(VS_CLI_PATH) + " serve --help", dir);
+  EXPECT_EQ(serve.status, 0);
+  for (const char* option : {"--bind", "--port", "--token", "--config"})
+    EXPECT_NE(serve.out.find(option), std::string::npos) << option;
+  const Output client = runCommand(std::string(VS_CLIENT_PATH) + " --help", dir);
+  EXPECT_EQ(client.status, 0);
+  for (const char* option :
+       {"--token", "--dataset", "--orbit", "--size", "--out", "--bench", "--json"})
+    EXPECT_NE(client.out.find(option), std::string::npos) << option;
+}
+
+}  // namespace
