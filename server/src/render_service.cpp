@@ -100,6 +100,7 @@ struct RenderService::Impl {
     std::uint64_t renderedVersion = 0;  // version of the newest frame submitted
     Phase phase = Phase::kIdle;
     bool lastWasInteraction = false;
+    double lastFullMs = -1;  // render time of its last full-quality frame; < 0: none yet
     bool busy = false;  // a frame of it is in the pipeline
     std::uint64_t sequence = 0;
     // The last complete full-quality frame: the final frame re-encodes it.
@@ -223,8 +224,12 @@ struct RenderService::Impl {
       Job job;
       const bool changed = req.version != vs.renderedVersion;
       if (changed) {
+        // A reduced frame first only where a full one would be slow: a view
+        // whose last full-quality frame took at most the budget (a GPU, a
+        // small image) gets full frames straight away.
         const bool reduced = ch.quality.interactionScale < 1.0 || ch.quality.interactionLod > 1.0;
-        job.kind = reduced ? FrameKind::kInteraction : FrameKind::kRefinement;
+        const bool slow = vs.lastFullMs < 0 || vs.lastFullMs > ch.quality.interactionBudgetMs;
+        job.kind = reduced && slow ? FrameKind::kInteraction : FrameKind::kRefinement;
       } else if (vs.phase == Phase::kRefine &&
                  (vs.lastWasInteraction || (vs.renderer && vs.renderer->canRefine()))) {
         job.kind = FrameKind::kRefinement;
@@ -361,6 +366,7 @@ struct RenderService::Impl {
       vs.lastWasInteraction = true;
     } else {
       vs.lastWasInteraction = false;
+      vs.lastFullMs = stats.ms;
       if (converged) {
         vs.lastComplete = pixels;
         vs.lastWidth = frame->width;

@@ -35,6 +35,7 @@ struct Quality {
   double interactionLod = 4.0;
   int stillMs = 170;
   bool lossless = true;
+  int interactionBudgetMs = 40;
 };
 
 /// One view's wanted state.

@@ -335,6 +335,7 @@ void WebSocketSession::dispatch(const protocol::ClientMessage& message) {
             if (m.interactionLod) q.interactionLod = *m.interactionLod;
             if (m.stillMs) q.stillMs = *m.stillMs;
             if (m.lossless) q.lossless = *m.lossless;
+            if (m.interactionBudgetMs) q.interactionBudgetMs = *m.interactionBudgetMs;
             channel_->touchAllLocked(requestId, now);
             wake = true;
           },

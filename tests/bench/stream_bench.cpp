@@ -268,6 +268,7 @@ struct FrameRecord {
 struct ChangeResult {
   double firstMs = kNaN, convergedMs = kNaN, finalMs = kNaN;
   bool timedOut = false;
+  std::string sequence;  // kinds of the frames of this request id: I, R, F (lower case: incomplete)
 };
 
 struct ClientResult {
@@ -414,10 +415,12 @@ void runClient(std::uint16_t port, const RunParams& p, int index, std::barrier<>
       ChangeResult c;
       const auto t0 = Clock::now();
       v.send(peerCamera(opened.dataset, azimuth), id);
-      const bool ok = v.waitFinal(id, 60s, [&](const FrameRecord& f) {
+      const bool ok = v.waitFinal(id, 180s, [&](const FrameRecord& f) {
         record(f);
         if (f.header.requestId != id) return;
         const double ms = msBetween(t0, f.at);
+        const char kind = "IRF"[std::size_t(f.header.kind)];
+        c.sequence += f.header.complete ? kind : char(kind - 'A' + 'a');
         if (std::isnan(c.firstMs)) c.firstMs = ms;
         if (std::isnan(c.convergedMs) && f.header.complete && f.header.width == p.size &&
             f.header.height == p.size && f.header.kind != pr::FrameKind::kInteraction)
@@ -427,8 +430,8 @@ void runClient(std::uint16_t port, const RunParams& p, int index, std::barrier<>
       c.timedOut = !ok;
       r.changes.push_back(c);
       if (!ok)
-        fmt::print(stderr, "stream_bench: client {}: no final frame for camera {} in 60 s\n", index,
-                   id);
+        fmt::print(stderr, "stream_bench: client {}: no final frame for camera {} in 180 s\n",
+                   index, id);
     }
     r.lastFinalPng = v.lastPng;
     r.lastFinalWidth = v.lastPngWidth;
@@ -474,7 +477,7 @@ void runClient(std::uint16_t port, const RunParams& p, int index, std::barrier<>
     }
     r.rotationSeconds = msBetween(start, end) / 1000.0;
     const auto stopped = Clock::now();
-    if (v.waitFinal(lastId, 60s, onMotionFrame))
+    if (v.waitFinal(lastId, 180s, onMotionFrame))
       r.settleMs = msBetween(stopped, r.frames.back().at);
     v.send(pr::StatsRequest{}, nextId++);
     r.stats = v.expect<pr::StatsReply>();
@@ -512,7 +515,8 @@ struct ConfigResult {
   std::array<KindStats, 3> kinds;
   double renderFullP50 = kNaN, renderInteractionP50 = kNaN;
   double fpsMin = kNaN, fpsMedian = kNaN, fpsMax = kNaN, fpsRatio = kNaN;
-  std::vector<double> clientFinalP50;  // fairness of the still phase
+  std::vector<double> clientFinalP50;    // fairness of the still phase
+  std::map<std::string, int> sequences;  // still phase: frame-kind sequence -> count
 
   void summarize() {
     std::array<std::vector<double>, 3> bytes, enc, ren, srv;
@@ -522,6 +526,7 @@ struct ConfigResult {
       std::vector<double> mine;
       for (const auto& ch : c.changes) {
         if (ch.timedOut) ++timeouts;
+        ++sequences[ch.sequence];
         if (std::isfinite(ch.firstMs)) first.push_back(ch.firstMs);
         if (std::isfinite(ch.convergedMs)) converged.push_back(ch.convergedMs);
         if (std::isfinite(ch.finalMs)) {
@@ -620,6 +625,7 @@ struct ConfigResult {
               {"converged_ms", dist(converged)},
               {"final_ms", dist(finals)},
               {"timeouts", timeouts},
+              {"frame_sequences", sequences},
               {"client_final_p50_ms", clientFinalP50}}},
             {"rotation",
              {{"fps_per_client", fps},
@@ -701,9 +707,26 @@ void pngWrite(png_structp png, png_bytep data, png_size_t length) {
 }
 void pngFlush(png_structp) {}
 
+// The libpng calls of libpngEncode. libpng reports errors by longjmp: no object
+// with a destructor lives in this frame.
+bool libpngWrite(png_structp png, png_infop info, std::vector<std::uint8_t>* out, png_bytepp rows,
+                 int width, int height, bool rgbx) {
+  if (setjmp(png_jmpbuf(png))) return false;
+  png_set_write_fn(png, out, pngWrite, pngFlush);
+  png_set_compression_level(png, 1);
+  png_set_filter(png, PNG_FILTER_TYPE_BASE, PNG_FILTER_SUB);
+  png_set_IHDR(png, info, png_uint_32(width), png_uint_32(height), 8, PNG_COLOR_TYPE_RGB,
+               PNG_INTERLACE_NONE, PNG_COMPRESSION_TYPE_BASE, PNG_FILTER_TYPE_BASE);
+  png_write_info(png, info);
+  if (rgbx) png_set_filler(png, 0, PNG_FILLER_AFTER);  // RGBX rows: drop the 4th byte
+  png_write_rows(png, rows, png_uint_32(height));
+  png_write_end(png, nullptr);
+  return true;
+}
+
 // libpng as the server writes frames: zlib level 1, SUB filter, RGBX rows with
-// the filler byte dropped.
-std::size_t libpngEncode(const Rgba& img) {
+// the filler byte dropped (rgbx false: from RGB rows, no filler transform).
+std::size_t libpngEncode(const Rgba& img, bool rgbx = true) {
   std::vector<std::uint8_t> bytes;
   bytes.reserve(img.rgba.size() / 2);
   png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, nullptr, nullptr, nullptr);
@@ -711,21 +734,12 @@ std::size_t libpngEncode(const Rgba& img) {
   if (!png || !info) throw std::runtime_error("libpng: cannot create a write struct");
   std::vector<png_const_bytep> rows(std::size_t(img.height));
   for (int y = 0; y < img.height; ++y)
-    rows[std::size_t(y)] = img.rgba.data() + std::size_t(y) * std::size_t(img.width) * 4;
-  if (setjmp(png_jmpbuf(png))) {
-    png_destroy_write_struct(&png, &info);
-    throw std::runtime_error("libpng: write failed");
-  }
-  png_set_write_fn(png, &bytes, pngWrite, pngFlush);
-  png_set_compression_level(png, 1);
-  png_set_filter(png, PNG_FILTER_TYPE_BASE, PNG_FILTER_SUB);
-  png_set_IHDR(png, info, png_uint_32(img.width), png_uint_32(img.height), 8, PNG_COLOR_TYPE_RGB,
-               PNG_INTERLACE_NONE, PNG_COMPRESSION_TYPE_BASE, PNG_FILTER_TYPE_BASE);
-  png_write_info(png, info);
-  png_set_filler(png, 0, PNG_FILLER_AFTER);
-  png_write_rows(png, const_cast<png_bytepp>(rows.data()), png_uint_32(img.height));
-  png_write_end(png, nullptr);
+    rows[std::size_t(y)] = rgbx ? img.rgba.data() + std::size_t(y) * std::size_t(img.width) * 4
+                                : img.rgb.data() + std::size_t(y) * std::size_t(img.width) * 3;
+  const bool ok = libpngWrite(png, info, &bytes, const_cast<png_bytepp>(rows.data()), img.width,
+                              img.height, rgbx);
   png_destroy_write_struct(&png, &info);
+  if (!ok) throw std::runtime_error("libpng: write failed");
   return bytes.size();
 }
 
@@ -814,6 +828,11 @@ void printRow(const ConfigResult& r) {
                   f1(r.kinds[2].encodeP50)),
       fmt::format("{}/{}", f1(r.renderInteractionP50), f1(r.renderFullP50)), r.cpu.otherCores,
       r.loadBefore.substr(0, r.loadBefore.find(' ')), r.timeouts, r.errors, dropped);
+  std::string seq;
+  for (const auto& [k, n] : r.sequences) seq += fmt::format(" {}x{}", k.empty() ? "(none)" : k, n);
+  fmt::print(
+      "    still-change frames (I/R/F = interaction/refinement/final, lower case: incomplete):{}\n",
+      seq);
   std::fflush(stdout);
 }
 
@@ -896,7 +915,8 @@ static int run(int argc, char** argv) {
       "motion = camera -> its first frame during rotation, cams ans% = cameras that got a frame "
       "of their own (the rest were coalesced); KiB/frame mean by kind (interaction/refinement/"
       "final); encode and render = the frame header's encode_ms and render_ms p50; other cores = "
-      "CPU other processes kept busy meanwhile; tmo = still changes without a final frame in 60 s; "
+      "CPU other processes kept busy meanwhile; tmo = still changes without a final frame in 180 "
+      "s; "
       "drop = frames_dropped in stats\n\n");
   std::fflush(stdout);
 
@@ -978,6 +998,8 @@ static int run(int argc, char** argv) {
     }));
     add(timeEncoder("libpng level 1, SUB filter (the server's)", size, encodeRuns,
                     [&] { return libpngEncode(*img); }));
+    add(timeEncoder("libpng level 1, SUB filter, from RGB rows", size, encodeRuns,
+                    [&] { return libpngEncode(*img, false); }));
     add(timeEncoder("OpenImageIO PNG (its defaults)", size, encodeRuns,
                     [&] { return oiioEncode(*img, "png", {}, {}); }));
     add(timeEncoder("OpenImageIO PNG level 1, SUB filter", size, encodeRuns, [&] {

@@ -5,6 +5,7 @@
 #include <chrono>
 #include <cmath>
 #include <csetjmp>
+#include <fstream>
 #include <random>
 #include <thread>
 
@@ -364,6 +365,47 @@ TEST(Server, ABurstOfCamerasCoalescesAndTheLastOneIsAnswered) {
   EXPECT_EQ(last->header.requestId, 1099u);
 }
 
+// Progressive refinement: a slow view answers a change with a reduced
+// interaction frame first (then the final one); a view that renders within
+// interaction_budget_ms gets full frames at once.
+TEST(Server, InteractionFramesComeFirstOnlyWhereFullFramesAreSlow) {
+  TestDir dir;
+  TestServer server(phantomConfig(dir));
+  Viewer viewer(server.port());
+  const protocol::Opened opened = viewer.openFirst();
+  viewer.send(protocol::ResizeMsg{protocol::ViewKind::k3d, 128, 128}, 4);
+  ASSERT_TRUE(viewer.waitFinal(4));
+  auto firstFrameAfter = [&](std::uint32_t id) -> std::optional<protocol::FrameHeader> {
+    viewer.send(orbit(opened, int(id), 64), id);
+    const auto deadline = std::chrono::steady_clock::now() + 20s;
+    while (std::chrono::steady_clock::now() < deadline)
+      if (auto m = viewer.ws().next(100ms); m && m->binary) {
+        const auto f = viewer.onFrame(*m);
+        if (f.header.requestId == id) return f.header;
+      }
+    return std::nullopt;
+  };
+  protocol::QualityMsg slow;
+  slow.interactionBudgetMs = 0;  // every full frame counts as slow
+  viewer.send(slow, 5);
+  ASSERT_TRUE(viewer.waitFinal(5));
+  const auto reduced = firstFrameAfter(6);
+  ASSERT_TRUE(reduced);
+  EXPECT_EQ(reduced->kind, FrameKind::kInteraction);
+  EXPECT_EQ(reduced->width, 64);  // interaction_scale 0.5
+  EXPECT_EQ(reduced->encoding, protocol::Encoding::kJpeg);
+  EXPECT_TRUE(viewer.waitFinal(6));
+
+  protocol::QualityMsg fast;
+  fast.interactionBudgetMs = 10000;
+  viewer.send(fast, 7);
+  ASSERT_TRUE(viewer.waitFinal(7));
+  const auto full = firstFrameAfter(8);
+  ASSERT_TRUE(full);
+  EXPECT_NE(full->kind, FrameKind::kInteraction);
+  EXPECT_EQ(full->width, 128);
+}
+
 TEST(Server, FramesInFlightAreBoundedUntilAcknowledged) {
   TestDir dir;
   ServerConfig config = phantomConfig(dir);
@@ -492,8 +534,23 @@ TEST(Server, SixteenConcurrentClientsWithRandomChanges) {
   constexpr int kClients = 16;
   std::vector<int> frames(kClients, 0);
   std::vector<std::string> failures(kClients);
-  const std::uint64_t rssBefore = testing::peakRssBytes();
+  // Resident set sampled every 100 ms while the clients run (VmRSS).
+  auto currentRss = [] {
+    std::ifstream status("/proc/self/status");
+    std::string line;
+    while (std::getline(status, line))
+      if (line.rfind("VmRSS:", 0) == 0) return std::stod(line.substr(6)) * 1024.0;
+    return 0.0;
+  };
+  const double rssBefore = currentRss();
   std::atomic<bool> stop{false};
+  std::atomic<double> rssMax{rssBefore};
+  std::thread sampler([&] {
+    while (!stop) {
+      rssMax = std::max(rssMax.load(), currentRss());
+      std::this_thread::sleep_for(100ms);
+    }
+  });
   std::vector<std::thread> threads;
   for (int c = 0; c < kClients; ++c)
     threads.emplace_back([&, c] {
@@ -523,15 +580,19 @@ TEST(Server, SixteenConcurrentClientsWithRandomChanges) {
   std::this_thread::sleep_for(std::chrono::duration<double>(seconds));
   stop = true;
   for (auto& t : threads) t.join();
+  sampler.join();
   const auto [lo, hi] = std::minmax_element(frames.begin(), frames.end());
   for (int c = 0; c < kClients; ++c) {
     EXPECT_EQ(failures[std::size_t(c)], "") << "client " << c;
     EXPECT_GT(frames[std::size_t(c)], 0) << "client " << c << " got no frame";
   }
-  const double growthMb = double(testing::peakRssBytes() - rssBefore) / 1e6;
-  EXPECT_LT(growthMb, 600.0);
-  std::printf("16 clients, %.0f s: frames per client min %d max %d, peak RSS growth %.0f MB\n",
-              seconds, *lo, *hi, growthMb);
+  // Bounded: 16 sessions' framebuffers and queues, not growing with time.
+  const double growthMb = (rssMax - rssBefore) / 1e6;
+  EXPECT_LT(growthMb, 400.0);
+  EXPECT_LE(*hi, 3 * std::max(*lo, 1)) << "unfair: frames per client " << *lo << ".." << *hi;
+  std::printf("16 clients, %.0f s: frames per client min %d max %d, RSS %.0f MB before, %.0f MB "
+              "at most (+%.0f MB)\n",
+              seconds, *lo, *hi, rssBefore / 1e6, rssMax / 1e6, growthMb);
 }
 
 }  // namespace

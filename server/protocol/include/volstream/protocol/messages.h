@@ -151,6 +151,7 @@ struct QualityMsg {
   std::optional<double> interactionScale, interactionLod;
   std::optional<int> stillMs;
   std::optional<bool> lossless;
+  std::optional<int> interactionBudgetMs;
   bool operator==(const QualityMsg&) const = default;
 };
 struct ResizeMsg {
