@@ -209,7 +209,17 @@ struct RenderService::Impl {
                               Clock::time_point& deadline) {
     SessionChannel& ch = *slot.channel;
     std::lock_guard lock(ch.mutex);
-    if (ch.closed || ch.dataset < 0) return std::nullopt;
+    if (ch.closed) return std::nullopt;
+    if (ch.dataset < 0) {
+      // The dataset was closed: its views' pending loads go, and their
+      // renderers with them.
+      for (ViewSlot& vs : slot.views)
+        if (vs.renderer && !vs.busy) {
+          vs.renderer->cancelLoads();
+          vs = ViewSlot{};
+        }
+      return std::nullopt;
+    }
     if (ch.framesInFlight >= config.maxFramesInFlight) return std::nullopt;
     for (int n = 0; n < protocol::kViewCount; ++n) {
       const int v = (slot.nextView + n) % protocol::kViewCount;
@@ -456,31 +466,49 @@ struct RenderService::Impl {
 
   void loop() {
     while (true) {
-      {
-        std::lock_guard lock(mutex);
-        if (stopping) break;
-        woken = false;  // a wake from here on skips the wait below
+      try {
+        if (!step()) break;
+      } catch (const std::exception& e) {
+        // Nothing a session asks for may stop the render thread: the frames in
+        // the pipeline are dropped (their credits returned) and serving goes on.
+        spdlog::error("render thread: {}", e.what());
+        for (Job& job : pipeline) {
+          job.session->views[std::size_t(job.view)].busy = false;
+          releaseCredit(*job.session->channel);
+        }
+        pipeline.clear();
       }
-      adoptNewSessions();
-      dropClosedSessions();
-      Clock::time_point deadline = Clock::time_point::max();
-      while (pipeline.size() < kPipelineDepth) {
-        std::optional<Job> job = pickJob(deadline);
-        if (!job) break;
-        start(std::move(*job));
-      }
-      if (!pipeline.empty()) {
-        finishOldest();
-        continue;
-      }
-      std::unique_lock lock(mutex);
-      const auto ready = [this] { return stopping || woken; };
-      if (deadline == Clock::time_point::max())
-        wakeUp.wait(lock, ready);
-      else
-        wakeUp.wait_until(lock, deadline, ready);
     }
     teardown();
+  }
+
+  // One round: adopt and drop sessions, fill the pipeline, finish one frame or
+  // wait for work. False when stopping.
+  bool step() {
+    {
+      std::lock_guard lock(mutex);
+      if (stopping) return false;
+      woken = false;  // a wake from here on skips the wait below
+    }
+    adoptNewSessions();
+    dropClosedSessions();
+    Clock::time_point deadline = Clock::time_point::max();
+    while (pipeline.size() < kPipelineDepth) {
+      std::optional<Job> job = pickJob(deadline);
+      if (!job) break;
+      start(std::move(*job));
+    }
+    if (!pipeline.empty()) {
+      finishOldest();
+      return true;
+    }
+    std::unique_lock lock(mutex);
+    const auto ready = [this] { return stopping || woken; };
+    if (deadline == Clock::time_point::max())
+      wakeUp.wait(lock, ready);
+    else
+      wakeUp.wait_until(lock, deadline, ready);
+    return !stopping;
   }
 };
 

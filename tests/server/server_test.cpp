@@ -446,6 +446,25 @@ TEST(Server, ASlowOrVanishedClientDoesNotStallTheOthers) {
   }
 }
 
+TEST(Server, CloseAndReopenADataset) {
+  TestDir dir;
+  TestServer server(phantomConfig(dir));
+  Viewer viewer(server.port());
+  const protocol::Opened opened = viewer.openFirst();
+  viewer.send(protocol::CloseDataset{}, 20);
+  auto closed = viewer.nextText();
+  ASSERT_TRUE(closed);
+  EXPECT_TRUE(std::holds_alternative<protocol::Closed>(closed->body));
+  EXPECT_EQ(closed->id, 20u);
+  viewer.send(orbit(opened, 1, 4), 21);
+  EXPECT_EQ(errorCode(*viewer.nextText()), "not_ready");
+  viewer.send(protocol::Open{"phantom"}, 22);
+  auto reopened = viewer.nextText();
+  ASSERT_TRUE(reopened && std::holds_alternative<protocol::Opened>(reopened->body));
+  viewer.send(orbit(opened, 2, 4), 23);
+  EXPECT_TRUE(viewer.waitFinal(23));
+}
+
 TEST(Server, TokenIsRequiredWhenConfigured) {
   TestDir dir;
   ServerConfig config = phantomConfig(dir);
