@@ -26,6 +26,7 @@ const S = {
   ws: null,
   ready: false, // welcome received
   limits: { max_image_edge: 2048, max_tf_points: 1024 },
+  protocol: 1, // version agreed in `welcome`
   nextId: 1,
   datasets: [],
   dataset: null, // the opened dataset object
@@ -132,8 +133,11 @@ function connect() {
 function send(msg, { track = false } = {}) {
   const ws = S.ws;
   if (!ws || ws.readyState !== WebSocket.OPEN) return 0;
-  const id = S.nextId++;
-  if (msg.type !== 'ack') msg = { ...msg, id };
+  let id = 0;
+  if (msg.type !== 'ack') {
+    id = S.nextId++;
+    msg = { ...msg, id };
+  }
   ws.send(JSON.stringify(msg));
   if (track) {
     S.sendTimes.set(id, performance.now());
@@ -153,6 +157,7 @@ function onText(text) {
   switch (m.type) {
     case 'welcome':
       S.ready = true;
+      S.protocol = Number.isInteger(m.protocol) ? m.protocol : 1;
       if (m.limits) Object.assign(S.limits, m.limits);
       S.reconnect.attempt = 0;
       hideBanner();
@@ -296,6 +301,11 @@ function openDataset(name) {
   $('quality').hidden = true;
   S.openId = send({ type: 'open', dataset: name }, { track: true });
   S.lastChange3d = S.openId;
+  const openId = S.openId;
+  clearTimeout(S.slowOpenTimer);
+  S.slowOpenTimer = setTimeout(() => {
+    if (S.awaitingFirst && S.openId === openId && S.ws) setLoading(true, `Opening ${name}… still waiting for the first frame`, !!S.bitmaps['3d']);
+  }, 10000);
 }
 
 function onOpened(m) {
@@ -389,7 +399,7 @@ function valueRange() {
 function onFrame(buffer) {
   let f;
   try {
-    f = parseFrame(buffer);
+    f = parseFrame(buffer, S.protocol);
   } catch (e) {
     showError('bad_frame', e.message);
     if (e.frameId) sendAck(e.frameId); // keep flow control going
@@ -943,8 +953,13 @@ function download(payload, mime) {
 // ---------------------------------------------------------------- keyboard
 document.addEventListener('keydown', (e) => {
   const t = e.target;
-  if (t instanceof HTMLInputElement || t instanceof HTMLSelectElement || t instanceof HTMLTextAreaElement) return;
   if (e.ctrlKey || e.metaKey || e.altKey) return;
+  // text fields and menus keep every key; sliders, checkboxes and buttons keep only
+  // the keys they use themselves, letters still reach the shortcuts
+  if (t instanceof HTMLSelectElement || t instanceof HTMLTextAreaElement) return;
+  if (t instanceof HTMLInputElement && !['range', 'checkbox', 'color', 'button'].includes(t.type)) return;
+  if (t instanceof HTMLInputElement && t.type === 'range' && /^(Arrow|Page|Home|End)/.test(e.key)) return;
+  if ((t instanceof HTMLInputElement || t instanceof HTMLButtonElement) && (e.key === ' ' || e.key === 'Enter')) return;
   const helpOpen = !$('help').hidden;
   if (e.key === 'Escape') {
     if (helpOpen) toggleHelp(false);

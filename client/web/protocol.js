@@ -19,11 +19,11 @@ export const LEVEL_NONE = 65535;
 export class FrameError extends Error {}
 
 /**
- * Parses one binary frame (an ArrayBuffer) per PROTOCOL.md "Server → client frames".
- * Returns {header fields..., payload: Uint8Array, mime}. Throws FrameError for a
+ * Parses one binary frame (an ArrayBuffer) per PROTOCOL.md "Server → client frames";
+ * `expectedVersion` is the version agreed in `welcome`. Returns {header fields..., payload: Uint8Array, mime}. Throws FrameError for a
  * message a reader MUST reject; `err.frameId` is set when the id was readable.
  */
-export function parseFrame(buffer) {
+export function parseFrame(buffer, expectedVersion = 1) {
   const length = buffer.byteLength;
   if (length < FRAME_HEADER_BYTES) {
     throw new FrameError(`frame of ${length} bytes is shorter than the ${FRAME_HEADER_BYTES}-byte header`);
@@ -41,6 +41,8 @@ export function parseFrame(buffer) {
   const headerBytes = dv.getUint16(4, true);
   if (headerBytes < FRAME_HEADER_BYTES) throw fail(`header_bytes ${headerBytes} < ${FRAME_HEADER_BYTES}`);
   if (headerBytes > length) throw fail(`header_bytes ${headerBytes} exceeds the message length ${length}`);
+  const version = dv.getUint16(6, true);
+  if (version !== expectedVersion) throw fail(`version ${version}, not the agreed ${expectedVersion}`);
   const encoding = dv.getUint8(20);
   const kind = dv.getUint8(21);
   const view = dv.getUint8(22);
@@ -49,12 +51,14 @@ export function parseFrame(buffer) {
   if (kind >= KINDS.length) throw fail(`unknown kind ${kind}`);
   if (view >= VIEWS.length) throw fail(`unknown view ${view}`);
   if (flags & ~0x03) throw fail(`reserved flag bits set (flags 0x${flags.toString(16)})`);
+  const reserved = dv.getUint32(60, true);
+  if (reserved !== 0) throw fail(`reserved field ${reserved} is not zero`);
   const payloadBytes = dv.getUint32(56, true);
   if (payloadBytes !== length - headerBytes) {
     throw fail(`payload_bytes ${payloadBytes} disagrees with the message (${length - headerBytes} bytes after the header)`);
   }
   return {
-    version: dv.getUint16(6, true),
+    version,
     headerBytes,
     frameId,
     requestId: dv.getUint32(12, true),

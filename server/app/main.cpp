@@ -7,12 +7,16 @@
 
 #include <fmt/format.h>
 #include <CLI/CLI.hpp>
+#include <spdlog/sinks/stdout_color_sinks.h>
+#include <spdlog/spdlog.h>
 
 #include <volstream/brickstore/errc.h>
 
 #include "commands.h"
 
 int main(int argc, char** argv) {
+  // Logs go to stderr: stdout carries results (and serve's URL on its first line).
+  spdlog::set_default_logger(spdlog::stderr_color_mt("volstream"));
   CLI::App app{"volstream: out-of-core volume brick store and streaming render server"};
   app.set_version_flag("--version", std::string("volstream ") + VS_VERSION);
   app.require_subcommand(1);

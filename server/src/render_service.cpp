@@ -102,7 +102,6 @@ struct RenderService::Impl {
     bool lastWasInteraction = false;
     double lastFullMs = -1;  // render time of its last full-quality frame; < 0: none yet
     bool busy = false;  // a frame of it is in the pipeline
-    std::uint64_t sequence = 0;
     // The last complete full-quality frame: the final frame re-encodes it.
     std::shared_ptr<const std::vector<std::uint8_t>> lastComplete;
     int lastWidth = 0, lastHeight = 0;
@@ -113,6 +112,9 @@ struct RenderService::Impl {
   struct SessionSlot {
     std::shared_ptr<SessionChannel> channel;
     std::array<ViewSlot, protocol::kViewCount> views;
+    // Render order of each view's frames, kept across dataset changes (the
+    // session drops a frame older than one it already has).
+    std::array<std::uint64_t, protocol::kViewCount> sequences{};
     int nextView = 0;
   };
   // unique_ptr: jobs in the pipeline point at their slot across adoptions.
@@ -179,7 +181,7 @@ struct RenderService::Impl {
   void adoptNewSessions() {
     std::lock_guard lock(mutex);
     for (auto& channel : incoming)
-      sessions.push_back(std::make_unique<SessionSlot>(SessionSlot{std::move(channel), {}, 0}));
+      sessions.push_back(std::make_unique<SessionSlot>(SessionSlot{std::move(channel), {}, {}, 0}));
     incoming.clear();
   }
 
@@ -422,7 +424,7 @@ struct RenderService::Impl {
     h.bricksDrawn = stats.bricksDrawn;
     const int quality = job.kind == FrameKind::kInteraction ? job.quality.interactionQuality
                                                             : job.quality.jpegQuality;
-    const std::uint64_t sequence = ++vs.sequence;
+    const std::uint64_t sequence = ++job.session->sequences[std::size_t(job.view)];
     auto channel = job.session->channel;
     const Clock::time_point changedAt = job.changedAt;
     boost::asio::post(encoders, [this, channel, pixels, width, height, h, quality, lossless,

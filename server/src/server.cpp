@@ -90,7 +90,9 @@ struct Server::Impl {
       empty = context->sessions.empty();
     }
     if (empty) {
-      forceStop.cancel();
+      // Every session has said bye; idle keep-alive HTTP connections are
+      // simply dropped.
+      io.stop();
       return;
     }
     auto poll = std::make_shared<net::steady_timer>(io, std::chrono::milliseconds(20));

@@ -7,7 +7,7 @@
 // the session goes on, the screenshot button downloads the final PNG, a reload restores
 // the view from the URL hash, and after a server restart the page reconnects and restores
 // the view. Saves tests/browser/artifacts/viewer.png (copied to $VS_BROWSER_ARTIFACTS if
-// set). The server must exit 0 on SIGTERM. Skips when chromium is missing.
+// set). The server must exit 0 on SIGTERM. Fails when chromium is missing.
 
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
@@ -68,10 +68,10 @@ async function startServer(store, port = 0) {
   return { proc, url, log, exited };
 }
 
-async function stopServer(server) {
+async function stopServer(server, what = '') {
   if (server.proc.exitCode !== null || server.proc.signalCode !== null) return server.proc.exitCode;
   server.proc.kill('SIGTERM');
-  const [code, signal] = await withTimeout(server.exited, 15000, 'the server to exit after SIGTERM');
+  const [code, signal] = await withTimeout(server.exited, 15000, `the server to exit after SIGTERM${what}`);
   assert.equal(signal, null, `server killed by ${signal}\n${server.log()}`);
   return code;
 }
@@ -158,6 +158,9 @@ test('frame header parsing follows PROTOCOL.md', async () => {
     short: good.slice(0, 63),
     magic: mutate(0, (d) => d.setUint8(0, 0x58)),
     header_bytes: mutate(4, (d, o) => d.setUint16(o, 63, true)),
+    header_bytes_over_length: mutate(4, (d, o) => d.setUint16(o, 70, true)),
+    version: mutate(6, (d, o) => d.setUint16(o, 2, true)),
+    reserved: mutate(60, (d, o) => d.setUint32(o, 1, true)),
     encoding: mutate(20, (d, o) => d.setUint8(o, 3)),
     kind: mutate(21, (d, o) => d.setUint8(o, 3)),
     view: mutate(22, (d, o) => d.setUint8(o, 4)),
@@ -176,10 +179,8 @@ test('frame header parsing follows PROTOCOL.md', async () => {
 // ------------------------------------------------------------------ the browser test
 
 test('web viewer against volstream serve', { timeout: 115000 }, async (t) => {
-  if (!fs.existsSync(CHROMIUM)) {
-    t.skip(`no chromium at ${CHROMIUM} (apt-get install chromium)`);
-    return;
-  }
+  // No silent skip: scripts/setup installs chromium, so its absence is a failure.
+  assert.ok(fs.existsSync(CHROMIUM), `no chromium at ${CHROMIUM} (apt-get install chromium)`);
   assert.ok(fs.existsSync(VOLSTREAM), `no server binary at ${VOLSTREAM} (build first, or set VS_BUILD)`);
   let chromium;
   try {
@@ -241,6 +242,7 @@ test('web viewer against volstream serve', { timeout: 115000 }, async (t) => {
       await waitFinal(page, 30000, 'final frame after the drag');
       afterDrag = await thumb(page);
       const d = meanAbsDiff(before, afterDrag);
+      t.diagnostic(`drag: mean |Δ| ${d.toFixed(2)}`);
       assert.ok(d > CHANGED, `image changed after orbiting (mean |Δ| ${d.toFixed(2)})`);
     });
 
@@ -262,6 +264,7 @@ test('web viewer against volstream serve', { timeout: 115000 }, async (t) => {
       assert.ok((await page.evaluate(() => window.volstream.frames().view3d)) > framesBefore, 'new frames arrived');
       afterTf = await thumb(page);
       const d = meanAbsDiff(afterDrag, afterTf);
+      t.diagnostic(`preset ${other}: mean |Δ| ${d.toFixed(2)}`);
       assert.ok(d > CHANGED, `image changed with preset ${other} (mean |Δ| ${d.toFixed(2)})`);
     });
 
@@ -289,6 +292,7 @@ test('web viewer against volstream serve', { timeout: 115000 }, async (t) => {
       await waitFinal(page, 30000, 'final frame after moving a TF point');
       const img = await thumb(page);
       const d = meanAbsDiff(afterTf, img);
+      t.diagnostic(`opacity point: mean |Δ| ${d.toFixed(2)}`);
       assert.ok(d > 0.3, `image changed after the opacity edit (mean |Δ| ${d.toFixed(2)})`);
       afterTf = img;
     });
@@ -348,6 +352,7 @@ test('web viewer against volstream serve', { timeout: 115000 }, async (t) => {
       await page.waitForTimeout(700);
       assert.equal(await page.evaluate(() => location.hash), hash, 'the page keeps the same view state');
       const d = meanAbsDiff(shown, await thumb(page));
+      t.diagnostic(`reload: mean |Δ| ${d.toFixed(2)}`);
       assert.ok(d < SAME, `the restored view looks the same (mean |Δ| ${d.toFixed(2)})`);
     });
 
@@ -364,7 +369,8 @@ test('web viewer against volstream serve', { timeout: 115000 }, async (t) => {
 
     await t.test('server restart: countdown, reconnect, view restored', async () => {
       const port = new URL(server.url).port;
-      const code = await stopServer(server);
+      // the page is still connected (WebSocket and keep-alive HTTP): shutdown must not wait for it
+      const code = await stopServer(server, ' with a browser page connected');
       assert.equal(code, 0, `server exit status after SIGTERM\n${server.log()}`);
       await page.waitForSelector('#reconnect:not([hidden])', { timeout: 10000 });
       const text = await page.locator('#rc-text').textContent();
@@ -384,6 +390,7 @@ test('web viewer against volstream serve', { timeout: 115000 }, async (t) => {
       await page.waitForTimeout(700);
       assert.equal(await page.evaluate(() => location.hash), hash, 'the view state survived the restart');
       const d = meanAbsDiff(shown, await thumb(page));
+      t.diagnostic(`restart: mean |Δ| ${d.toFixed(2)}`);
       assert.ok(d < SAME, `the restored view looks the same after the restart (mean |Δ| ${d.toFixed(2)})`);
     });
 

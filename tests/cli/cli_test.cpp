@@ -16,32 +16,17 @@
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
+#include "cli_testing.h"
 #include "test_dir.h"
 
 extern "C" char** environ;
 
 namespace {
 
-struct RunResult {
-  int status = -1;
-  std::string out;  // stdout
-  std::string err;  // stderr
-};
+using volstream::testing::RunResult;
 
 RunResult run(const std::string& args, const volstream::testing::TestDir& dir) {
-  const std::string errFile = dir.file("stderr.txt");
-  const std::string cmd = std::string(VS_CLI_PATH) + " " + args + " 2>" + errFile;
-  RunResult r;
-  FILE* p = ::popen(cmd.c_str(), "r");
-  if (!p) return r;
-  std::array<char, 4096> buf{};
-  std::size_t n;
-  while ((n = std::fread(buf.data(), 1, buf.size(), p)) > 0) r.out.append(buf.data(), n);
-  const int st = ::pclose(p);
-  r.status = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
-  auto errBytes = volstream::testing::readBytes(errFile);
-  r.err.assign(reinterpret_cast<const char*>(errBytes.data()), errBytes.size());
-  return r;
+  return volstream::testing::runCommand(std::string(VS_CLI_PATH) + " " + args, dir);
 }
 
 // The error contract: non-zero exit, exactly one line on stderr, starting "error:".

@@ -18,6 +18,7 @@
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
+#include "cli_testing.h"
 #include "test_dir.h"
 
 extern "C" char** environ;
@@ -27,25 +28,8 @@ namespace {
 using namespace std::chrono_literals;
 using volstream::testing::TestDir;
 
-struct Output {
-  int status = -1;
-  std::string out, err;
-};
-
-Output runCommand(const std::string& command, const TestDir& dir) {
-  const std::string errFile = dir.file("stderr.txt");
-  Output r;
-  FILE* p = ::popen((command + " 2>" + errFile).c_str(), "r");
-  if (!p) return r;
-  std::array<char, 4096> buf{};
-  std::size_t n;
-  while ((n = std::fread(buf.data(), 1, buf.size(), p)) > 0) r.out.append(buf.data(), n);
-  const int st = ::pclose(p);
-  r.status = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
-  auto bytes = volstream::testing::readBytes(errFile);
-  r.err.assign(reinterpret_cast<const char*>(bytes.data()), bytes.size());
-  return r;
-}
+using Output = volstream::testing::RunResult;
+using volstream::testing::runCommand;
 
 // A `volstream serve` child process whose stdout we read.
 class ServeProcess {

@@ -465,6 +465,27 @@ TEST(Server, CloseAndReopenADataset) {
   EXPECT_TRUE(viewer.waitFinal(23));
 }
 
+TEST(Server, SwitchingDatasetsKeepsFramesComing) {
+  TestDir dir;
+  ServerConfig config = phantomConfig(dir);
+  config.datasets.push_back(
+      {"second", buildPhantom(dir, "second", "phantom:marschner-lobb:40x40x40:u8")});
+  TestServer server(std::move(config));
+  Viewer viewer(server.port());
+  const protocol::Opened first = viewer.openFirst();
+  for (int round = 0; round < 3; ++round) {
+    const std::string name = round % 2 == 0 ? "second" : "phantom";
+    const std::uint32_t id = 30 + std::uint32_t(round) * 2;
+    viewer.send(protocol::Open{name}, id);
+    auto opened = viewer.nextText();
+    ASSERT_TRUE(opened && std::holds_alternative<protocol::Opened>(opened->body));
+    EXPECT_EQ(std::get<protocol::Opened>(opened->body).dataset.name, name);
+    viewer.send(protocol::ResizeMsg{protocol::ViewKind::k3d, 160, 160}, id + 1);
+    EXPECT_TRUE(viewer.waitFinal(id + 1)) << "no frame after opening " << name;
+  }
+  (void)first;
+}
+
 TEST(Server, TokenIsRequiredWhenConfigured) {
   TestDir dir;
   ServerConfig config = phantomConfig(dir);
@@ -530,7 +551,23 @@ TEST(Server, ShutdownTellsConnectedClientsAndReturns) {
     viewers.push_back(std::make_unique<Viewer>(server.port()));
     viewers.back()->openFirst();
   }
+  // An idle keep-alive HTTP connection (a page polling /api/health) must not
+  // hold the shutdown up.
+  namespace http = boost::beast::http;
+  boost::asio::io_context io;
+  boost::beast::tcp_stream keepAlive(io);
+  boost::asio::ip::tcp::resolver resolver(io);
+  keepAlive.connect(resolver.resolve("127.0.0.1", std::to_string(server.port())));
+  http::request<http::empty_body> req{http::verb::get, "/api/health", 11};
+  req.set(http::field::host, "127.0.0.1");
+  http::write(keepAlive, req);
+  boost::beast::flat_buffer buffer;
+  http::response<http::string_body> res;
+  http::read(keepAlive, buffer, res);
+  ASSERT_TRUE(res.keep_alive());
+  const auto start = std::chrono::steady_clock::now();
   EXPECT_TRUE(server.stopAndJoin(10s));
+  EXPECT_LT(std::chrono::steady_clock::now() - start, 5s);
   for (auto& v : viewers) {
     std::optional<protocol::ServerMessage> m;
     while ((m = v->nextText(3s)) && !std::holds_alternative<protocol::Bye>(m->body)) {
