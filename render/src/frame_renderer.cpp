@@ -93,6 +93,7 @@ struct FrameRenderer::Impl {
   struct InFlight {
     FrameStats stats;
     int width = 0, height = 0;
+    bool readIssued = false;  // the read into the pack buffer is behind the fence
   };
   std::optional<InFlight> inFlight;
 
@@ -563,8 +564,8 @@ struct FrameRenderer::Impl {
       glBindVertexArray(cache.vao);
       glDrawArrays(GL_TRIANGLES, 0, 3);
     }
-    glMemoryBarrier(GL_BUFFER_UPDATE_BARRIER_BIT | GL_FRAMEBUFFER_BARRIER_BIT |
-                    GL_TEXTURE_UPDATE_BARRIER_BIT | GL_PIXEL_BUFFER_BARRIER_BIT);
+    // (No memory barrier here: the read-back issues the ones it needs. On
+    // llvmpipe a barrier waits for the draw, which would make submit() block.)
     stats.castMs = msSince(start);
   }
 
@@ -605,6 +606,7 @@ struct FrameRenderer::Impl {
   // The ray and sample counters of the frame just drawn (the read-back has
   // waited for it), and the total time.
   void finishStats(FrameStats& stats, Clock::time_point start) {
+    glMemoryBarrier(GL_BUFFER_UPDATE_BARRIER_BIT);  // the shader's atomic counts
     GLuint counters[2] = {0, 0};
     glGetNamedBufferSubData(counterBuffer, 0, sizeof(counters), counters);
     stats.samples = counters[0];
@@ -622,6 +624,7 @@ struct FrameRenderer::Impl {
     const auto readStart = Clock::now();
     out.image = Image(settings.width, settings.height);
     std::vector<float> rows(out.image.rgba.size());
+    glMemoryBarrier(GL_FRAMEBUFFER_BARRIER_BIT | GL_TEXTURE_UPDATE_BARRIER_BIT);
     glPixelStorei(GL_PACK_ALIGNMENT, 4);
     glReadPixels(0, 0, settings.width, settings.height, GL_RGBA, GL_FLOAT, rows.data());
     const std::size_t rowFloats = std::size_t(settings.width) * 4;
@@ -635,12 +638,15 @@ struct FrameRenderer::Impl {
     return out;
   }
 
-  // Read back (asynchronous): starts the RGBA8 read into the pack buffer
-  // behind a fence; collect() maps it once the fence has signalled.
+  // Read back (asynchronous): the RGBA8 read into the pack buffer behind a
+  // fence; collect() maps it once the fence has signalled. On a software
+  // rasteriser a read waits for the rasteriser to finish the draw, so there
+  // the fence follows the draw and collect() issues the read once it has
+  // signalled (then the read is a copy): submit() returns at once either way.
   void submit(const Camera& camera, const TransferFunction& tf, const RenderSettings& settings) {
     discardInFlight();
     const Setup f = prepare(camera, tf, settings);
-    InFlight next{draw(f), settings.width, settings.height};
+    InFlight next{draw(f), settings.width, settings.height, false};
     const std::uint64_t bytes = std::uint64_t(settings.width) * std::uint64_t(settings.height) * 4;
     if (bytes > packBufferBytes) {
       glDeleteBuffers(1, &packBuffer);
@@ -648,15 +654,27 @@ struct FrameRenderer::Impl {
       glNamedBufferStorage(packBuffer, GLsizeiptr(bytes), nullptr, GL_MAP_READ_BIT);
       packBufferBytes = bytes;
     }
-    glPixelStorei(GL_PACK_ALIGNMENT, 4);
-    glBindBuffer(GL_PIXEL_PACK_BUFFER, packBuffer);
-    glReadPixels(0, 0, settings.width, settings.height, GL_RGBA, GL_UNSIGNED_BYTE, nullptr);
-    glBindBuffer(GL_PIXEL_PACK_BUFFER, 0);
+    if (!cache.softwareGl) {
+      startRead(next.width, next.height);
+      next.readIssued = true;
+    }
     glBindFramebuffer(GL_FRAMEBUFFER, 0);
     readFence = glFenceSync(GL_SYNC_GPU_COMMANDS_COMPLETE, 0);
     glFlush();  // so that the fence signals without a later call flushing it
     next.stats.ms = msSince(f.start);
     inFlight = std::move(next);
+  }
+
+  // glReadPixels of the framebuffer, RGBA8, into the pack buffer.
+  void startRead(int width, int height) {
+    // The compute caster's image stores must be visible to the read.
+    if (options.caster == RayCaster::kCompute) glMemoryBarrier(GL_FRAMEBUFFER_BARRIER_BIT);
+    glBindFramebuffer(GL_READ_FRAMEBUFFER, fbo);
+    glPixelStorei(GL_PACK_ALIGNMENT, 4);
+    glBindBuffer(GL_PIXEL_PACK_BUFFER, packBuffer);
+    glReadPixels(0, 0, width, height, GL_RGBA, GL_UNSIGNED_BYTE, nullptr);
+    glBindBuffer(GL_PIXEL_PACK_BUFFER, 0);
+    glBindFramebuffer(GL_READ_FRAMEBUFFER, 0);
   }
 
   std::optional<Frame8> collect(bool wait) {
@@ -674,6 +692,7 @@ struct FrameRenderer::Impl {
     readFence = nullptr;
     InFlight done = std::move(*inFlight);
     inFlight.reset();
+    if (!done.readIssued) startRead(done.width, done.height);  // the draw is done: a copy
     Frame8 out;
     out.width = done.width;
     out.height = done.height;

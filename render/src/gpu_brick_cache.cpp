@@ -77,9 +77,9 @@ std::string describeShape(const AtlasShape& shape) {
 GpuBrickCache::Impl::Impl(GlContext& ctx, const codec::CodecRegistry& c, const GpuCacheOptions& o)
     : context(ctx), codecs(c), options(o) {
   const std::string& glRenderer = context.renderer();
-  const bool software = glRenderer.find("llvmpipe") != std::string::npos ||
-                        glRenderer.find("softpipe") != std::string::npos;
-  pboWanted = options.pboUploads.value_or(!software);
+  softwareGl = glRenderer.find("llvmpipe") != std::string::npos ||
+               glRenderer.find("softpipe") != std::string::npos;
+  pboWanted = options.pboUploads.value_or(!softwareGl);
   glCreateVertexArrays(1, &vao);
 }
 

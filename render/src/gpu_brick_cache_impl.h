@@ -104,6 +104,9 @@ struct GpuBrickCache::Impl {
 
   std::map<int, GLuint> programs;  // shader variants, by variantKey
   GLuint vao = 0;
+  // A software rasteriser (llvmpipe, softpipe): PBO uploads are one more copy,
+  // and a read-back waits for the rasteriser (FrameRenderer defers it).
+  bool softwareGl = false;
   // Persistently mapped pixel-unpack ring for uploads (GpuCacheOptions::pboUploads).
   bool pboWanted = false;
   GLuint pbo = 0;

@@ -148,8 +148,10 @@ class FrameRenderer {
 
   /// Asynchronous: runs select, page, classify and cast, and starts the
   /// read-back into this view's pixel-pack buffer (RGBA8) behind a fence;
-  /// returns without waiting for the GPU. At most one frame is in flight per
-  /// FrameRenderer: submitting while one is in flight discards it (latest
+  /// returns without waiting for the GPU. (On a software rasteriser, where a
+  /// read waits for the rasteriser, the fence follows the draw and collect()
+  /// issues the read once it has signalled.) At most one frame is in flight
+  /// per FrameRenderer: submitting while one is in flight discards it (latest
   /// wins; its collect() never comes). Throws as render().
   void submit(const Camera& camera, const TransferFunction& tf, const RenderSettings& settings);
   /// A submitted frame has not been collected yet.
@@ -160,10 +162,12 @@ class FrameRenderer {
   /// (readbackMs: waiting, mapping and copying, also counted in ms).
   std::optional<Frame8> collect(bool wait);
 
-  /// True when the last frame was incomplete and a frame now would draw more:
-  /// with waitForBricks (or without a CPU cache) whenever it was incomplete;
-  /// otherwise when some brick it wanted has since been decoded by the loaders
-  /// (or found unreadable, so that its ancestor is drawn instead).
+  /// True when the last frame left bricks pending (FrameStats::pendingBricks:
+  /// wanted, not resident, not unreadable) and a frame now would draw more:
+  /// with waitForBricks (or without a CPU cache) always then; otherwise once
+  /// some of them has since been decoded by the loaders (or found unreadable,
+  /// so that its ancestor is drawn instead). False after a complete frame, and
+  /// for a frame incomplete only because of unreadable bricks.
   bool canRefine() const;
   /// Drops this view's pending loads from the CPU cache's queue (a stale
   /// camera's bricks); loads already in flight finish and stay cached. Counted
