@@ -95,7 +95,7 @@ int runRender(const RenderArgs& args) {
       args.maxPasses < 1 || (!compute && args.caster != "fragment"))
     throw render::Error(
         render::Errc::kInvalidArgument,
-        "bad option: --mode dvr|mip|iso, --egl-platform auto|surfaceless|device, --caster "
+        "bad option: --mode dvr|mip|iso|slice, --egl-platform auto|surfaceless|device, --caster "
         "fragment|compute, --size W H > 0, --orbit >= 0, budgets > 0, --max-passes >= 1");
   if (!args.camera.empty() && args.orbit > 0)
     throw render::Error(render::Errc::kInvalidArgument, "--camera and --orbit exclude each other");
@@ -226,7 +226,8 @@ Command addRenderCommand(CLI::App& app) {
   cmd->add_option("--orbit", args->orbit, "Render N views around the volume into the folder OUT");
   cmd->add_option("--tf", args->tf, "Transfer-function preset or JSON file (default grayscale)");
   cmd->add_option("--mode", args->mode,
-                  "dvr | mip | iso (default dvr; iso: first hit of --iso, shaded)");
+                  "dvr | mip | iso | slice (default dvr; iso: first hit of --iso, shaded; slice: "
+                  "the plane through the camera target, across the view direction)");
   cmd->add_option("--iso", args->iso,
                   "Iso value in store units (default: the lowest value the TF makes visible)");
   cmd->add_flag("--shade", args->shade,

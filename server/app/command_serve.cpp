@@ -95,7 +95,8 @@ Command addServeCommand(CLI::App& app) {
       "serve",
       "Serve stores to web viewers and volstream-client (HTTP + WebSocket, one port); prints "
       "the URL to open");
-  cmd->add_option("STORE", args->stores, "Stores to serve: PATH.vbs (named by its stem) or NAME=PATH")
+  cmd->add_option("STORE", args->stores,
+                  "Stores to serve: PATH.vbs (named by its stem) or NAME=PATH")
       ->required();
   cmd->add_option("--bind", args->bind,
                   "Address to listen on (default 127.0.0.1; any other address needs --token)");
@@ -124,7 +125,8 @@ Command addServeCommand(CLI::App& app) {
                   "Seconds a new connection has to say hello (default 5)");
   cmd->add_option("--idle-timeout", args->idleTimeout,
                   "Seconds without a message before a session is closed (default 300)");
-  cmd->add_option("--egl-platform", args->eglPlatform, "auto | surfaceless | device (default auto)");
+  cmd->add_option("--egl-platform", args->eglPlatform,
+                  "auto | surfaceless | device (default auto)");
   cmd->add_flag("--verbose", args->verbose, "Log sessions and shutdown on stderr");
   cmd->footer(
       "Every option can also come from a TOML file: --config FILE (before or after 'serve'), "

@@ -6,9 +6,9 @@
 #include <vector>
 
 #include <fmt/format.h>
-#include <CLI/CLI.hpp>
 #include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
+#include <CLI/CLI.hpp>
 
 #include <volstream/brickstore/errc.h>
 
@@ -39,7 +39,7 @@ int main(int argc, char** argv) {
       volstream::app::addImportInfoCommand(app), volstream::app::addPhantomCommand(app),
       volstream::app::addBuildCommand(app),      volstream::app::addInfoCommand(app),
       volstream::app::addVerifyCommand(app),     volstream::app::addExtractCommand(app),
-      volstream::app::addRenderCommand(app),      volstream::app::addServeCommand(app),
+      volstream::app::addRenderCommand(app),     volstream::app::addServeCommand(app),
   };
 
   try {

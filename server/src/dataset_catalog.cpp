@@ -55,8 +55,7 @@ protocol::Histogram storeHistogram(const brickstore::Store& store,
           for (std::uint64_t z = 0; z < box.hi[2] - box.lo[2]; ++z)
             for (std::uint64_t y = 0; y < box.hi[1] - box.lo[1]; ++y)
               for (std::uint64_t x = 0; x < box.hi[0] - box.lo[0]; ++x) {
-                const std::size_t b =
-                    bin(double(v[((z + A) * E + (y + A)) * E + (x + A)]));
+                const std::size_t b = bin(double(v[((z + A) * E + (y + A)) * E + (x + A)]));
                 if (b < 256) ++h.counts[b];
               }
         });
@@ -78,7 +77,8 @@ protocol::CameraMsg toMessage(const render::Camera& camera) {
 
 render::Camera fromMessage(const protocol::CameraMsg& m) {
   render::Camera c;
-  c.projection = m.orthographic ? render::Projection::kOrthographic : render::Projection::kPerspective;
+  c.projection =
+      m.orthographic ? render::Projection::kOrthographic : render::Projection::kPerspective;
   c.eye = {m.eye[0], m.eye[1], m.eye[2]};
   c.target = {m.target[0], m.target[1], m.target[2]};
   c.up = {m.up[0], m.up[1], m.up[2]};
@@ -105,8 +105,8 @@ DatasetCatalog::DatasetCatalog(const std::vector<DatasetSpec>& specs,
                                const codec::CodecRegistry& codecs, const std::string& defaultTf,
                                const std::vector<std::string>& presets) {
   if (defaultTf != "auto" && std::find(presets.begin(), presets.end(), defaultTf) == presets.end())
-    throw std::runtime_error(fmt::format("--tf: no preset '{}' (presets: {})", defaultTf,
-                                         fmt::join(presets, ", ")));
+    throw std::runtime_error(
+        fmt::format("--tf: no preset '{}' (presets: {})", defaultTf, fmt::join(presets, ", ")));
   for (const DatasetSpec& spec : specs) {
     if (find(spec.name) >= 0)
       throw std::runtime_error(fmt::format("dataset name '{}' given twice", spec.name));

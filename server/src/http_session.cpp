@@ -5,9 +5,9 @@
 #include <fstream>
 #include <sstream>
 
+#include <fmt/format.h>
 #include <boost/asio/dispatch.hpp>
 #include <boost/beast/websocket.hpp>
-#include <fmt/format.h>
 
 #include "websocket_session.h"
 
@@ -69,11 +69,12 @@ http::response<http::string_body> handleHttpRequest(const http::request<http::em
   std::string_view target(rawTarget.data(), rawTarget.size());
   if (const auto q = target.find('?'); q != std::string_view::npos) target = target.substr(0, q);
   if (target == "/api/health")
-    return textResponse(request, http::status::ok,
-                        fmt::format(R"({{"status": "ok", "server": "volstream {}", "protocol": [{}]}})",
-                                    VS_VERSION, protocol::kVersion) +
-                            "\n",
-                        "application/json");
+    return textResponse(
+        request, http::status::ok,
+        fmt::format(R"({{"status": "ok", "server": "volstream {}", "protocol": [{}]}})", VS_VERSION,
+                    protocol::kVersion) +
+            "\n",
+        "application/json");
   if (!target.starts_with('/'))
     return textResponse(request, http::status::bad_request, "volstream: bad request target\n");
   std::string_view name = target.substr(1);
@@ -108,10 +109,9 @@ void HttpSession::read() {
   parser_->header_limit(kMaxHeaderBytes);
   parser_->body_limit(0);
   stream_.expires_after(kHttpIdle);
-  http::async_read(stream_, buffer_, *parser_,
-                   [self = shared_from_this()](beast::error_code ec, std::size_t) {
-                     self->onRead(ec);
-                   });
+  http::async_read(
+      stream_, buffer_, *parser_,
+      [self = shared_from_this()](beast::error_code ec, std::size_t) { self->onRead(ec); });
 }
 
 void HttpSession::onRead(beast::error_code ec) {
@@ -128,9 +128,8 @@ void HttpSession::onRead(beast::error_code ec) {
   const auto& request = parser_->get();
   if (boost::beast::websocket::is_upgrade(request)) {
     const auto rawTarget = request.target();
-  std::string_view target(rawTarget.data(), rawTarget.size());
-    if (const auto q = target.find('?'); q != std::string_view::npos)
-      target = target.substr(0, q);
+    std::string_view target(rawTarget.data(), rawTarget.size());
+    if (const auto q = target.find('?'); q != std::string_view::npos) target = target.substr(0, q);
     if (target == "/ws") {
       stream_.expires_never();  // the WebSocket session sets its own timeouts
       std::make_shared<WebSocketSession>(stream_.release_socket(), context_)

@@ -9,10 +9,10 @@
 #include <optional>
 #include <thread>
 
-#include <boost/asio/post.hpp>
-#include <boost/asio/thread_pool.hpp>
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
+#include <boost/asio/post.hpp>
+#include <boost/asio/thread_pool.hpp>
 
 #include <volstream/render/errc.h>
 #include <volstream/render/frame_renderer.h>
@@ -101,7 +101,7 @@ struct RenderService::Impl {
     Phase phase = Phase::kIdle;
     bool lastWasInteraction = false;
     double lastFullMs = -1;  // render time of its last full-quality frame; < 0: none yet
-    bool busy = false;  // a frame of it is in the pipeline
+    bool busy = false;       // a frame of it is in the pipeline
     // The last complete full-quality frame: the final frame re-encodes it.
     std::shared_ptr<const std::vector<std::uint8_t>> lastComplete;
     int lastWidth = 0, lastHeight = 0;
@@ -236,12 +236,18 @@ struct RenderService::Impl {
       Job job;
       const bool changed = req.version != vs.renderedVersion;
       if (changed) {
-        // A reduced frame first only where a full one would be slow: a view
-        // whose last full-quality frame took at most the budget (a GPU, a
-        // small image) gets full frames straight away.
+        // A reduced frame first only while the view is in motion (this change
+        // came within still_ms of the one before, as while dragging) and a
+        // full frame would be slow (its last one took longer than the budget):
+        // a single change, a GPU or a small image get full frames at once. A
+        // view's very first frame is reduced: something to show while it opens.
         const bool reduced = ch.quality.interactionScale < 1.0 || ch.quality.interactionLod > 1.0;
-        const bool slow = vs.lastFullMs < 0 || vs.lastFullMs > ch.quality.interactionBudgetMs;
-        job.kind = reduced && slow ? FrameKind::kInteraction : FrameKind::kRefinement;
+        const bool firstFrame = vs.lastFullMs < 0;
+        const bool slow = vs.lastFullMs > ch.quality.interactionBudgetMs;
+        const bool moving =
+            req.changedAt - req.previousChangeAt < std::chrono::milliseconds(ch.quality.stillMs);
+        job.kind = reduced && (firstFrame || (slow && moving)) ? FrameKind::kInteraction
+                                                               : FrameKind::kRefinement;
       } else if (vs.phase == Phase::kRefine &&
                  (vs.lastWasInteraction || (vs.renderer && vs.renderer->canRefine()))) {
         job.kind = FrameKind::kRefinement;
@@ -266,10 +272,9 @@ struct RenderService::Impl {
       job.changedAt = req.changedAt;
       const ViewKind kind = ViewKind(v);
       const Dataset& dataset = catalog.datasets()[std::size_t(ch.dataset)];
-      job.camera = kind == ViewKind::k3d
-                       ? req.camera
-                       : sliceCamera(render::worldBox(dataset.store->header()), kind,
-                                     req.slicePosition);
+      job.camera = kind == ViewKind::k3d ? req.camera
+                                         : sliceCamera(render::worldBox(dataset.store->header()),
+                                                       kind, req.slicePosition);
       render::RenderSettings& s = job.settings;
       s.width = req.width;
       s.height = req.height;
@@ -285,8 +290,8 @@ struct RenderService::Impl {
         s.height = std::max(16, int(std::lround(req.height * scale)));
         // Voxels project to `scale` times fewer pixels at the reduced size, so
         // the tolerance scales too, then by the interaction factor.
-        s.lodTolerancePx = std::max(ch.quality.lodTolerance, 0.25) * scale *
-                           ch.quality.interactionLod;
+        s.lodTolerancePx =
+            std::max(ch.quality.lodTolerance, 0.25) * scale * ch.quality.interactionLod;
       }
       ++ch.framesInFlight;  // the credit this frame takes; returned if it sends nothing
       slot.nextView = (v + 1) % protocol::kViewCount;

@@ -4,14 +4,14 @@
 #include <stdexcept>
 #include <thread>
 
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
 #include <boost/asio/io_context.hpp>
 #include <boost/asio/ip/tcp.hpp>
 #include <boost/asio/post.hpp>
 #include <boost/asio/signal_set.hpp>
 #include <boost/asio/steady_timer.hpp>
 #include <boost/asio/strand.hpp>
-#include <fmt/format.h>
-#include <spdlog/spdlog.h>
 
 #include "http_session.h"
 #include "server_context.h"
@@ -49,16 +49,16 @@ struct Server::Impl {
   std::string host;
 
   void accept() {
-    acceptor.async_accept(net::make_strand(io), [this](boost::system::error_code ec,
-                                                       tcp::socket socket) {
-      if (ec) {
-        if (!acceptor.is_open() || context->stopping) return;
-        spdlog::warn("accept: {}", ec.message());
-      } else {
-        std::make_shared<HttpSession>(std::move(socket), context)->run();
-      }
-      accept();
-    });
+    acceptor.async_accept(net::make_strand(io),
+                          [this](boost::system::error_code ec, tcp::socket socket) {
+                            if (ec) {
+                              if (!acceptor.is_open() || context->stopping) return;
+                              spdlog::warn("accept: {}", ec.message());
+                            } else {
+                              std::make_shared<HttpSession>(std::move(socket), context)->run();
+                            }
+                            accept();
+                          });
   }
 
   // On the io_context: stop accepting, tell every session, and give them a
@@ -113,11 +113,9 @@ Server::Server(ServerConfig config) : impl_(std::make_unique<Impl>()) {
   if (config.maxImageEdge < 16 || config.maxImageEdge > 4096)
     throw std::runtime_error(
         fmt::format("max-image-edge {}: must be in 16..4096", config.maxImageEdge));
-  if (config.maxFramesInFlight < 1)
-    throw std::runtime_error("frames-in-flight must be at least 1");
+  if (config.maxFramesInFlight < 1) throw std::runtime_error("frames-in-flight must be at least 1");
   if (!std::filesystem::exists(std::filesystem::path(config.webRoot) / "index.html"))
-    throw std::runtime_error(
-        fmt::format("--web-root {}: no index.html there", config.webRoot));
+    throw std::runtime_error(fmt::format("--web-root {}: no index.html there", config.webRoot));
   ctx.config = std::move(config);
   ctx.codecs = codec::CodecRegistry::withBuiltins();
   ctx.presets = render::TransferFunctionPresets::builtin();
@@ -134,8 +132,8 @@ Server::Server(ServerConfig config) : impl_(std::make_unique<Impl>()) {
   if (!ec) acceptor.bind(endpoint, ec);
   if (!ec) acceptor.listen(net::socket_base::max_listen_connections, ec);
   if (ec)
-    throw std::runtime_error(fmt::format("cannot listen on {}:{}: {}", ctx.config.bind,
-                                         ctx.config.port, ec.message()));
+    throw std::runtime_error(
+        fmt::format("cannot listen on {}:{}: {}", ctx.config.bind, ctx.config.port, ec.message()));
   impl_->boundPort = acceptor.local_endpoint().port();
   impl_->host = address.is_v6() ? fmt::format("[{}]", ctx.config.bind) : ctx.config.bind;
 }

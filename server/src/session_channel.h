@@ -47,6 +47,15 @@ struct ViewRequest {
   std::uint64_t version = 0;    ///< bumped by every change that affects this view
   std::uint32_t requestId = 0;  ///< id of the newest message that changed it
   Clock::time_point changedAt{};
+  Clock::time_point previousChangeAt{};  ///< of the change before: "in motion" when close
+
+  /// A change by message `id` arriving at `now`.
+  void touch(std::uint32_t id, Clock::time_point now) {
+    ++version;
+    requestId = id;
+    previousChangeAt = changedAt;
+    changedAt = now;
+  }
 };
 
 /// A frame ready to send: header + payload, frame_id still 0 (the session
@@ -68,8 +77,8 @@ struct SessionChannel {
 
   std::mutex mutex;
   // ---- guarded by mutex ----
-  int dataset = -1;                    ///< index into the catalog; -1: none open
-  std::uint64_t datasetGeneration = 0; ///< bumped by every open
+  int dataset = -1;                     ///< index into the catalog; -1: none open
+  std::uint64_t datasetGeneration = 0;  ///< bumped by every open
   std::array<ViewRequest, protocol::kViewCount> views;
   std::shared_ptr<const render::TransferFunction> tf;
   render::RenderMode mode = render::RenderMode::kDvr;
@@ -81,11 +90,7 @@ struct SessionChannel {
 
   /// Marks every view changed by message `requestId` (mutex held).
   void touchAllLocked(std::uint32_t requestId, Clock::time_point now) {
-    for (ViewRequest& v : views) {
-      ++v.version;
-      v.requestId = requestId;
-      v.changedAt = now;
-    }
+    for (ViewRequest& v : views) v.touch(requestId, now);
   }
 };
 

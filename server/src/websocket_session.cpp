@@ -3,9 +3,9 @@
 #include <algorithm>
 #include <cstring>
 
-#include <boost/asio/post.hpp>
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
+#include <boost/asio/post.hpp>
 
 #include <volstream/render/errc.h>
 
@@ -63,9 +63,8 @@ void WebSocketSession::run(http::request<http::empty_body> request) {
       [](websocket::response_type& r) { r.set(http::field::server, "volstream " VS_VERSION); }));
   ws_.read_message_max(std::size_t{1} << 20);
   ws_.auto_fragment(false);
-  ws_.async_accept(request, [self = shared_from_this()](beast::error_code ec) {
-    self->onAccept(ec);
-  });
+  ws_.async_accept(request,
+                   [self = shared_from_this()](beast::error_code ec) { self->onAccept(ec); });
 }
 
 void WebSocketSession::onAccept(beast::error_code ec) {
@@ -77,8 +76,8 @@ void WebSocketSession::onAccept(beast::error_code ec) {
       return;
     }
     if (int(context_->sessions.size()) >= context_->config.maxSessions) {
-      sendError(Errc::kNotReady,
-                fmt::format("the server has its maximum of {} sessions", context_->config.maxSessions));
+      sendError(Errc::kNotReady, fmt::format("the server has its maximum of {} sessions",
+                                             context_->config.maxSessions));
       closeWith("too_many_sessions", websocket::close_code::policy_error);
       return;
     }
@@ -193,213 +192,208 @@ void WebSocketSession::dispatch(const protocol::ClientMessage& message) {
       throw ProtocolError(Errc::kNotReady, fmt::format("'{}' before 'hello'", what));
   };
   bool wake = false;
-  std::visit(
-      Overloaded{
-          [&](const protocol::Hello& hello) {
-            if (state_ != State::kConnected)
-              throw ProtocolError(Errc::kBadState, "'hello' was already received");
-            if (std::find(hello.protocols.begin(), hello.protocols.end(), protocol::kVersion) ==
-                hello.protocols.end()) {
-              sendError(Errc::kUnsupportedVersion,
-                        fmt::format("this server speaks protocol version {} only",
-                                    protocol::kVersion),
-                        message.id);
-              closeWith("unsupported_version", websocket::close_code::policy_error);
-              return;
-            }
-            if (!context_->config.token.empty() &&
-                !sameToken(hello.token, context_->config.token)) {
-              sendError(Errc::kUnauthorized,
-                        hello.token.empty() ? "this server needs a token (hello.token)"
-                                            : "wrong token",
-                        message.id);
-              closeWith("unauthorized", websocket::close_code::policy_error);
-              return;
-            }
-            state_ = State::kReady;
-            handshakeTimer_.cancel();
-            protocol::Welcome w;
-            w.server = "volstream " VS_VERSION;
-            w.session = channel_->id;
-            w.limits.maxMessageBytes = context_->limits.maxMessageBytes;
-            w.limits.maxImageEdge = context_->limits.maxImageEdge;
-            w.limits.maxTfPoints = context_->limits.maxTfPoints;
-            w.limits.maxFramesInFlight = context_->config.maxFramesInFlight;
-            context_->renderService->attach(channel_);
-            reply(message, w);
-          },
-          [&](const protocol::ListDatasets&) {
-            requireReady("list");
-            protocol::Datasets d;
-            for (const Dataset& ds : context_->catalog->datasets()) d.datasets.push_back(ds.info);
-            reply(message, d);
-          },
-          [&](const protocol::Open& open) {
-            requireReady("open");
-            const int index = context_->catalog->find(open.dataset);
-            if (index < 0) {
-              std::vector<std::string> names;
-              for (const Dataset& ds : context_->catalog->datasets()) names.push_back(ds.name);
-              throw ProtocolError(Errc::kUnknownDataset,
-                                  fmt::format("no dataset '{}' (datasets: {})", open.dataset,
-                                              fmt::join(names, ", ")));
-            }
-            const Dataset& ds = context_->catalog->datasets()[std::size_t(index)];
-            protocol::TfMsg preset;
-            preset.preset = ds.defaultTf;
-            auto tf = resolveTf(preset);
-            {
-              std::lock_guard lock(channel_->mutex);
-              channel_->dataset = index;
-              ++channel_->datasetGeneration;
-              channel_->tf = std::move(tf);
-              channel_->mode = render::RenderMode::kDvr;
-              channel_->iso = std::numeric_limits<double>::quiet_NaN();
-              channel_->shading = false;
-              channel_->quality = Quality{};
-              for (int v = 0; v < protocol::kViewCount; ++v) {
-                ViewRequest& view = channel_->views[std::size_t(v)];
-                const bool is3d = v == int(ViewKind::k3d);
-                view.enabled = is3d;
-                view.camera = ds.defaultCamera;
-                view.width = view.height = is3d ? 512 : 256;
-                view.slicePosition = 0.5;
-              }
-              channel_->touchAllLocked(requestId, now);
-            }
-            state_ = State::kViewing;
-            protocol::Opened o;
-            o.dataset = ds.info;
-            o.camera = toMessage(ds.defaultCamera);
-            o.tf = ds.defaultTf;
-            o.presets = context_->presetNames;
-            reply(message, o);
-            wake = true;
-          },
-          [&](const protocol::CloseDataset&) {
-            requireViewing("close");
-            {
-              std::lock_guard lock(channel_->mutex);
-              channel_->dataset = -1;
-              ++channel_->datasetGeneration;
-            }
-            state_ = State::kReady;
-            reply(message, protocol::Closed{});
-            wake = true;
-          },
-          [&](const protocol::CameraMsg& m) {
-            requireViewing("camera");
-            const render::Camera camera = fromMessage(m);
-            try {
-              render::CameraFrame check(camera, 64, 64);
-            } catch (const render::Error& e) {
-              throw ProtocolError(Errc::kBadCamera, e.what());
-            }
-            std::lock_guard lock(channel_->mutex);
-            ViewRequest& view = channel_->views[std::size_t(ViewKind::k3d)];
-            view.camera = camera;
-            ++view.version;
-            view.requestId = requestId;
-            view.changedAt = now;
-            wake = true;
-          },
-          [&](const protocol::TfMsg& m) {
-            requireViewing("tf");
-            auto tf = resolveTf(m);
-            std::lock_guard lock(channel_->mutex);
-            channel_->tf = std::move(tf);
-            channel_->touchAllLocked(requestId, now);
-            wake = true;
-          },
-          [&](const protocol::ModeMsg& m) {
-            requireViewing("mode");
-            std::lock_guard lock(channel_->mutex);
-            channel_->mode = m.mode == protocol::Mode::kMip   ? render::RenderMode::kMip
-                             : m.mode == protocol::Mode::kIso ? render::RenderMode::kIso
-                                                              : render::RenderMode::kDvr;
-            channel_->iso = m.iso.value_or(std::numeric_limits<double>::quiet_NaN());
-            if (m.shading) channel_->shading = *m.shading;
-            channel_->touchAllLocked(requestId, now);
-            wake = true;
-          },
-          [&](const protocol::QualityMsg& m) {
-            requireViewing("quality");
-            std::lock_guard lock(channel_->mutex);
-            Quality& q = channel_->quality;
-            if (m.lodTolerance) q.lodTolerance = *m.lodTolerance;
-            if (m.step) q.step = *m.step;
-            if (m.ert) q.ert = *m.ert;
-            if (m.jpegQuality) q.jpegQuality = *m.jpegQuality;
-            if (m.interactionQuality) q.interactionQuality = *m.interactionQuality;
-            if (m.interactionScale) q.interactionScale = *m.interactionScale;
-            if (m.interactionLod) q.interactionLod = *m.interactionLod;
-            if (m.stillMs) q.stillMs = *m.stillMs;
-            if (m.lossless) q.lossless = *m.lossless;
-            if (m.interactionBudgetMs) q.interactionBudgetMs = *m.interactionBudgetMs;
-            channel_->touchAllLocked(requestId, now);
-            wake = true;
-          },
-          [&](const protocol::ResizeMsg& m) {
-            requireViewing("resize");
-            std::lock_guard lock(channel_->mutex);
-            ViewRequest& view = channel_->views[std::size_t(m.view)];
-            view.width = m.width;
-            view.height = m.height;
-            ++view.version;
-            view.requestId = requestId;
-            view.changedAt = now;
-            wake = true;
-          },
-          [&](const protocol::SliceMsg& m) {
-            requireViewing("slice");
-            std::lock_guard lock(channel_->mutex);
-            ViewRequest& view = channel_->views[std::size_t(m.view)];
-            view.enabled = m.enabled;
-            view.slicePosition = m.position;
-            ++view.version;
-            view.requestId = requestId;
-            view.changedAt = now;
-            wake = true;
-          },
-          [&](const protocol::Ack& ack) {
-            requireViewing("ack");
-            const std::uint32_t upTo = std::min(ack.frame, lastSentFrame_);
-            if (upTo > lastAckedFrame_) {
-              releaseCredits(int(upTo - lastAckedFrame_));
-              lastAckedFrame_ = upTo;
-            }
-          },
-          [&](const protocol::StatsRequest&) {
-            requireReady("stats");
-            const RenderCounters c = context_->renderService->counters();
-            protocol::StatsReply s;
-            s.framesSent = framesSent_;
-            s.bytesSent = bytesSent_;
-            s.framesDropped = framesDropped_;
-            {
-              std::lock_guard lock(channel_->mutex);
-              s.framesInFlight = channel_->framesInFlight;
-            }
-            {
-              std::lock_guard lock(context_->sessionsMutex);
-              s.sessions = context_->sessions.size();
-            }
-            s.framesRendered = c.framesRendered;
-            s.renderQueue = c.renderQueue;
-            s.slots = c.slots;
-            s.resident = c.resident;
-            s.hits = c.hits;
-            s.misses = c.misses;
-            s.uploads = c.uploads;
-            s.evictions = c.evictions;
-            s.atlasBytes = c.atlasBytes;
-            s.cpuHits = c.cpuHits;
-            s.cpuMisses = c.cpuMisses;
-            s.cpuResidentBytes = c.cpuResidentBytes;
-            reply(message, s);
-          },
-      },
-      message.body);
+  std::visit(Overloaded{
+                 [&](const protocol::Hello& hello) {
+                   if (state_ != State::kConnected)
+                     throw ProtocolError(Errc::kBadState, "'hello' was already received");
+                   if (std::find(hello.protocols.begin(), hello.protocols.end(),
+                                 protocol::kVersion) == hello.protocols.end()) {
+                     sendError(Errc::kUnsupportedVersion,
+                               fmt::format("this server speaks protocol version {} only",
+                                           protocol::kVersion),
+                               message.id);
+                     closeWith("unsupported_version", websocket::close_code::policy_error);
+                     return;
+                   }
+                   if (!context_->config.token.empty() &&
+                       !sameToken(hello.token, context_->config.token)) {
+                     sendError(Errc::kUnauthorized,
+                               hello.token.empty() ? "this server needs a token (hello.token)"
+                                                   : "wrong token",
+                               message.id);
+                     closeWith("unauthorized", websocket::close_code::policy_error);
+                     return;
+                   }
+                   state_ = State::kReady;
+                   handshakeTimer_.cancel();
+                   protocol::Welcome w;
+                   w.server = "volstream " VS_VERSION;
+                   w.session = channel_->id;
+                   w.limits.maxMessageBytes = context_->limits.maxMessageBytes;
+                   w.limits.maxImageEdge = context_->limits.maxImageEdge;
+                   w.limits.maxTfPoints = context_->limits.maxTfPoints;
+                   w.limits.maxFramesInFlight = context_->config.maxFramesInFlight;
+                   context_->renderService->attach(channel_);
+                   reply(message, w);
+                 },
+                 [&](const protocol::ListDatasets&) {
+                   requireReady("list");
+                   protocol::Datasets d;
+                   for (const Dataset& ds : context_->catalog->datasets())
+                     d.datasets.push_back(ds.info);
+                   reply(message, d);
+                 },
+                 [&](const protocol::Open& open) {
+                   requireReady("open");
+                   const int index = context_->catalog->find(open.dataset);
+                   if (index < 0) {
+                     std::vector<std::string> names;
+                     for (const Dataset& ds : context_->catalog->datasets())
+                       names.push_back(ds.name);
+                     throw ProtocolError(Errc::kUnknownDataset,
+                                         fmt::format("no dataset '{}' (datasets: {})", open.dataset,
+                                                     fmt::join(names, ", ")));
+                   }
+                   const Dataset& ds = context_->catalog->datasets()[std::size_t(index)];
+                   protocol::TfMsg preset;
+                   preset.preset = ds.defaultTf;
+                   auto tf = resolveTf(preset);
+                   {
+                     std::lock_guard lock(channel_->mutex);
+                     channel_->dataset = index;
+                     ++channel_->datasetGeneration;
+                     channel_->tf = std::move(tf);
+                     channel_->mode = render::RenderMode::kDvr;
+                     channel_->iso = std::numeric_limits<double>::quiet_NaN();
+                     channel_->shading = false;
+                     channel_->quality = Quality{};
+                     for (int v = 0; v < protocol::kViewCount; ++v) {
+                       ViewRequest& view = channel_->views[std::size_t(v)];
+                       const bool is3d = v == int(ViewKind::k3d);
+                       view.enabled = is3d;
+                       view.camera = ds.defaultCamera;
+                       view.width = view.height = is3d ? 512 : 256;
+                       view.slicePosition = 0.5;
+                     }
+                     channel_->touchAllLocked(requestId, now);
+                   }
+                   state_ = State::kViewing;
+                   protocol::Opened o;
+                   o.dataset = ds.info;
+                   o.camera = toMessage(ds.defaultCamera);
+                   o.tf = ds.defaultTf;
+                   o.presets = context_->presetNames;
+                   reply(message, o);
+                   wake = true;
+                 },
+                 [&](const protocol::CloseDataset&) {
+                   requireViewing("close");
+                   {
+                     std::lock_guard lock(channel_->mutex);
+                     channel_->dataset = -1;
+                     ++channel_->datasetGeneration;
+                   }
+                   state_ = State::kReady;
+                   reply(message, protocol::Closed{});
+                   wake = true;
+                 },
+                 [&](const protocol::CameraMsg& m) {
+                   requireViewing("camera");
+                   const render::Camera camera = fromMessage(m);
+                   try {
+                     render::CameraFrame check(camera, 64, 64);
+                   } catch (const render::Error& e) {
+                     throw ProtocolError(Errc::kBadCamera, e.what());
+                   }
+                   std::lock_guard lock(channel_->mutex);
+                   ViewRequest& view = channel_->views[std::size_t(ViewKind::k3d)];
+                   view.camera = camera;
+                   view.touch(requestId, now);
+                   wake = true;
+                 },
+                 [&](const protocol::TfMsg& m) {
+                   requireViewing("tf");
+                   auto tf = resolveTf(m);
+                   std::lock_guard lock(channel_->mutex);
+                   channel_->tf = std::move(tf);
+                   channel_->touchAllLocked(requestId, now);
+                   wake = true;
+                 },
+                 [&](const protocol::ModeMsg& m) {
+                   requireViewing("mode");
+                   std::lock_guard lock(channel_->mutex);
+                   channel_->mode = m.mode == protocol::Mode::kMip   ? render::RenderMode::kMip
+                                    : m.mode == protocol::Mode::kIso ? render::RenderMode::kIso
+                                                                     : render::RenderMode::kDvr;
+                   channel_->iso = m.iso.value_or(std::numeric_limits<double>::quiet_NaN());
+                   if (m.shading) channel_->shading = *m.shading;
+                   channel_->touchAllLocked(requestId, now);
+                   wake = true;
+                 },
+                 [&](const protocol::QualityMsg& m) {
+                   requireViewing("quality");
+                   std::lock_guard lock(channel_->mutex);
+                   Quality& q = channel_->quality;
+                   if (m.lodTolerance) q.lodTolerance = *m.lodTolerance;
+                   if (m.step) q.step = *m.step;
+                   if (m.ert) q.ert = *m.ert;
+                   if (m.jpegQuality) q.jpegQuality = *m.jpegQuality;
+                   if (m.interactionQuality) q.interactionQuality = *m.interactionQuality;
+                   if (m.interactionScale) q.interactionScale = *m.interactionScale;
+                   if (m.interactionLod) q.interactionLod = *m.interactionLod;
+                   if (m.stillMs) q.stillMs = *m.stillMs;
+                   if (m.lossless) q.lossless = *m.lossless;
+                   if (m.interactionBudgetMs) q.interactionBudgetMs = *m.interactionBudgetMs;
+                   channel_->touchAllLocked(requestId, now);
+                   wake = true;
+                 },
+                 [&](const protocol::ResizeMsg& m) {
+                   requireViewing("resize");
+                   std::lock_guard lock(channel_->mutex);
+                   ViewRequest& view = channel_->views[std::size_t(m.view)];
+                   view.width = m.width;
+                   view.height = m.height;
+                   view.touch(requestId, now);
+                   wake = true;
+                 },
+                 [&](const protocol::SliceMsg& m) {
+                   requireViewing("slice");
+                   std::lock_guard lock(channel_->mutex);
+                   ViewRequest& view = channel_->views[std::size_t(m.view)];
+                   view.enabled = m.enabled;
+                   view.slicePosition = m.position;
+                   view.touch(requestId, now);
+                   wake = true;
+                 },
+                 [&](const protocol::Ack& ack) {
+                   requireViewing("ack");
+                   const std::uint32_t upTo = std::min(ack.frame, lastSentFrame_);
+                   if (upTo > lastAckedFrame_) {
+                     releaseCredits(int(upTo - lastAckedFrame_));
+                     lastAckedFrame_ = upTo;
+                   }
+                 },
+                 [&](const protocol::StatsRequest&) {
+                   requireReady("stats");
+                   const RenderCounters c = context_->renderService->counters();
+                   protocol::StatsReply s;
+                   s.framesSent = framesSent_;
+                   s.bytesSent = bytesSent_;
+                   s.framesDropped = framesDropped_;
+                   {
+                     std::lock_guard lock(channel_->mutex);
+                     s.framesInFlight = channel_->framesInFlight;
+                   }
+                   {
+                     std::lock_guard lock(context_->sessionsMutex);
+                     s.sessions = context_->sessions.size();
+                   }
+                   s.framesRendered = c.framesRendered;
+                   s.renderQueue = c.renderQueue;
+                   s.slots = c.slots;
+                   s.resident = c.resident;
+                   s.hits = c.hits;
+                   s.misses = c.misses;
+                   s.uploads = c.uploads;
+                   s.evictions = c.evictions;
+                   s.atlasBytes = c.atlasBytes;
+                   s.cpuHits = c.cpuHits;
+                   s.cpuMisses = c.cpuMisses;
+                   s.cpuResidentBytes = c.cpuResidentBytes;
+                   reply(message, s);
+                 },
+             },
+             message.body);
   if (wake) context_->renderService->wake();
 }
 
@@ -486,15 +480,13 @@ void WebSocketSession::write() {
     const std::uint8_t le[4] = {std::uint8_t(id), std::uint8_t(id >> 8), std::uint8_t(id >> 16),
                                 std::uint8_t(id >> 24)};
     std::memcpy(o.frame.data() + 8, le, 4);
-    ws_.async_write(net::buffer(o.frame), [self = shared_from_this()](beast::error_code ec,
-                                                                      std::size_t) {
-      self->onWrite(ec);
-    });
+    ws_.async_write(
+        net::buffer(o.frame),
+        [self = shared_from_this()](beast::error_code ec, std::size_t) { self->onWrite(ec); });
   } else {
-    ws_.async_write(net::buffer(o.text), [self = shared_from_this()](beast::error_code ec,
-                                                                     std::size_t) {
-      self->onWrite(ec);
-    });
+    ws_.async_write(
+        net::buffer(o.text),
+        [self = shared_from_this()](beast::error_code ec, std::size_t) { self->onWrite(ec); });
   }
 }
 

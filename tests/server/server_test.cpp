@@ -9,11 +9,11 @@
 #include <random>
 #include <thread>
 
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 #include <png.h>
 #include <boost/asio/connect.hpp>
 #include <boost/beast/http.hpp>
-#include <fmt/format.h>
 
 #include <volstream/brickstore/builder.h>
 #include <volstream/brickstore/phantom.h>
@@ -130,7 +130,8 @@ class Viewer {
     std::vector<std::uint8_t> payload;
   };
   // Frames until the final frame answering `requestId` (each acknowledged).
-  std::optional<ReceivedFrame> waitFinal(std::uint32_t requestId, std::chrono::milliseconds timeout = 30s) {
+  std::optional<ReceivedFrame> waitFinal(std::uint32_t requestId,
+                                         std::chrono::milliseconds timeout = 30s) {
     const auto deadline = std::chrono::steady_clock::now() + timeout;
     while (std::chrono::steady_clock::now() < deadline) {
       auto m = ws_.next(100ms);
@@ -203,7 +204,8 @@ std::vector<std::uint8_t> decodePng(const std::vector<std::uint8_t>& bytes, int&
   return rgb;
 }
 
-ServerConfig phantomConfig(const TestDir& dir, const std::string& spec = "phantom:shepp-logan:48x48x48:u8") {
+ServerConfig phantomConfig(const TestDir& dir,
+                           const std::string& spec = "phantom:shepp-logan:48x48x48:u8") {
   ServerConfig config;
   config.datasets.push_back({"phantom", buildPhantom(dir, "phantom", spec)});
   return config;
@@ -285,7 +287,8 @@ TEST(Server, OrbitFramesMatchTheRendererWithinOneLevel) {
     double sq = 0;
     for (std::size_t p = 0; p < std::size_t(w) * h; ++p)
       for (int c = 0; c < 3; ++c) {
-        const int d = std::abs(int(rgb[p * 3 + std::size_t(c)]) - int(rgba[p * 4 + std::size_t(c)]));
+        const int d =
+            std::abs(int(rgb[p * 3 + std::size_t(c)]) - int(rgba[p * 4 + std::size_t(c)]));
         maxDiff = std::max(maxDiff, d);
         sq += double(d) * d;
       }
@@ -365,17 +368,23 @@ TEST(Server, ABurstOfCamerasCoalescesAndTheLastOneIsAnswered) {
   EXPECT_EQ(last->header.requestId, 1099u);
 }
 
-// Progressive refinement: a slow view answers a change with a reduced
-// interaction frame first (then the final one); a view that renders within
-// interaction_budget_ms gets full frames at once.
-TEST(Server, InteractionFramesComeFirstOnlyWhereFullFramesAreSlow) {
+// Progressive refinement: a slow view in motion answers a change with a
+// reduced interaction frame first (then the final one); a single change, or a
+// view that renders within interaction_budget_ms, gets a full frame at once.
+TEST(Server, InteractionFramesComeFirstOnlyWhileMovingAndSlow) {
   TestDir dir;
   TestServer server(phantomConfig(dir));
   Viewer viewer(server.port());
   const protocol::Opened opened = viewer.openFirst();
   viewer.send(protocol::ResizeMsg{protocol::ViewKind::k3d, 128, 128}, 4);
   ASSERT_TRUE(viewer.waitFinal(4));
-  auto firstFrameAfter = [&](std::uint32_t id) -> std::optional<protocol::FrameHeader> {
+  // Two cameras 20 ms apart (a drag), or one alone.
+  auto firstFrameAfter = [&](std::uint32_t id,
+                             bool moving = true) -> std::optional<protocol::FrameHeader> {
+    if (moving) {
+      viewer.send(orbit(opened, int(id) + 1, 64));
+      std::this_thread::sleep_for(20ms);
+    }
     viewer.send(orbit(opened, int(id), 64), id);
     const auto deadline = std::chrono::steady_clock::now() + 20s;
     while (std::chrono::steady_clock::now() < deadline)
@@ -395,6 +404,12 @@ TEST(Server, InteractionFramesComeFirstOnlyWhereFullFramesAreSlow) {
   EXPECT_EQ(reduced->width, 64);  // interaction_scale 0.5
   EXPECT_EQ(reduced->encoding, protocol::Encoding::kJpeg);
   EXPECT_TRUE(viewer.waitFinal(6));
+  std::this_thread::sleep_for(300ms);  // still for longer than still_ms
+  const auto single = firstFrameAfter(9, /*moving=*/false);
+  ASSERT_TRUE(single);
+  EXPECT_NE(single->kind, FrameKind::kInteraction);
+  EXPECT_EQ(single->width, 128);
+  EXPECT_TRUE(viewer.waitFinal(9));
 
   protocol::QualityMsg fast;
   fast.interactionBudgetMs = 10000;
@@ -624,7 +639,8 @@ TEST(Server, SixteenConcurrentClientsWithRandomChanges) {
           } else {
             viewer.send(orbit(opened, int(rng() % 360), 360), ++id);
           }
-          const auto until = std::chrono::steady_clock::now() + std::chrono::milliseconds(rng() % 200);
+          const auto until =
+              std::chrono::steady_clock::now() + std::chrono::milliseconds(rng() % 200);
           while (std::chrono::steady_clock::now() < until)
             if (auto m = viewer.ws().next(20ms); m && m->binary) viewer.onFrame(*m);
         }
@@ -646,9 +662,10 @@ TEST(Server, SixteenConcurrentClientsWithRandomChanges) {
   const double growthMb = (rssMax - rssBefore) / 1e6;
   EXPECT_LT(growthMb, 400.0);
   EXPECT_LE(*hi, 3 * std::max(*lo, 1)) << "unfair: frames per client " << *lo << ".." << *hi;
-  std::printf("16 clients, %.0f s: frames per client min %d max %d, RSS %.0f MB before, %.0f MB "
-              "at most (+%.0f MB)\n",
-              seconds, *lo, *hi, rssBefore / 1e6, rssMax / 1e6, growthMb);
+  std::printf(
+      "16 clients, %.0f s: frames per client min %d max %d, RSS %.0f MB before, %.0f MB "
+      "at most (+%.0f MB)\n",
+      seconds, *lo, *hi, rssBefore / 1e6, rssMax / 1e6, growthMb);
 }
 
 }  // namespace
