@@ -86,9 +86,9 @@ class ServeProcess {
 
 std::string buildStore(const TestDir& dir) {
   const std::string store = dir.file("phantom.vbs");
-  const Output b = runCommand(std::string(VS_CLI_PATH) +
-                                  " build phantom:shepp-logan:48x48x48:u8 --brick 16 -o " + store,
-                              dir);
+  const Output b = runCommand(
+      std::string(VS_CLI_PATH) + " build phantom:shepp-logan:48x48x48:u8 --brick 16 -o " + store,
+      dir);
   EXPECT_EQ(b.status, 0) << b.err;
   return store;
 }
@@ -106,8 +106,7 @@ TEST(ServeCli, PrintsTheUrlFirstStreamsToTheClientAndExitsZeroOnSigterm) {
   EXPECT_NE(list.out.find("phantom"), std::string::npos) << list.out;
 
   const std::string out = dir.file("orbit");
-  const Output orbit =
-      runCommand(client + " " + url + " --orbit 3 --size 64 64 --out " + out, dir);
+  const Output orbit = runCommand(client + " " + url + " --orbit 3 --size 64 64 --out " + out, dir);
   ASSERT_EQ(orbit.status, 0) << orbit.err;
   for (int i = 0; i < 3; ++i) {
     const auto frame = std::filesystem::path(out) / ("frame_000" + std::to_string(i) + ".png");
@@ -147,8 +146,8 @@ TEST(ServeCli, PublicAddressWithoutTokenIsAOneLineError) {
 
 TEST(ServeCli, AMissingStoreIsAOneLineError) {
   TestDir dir;
-  const Output r = runCommand(
-      std::string(VS_CLI_PATH) + " serve " + dir.file("absent.vbs") + " --port 0", dir);
+  const Output r =
+      runCommand(std::string(VS_CLI_PATH) + " serve " + dir.file("absent.vbs") + " --port 0", dir);
   EXPECT_NE(r.status, 0);
   EXPECT_EQ(r.err.rfind("error: ", 0), 0u) << r.err;
   EXPECT_EQ(std::count(r.err.begin(), r.err.end(), '\n'), 1) << r.err;
