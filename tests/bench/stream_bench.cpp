@@ -8,13 +8,16 @@
 //   stream_bench [--datasets ch2better,phantom] [--sizes 512,1024] [--clients 1,4,16]
 //                [--seconds S] [--changes M] [--work-dir DIR] [--json PATH] [--quick]
 //                [--encode-runs N] [--shading] [--no-encode]
+//                [--interaction-scale X] [--interaction-lod Y]
 //
 // Datasets: `ch2better` (/usr/share/mricron/templates/ch2better.nii.gz built into
 // a store once, cached in --work-dir) with the VTK/ParaView peers' scene
 // (../shared/peers/README.md: TF preset vtk-mri, the peers' camera), and
 // `phantom` (phantom:shepp-logan:256x256x256:u8, preset shepp-logan, the same
 // camera construction). --shading: DVR with Blinn-Phong shading (a `mode`
-// message after open; rows labelled DATASET-sh).
+// message after open; rows labelled DATASET-sh). --interaction-scale and
+// --interaction-lod send a `quality` message after open (default: the
+// server's 0.5 and 4).
 //
 // Per configuration (dataset x size x clients), after a resize and its final
 // frame:
@@ -341,9 +344,10 @@ class Viewer {
       auto e = next(100ms);
       if (!e || !e->text) continue;
       if (auto* t = std::get_if<T>(&e->text->body)) return *t;
-      if (std::holds_alternative<pr::ErrorMsg>(e->text->body))
-        throw std::runtime_error("error reply instead of " +
-                                 std::string(pr::messageType(e->text->body)));
+      if (const auto* err = std::get_if<pr::ErrorMsg>(&e->text->body))
+        throw std::runtime_error(fmt::format("error reply ({}: {}) instead of {}",
+                                             pr::toString(err->code), err->message,
+                                             pr::messageType(pr::ServerBody{T{}})));
     }
     throw std::runtime_error("no reply in time");
   }
@@ -375,6 +379,8 @@ struct RunParams {
   int size = 512, clients = 1, changes = 10;
   double seconds = 5;
   bool shading = false;  // DVR with Blinn-Phong shading (mode message)
+  // A quality message after open when set (PROTOCOL.md `quality`).
+  std::optional<double> interactionScale, interactionLod;
 };
 
 /// One client's whole configuration; `sync` separates the phases so that every
@@ -398,6 +404,12 @@ void runClient(std::uint16_t port, const RunParams& p, int index, std::barrier<>
     const std::uint32_t resizeId = nextId++;
     v.send(pr::ResizeMsg{pr::ViewKind::k3d, p.size, p.size}, resizeId);
     if (p.shading) v.send(pr::ModeMsg{pr::Mode::kDvr, std::nullopt, true}, nextId++);
+    if (p.interactionScale || p.interactionLod) {
+      pr::QualityMsg q;
+      q.interactionScale = p.interactionScale;
+      q.interactionLod = p.interactionLod;
+      v.send(q, nextId++);
+    }
     // The first camera (view 0) settles before the phases start.
     const std::uint32_t settleId = nextId++;
     v.send(peerCamera(opened.dataset, 0), settleId);
@@ -409,8 +421,8 @@ void runClient(std::uint16_t port, const RunParams& p, int index, std::barrier<>
     auto record = [&](const FrameRecord& f) { r.frames.push_back(f); };
     for (int k = 0; k < p.changes; ++k) {
       // A new azimuth for every change and client: 10-degree steps (the peers'
-      // orbit), each client starting elsewhere.
-      const double azimuth = 10.0 * double((1 + k + index * 7) % 36);
+      // orbit), each client starting elsewhere, never the settle camera's 0.
+      const double azimuth = 10.0 * double(1 + (k + index * 7) % 35);
       const std::uint32_t id = nextId++;
       ChangeResult c;
       const auto t0 = Clock::now();
@@ -609,34 +621,37 @@ struct ConfigResult {
                                                {"server_frames_rendered", c.stats.framesRendered}}
                                         : json()}});
     }
-    return {{"dataset", params.dataset},
-            {"size", params.size},
-            {"clients", params.clients},
-            {"shading", params.shading},
-            {"changes_per_client", params.changes},
-            {"rotation_seconds", params.seconds},
-            {"load_average_before", loadBefore},
-            {"own_cores", cpu.ownCores},
-            {"other_cores", cpu.otherCores},
-            {"wall_s", wallSeconds},
-            {"errors", errors},
-            {"still",
-             {{"first_frame_ms", dist(first)},
-              {"converged_ms", dist(converged)},
-              {"final_ms", dist(finals)},
-              {"timeouts", timeouts},
-              {"frame_sequences", sequences},
-              {"client_final_p50_ms", clientFinalP50}}},
-            {"rotation",
-             {{"fps_per_client", fps},
-              {"fps_min", num(fpsMin)},
-              {"fps_median", num(fpsMedian)},
-              {"fps_max", num(fpsMax)},
-              {"fps_max_over_min", num(fpsRatio)},
-              {"first_frame_ms", dist(motion)}}},
-            {"frames_by_kind", kindsJson},
-            {"render_ms_full_size_p50", num(renderFullP50)},
-            {"per_client", perClient}};
+    return {
+        {"dataset", params.dataset},
+        {"size", params.size},
+        {"clients", params.clients},
+        {"shading", params.shading},
+        {"interaction_scale", params.interactionScale ? json(*params.interactionScale) : json()},
+        {"interaction_lod", params.interactionLod ? json(*params.interactionLod) : json()},
+        {"changes_per_client", params.changes},
+        {"rotation_seconds", params.seconds},
+        {"load_average_before", loadBefore},
+        {"own_cores", cpu.ownCores},
+        {"other_cores", cpu.otherCores},
+        {"wall_s", wallSeconds},
+        {"errors", errors},
+        {"still",
+         {{"first_frame_ms", dist(first)},
+          {"converged_ms", dist(converged)},
+          {"final_ms", dist(finals)},
+          {"timeouts", timeouts},
+          {"frame_sequences", sequences},
+          {"client_final_p50_ms", clientFinalP50}}},
+        {"rotation",
+         {{"fps_per_client", fps},
+          {"fps_min", num(fpsMin)},
+          {"fps_median", num(fpsMedian)},
+          {"fps_max", num(fpsMax)},
+          {"fps_max_over_min", num(fpsRatio)},
+          {"first_frame_ms", dist(motion)}}},
+        {"frames_by_kind", kindsJson},
+        {"render_ms_full_size_p50", num(renderFullP50)},
+        {"per_client", perClient}};
   }
 };
 
@@ -845,6 +860,7 @@ static int run(int argc, char** argv) {
   int changes = 10, encodeRuns = 20;
   bool quick = false, secondsGiven = false, sizesGiven = false, clientsGiven = false;
   bool shading = false, encode = true;
+  std::optional<double> interactionScale, interactionLod;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto next = [&]() -> std::string {
@@ -873,12 +889,17 @@ static int run(int argc, char** argv) {
       shading = true;
     else if (a == "--no-encode")
       encode = false;
+    else if (a == "--interaction-scale")
+      interactionScale = std::stod(next());
+    else if (a == "--interaction-lod")
+      interactionLod = std::stod(next());
     else {
       fmt::print(stderr,
                  "usage: stream_bench [--datasets ch2better,phantom] [--sizes 512,1024] "
                  "[--clients 1,4,16]\n"
                  "  [--seconds S] [--changes M] [--work-dir DIR] [--json PATH] [--quick] "
-                 "[--encode-runs N] [--shading] [--no-encode]\n");
+                 "[--encode-runs N] [--shading] [--no-encode]\n"
+                 "  [--interaction-scale X] [--interaction-lod Y]\n");
       return 2;
     }
   }
@@ -907,7 +928,11 @@ static int run(int argc, char** argv) {
       "GiB "
       "CPU cache, 2 encoders, 2 I/O threads, 2 frames in flight, still_ms 170); load average {}\n",
       ::sysconf(_SC_NPROCESSORS_ONLN), datasetsArg, sizesArg, clientsArg, changes, seconds,
-      shading ? "DVR shaded (Blinn-Phong)" : "DVR unshaded", loadAverage());
+      fmt::format("{}; interaction scale {} LOD factor {}",
+                  shading ? "DVR shaded (Blinn-Phong)" : "DVR unshaded",
+                  interactionScale ? fmt::format("{:g}", *interactionScale) : "0.5 (default)",
+                  interactionLod ? fmt::format("{:g}", *interactionLod) : "4 (default)"),
+      loadAverage());
   fmt::print(
       "latencies in ms from the camera message to the frame on the client: first = first frame "
       "of that request id, converged = first complete full-size frame, final = the lossless PNG; "
@@ -938,13 +963,14 @@ static int run(int argc, char** argv) {
     // Warm-up: one client loads the store into the caches (a full orbit at the
     // first size) so that the first configuration does not pay for it alone.
     {
-      RunParams warm{name, sizes.front(), 1, 4, 0.5, shading};
+      RunParams warm{name, sizes.front(), 1, 4, 0.5, shading, interactionScale, interactionLod};
       fmt::print(stderr, "stream_bench: {}: warm-up\n", name);
       runConfig(server.port(), warm);
     }
     for (int size : sizes)
       for (int clients : clientCounts) {
-        RunParams p{name, size, clients, changes, seconds, shading};
+        RunParams p{name,    size,    clients,          changes,
+                    seconds, shading, interactionScale, interactionLod};
         fmt::print(stderr, "stream_bench: {} {}^2 {} client(s): load average {} ...\n", name, size,
                    clients, loadAverage());
         ConfigResult r = runConfig(server.port(), p);
@@ -1073,10 +1099,22 @@ static int run(int argc, char** argv) {
   for (const auto& r : results)
     if (r.params.clients > 1)
       fmt::print(
-          "  fairness {} {}^2 {} clients: rotation fps max/min = {}; still final p50 per client "
-          "min/max = {}/{} ms\n",
+          "  fairness {} {}^2 {} clients: rotation fps max/min = {} (frames per client in {:g} s: "
+          "{}; all clients {:.1f} fps); still final p50 per client min/max = {}/{} ms\n",
           r.params.shading ? r.params.dataset + "-sh" : r.params.dataset, r.params.size,
           r.params.clients, std::isfinite(r.fpsRatio) ? fmt::format("{:.2f}", r.fpsRatio) : "-",
+          r.params.seconds,
+          [&] {
+            std::string v;
+            for (const auto& c : r.clients)
+              v += (v.empty() ? "" : ",") + std::to_string(c.rotationFrames);
+            return v;
+          }(),
+          [&] {
+            double sum = 0;
+            for (double f : r.fps) sum += f;
+            return sum;
+          }(),
           fmtMs(*std::min_element(r.clientFinalP50.begin(), r.clientFinalP50.end())),
           fmtMs(*std::max_element(r.clientFinalP50.begin(), r.clientFinalP50.end())));
 
