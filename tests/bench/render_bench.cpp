@@ -69,6 +69,8 @@ using Clock = std::chrono::steady_clock;
 
 namespace {
 
+using volstream::testing::CpuSnapshot;
+using volstream::testing::cpuSnapshot;
 using volstream::testing::mean;
 using volstream::testing::median;
 using volstream::testing::peakRssBytes;
@@ -85,28 +87,6 @@ std::vector<std::string> splitList(const std::string& s) {
 }
 
 // ---- CPU accounting: how many cores other processes kept busy meanwhile ----
-
-struct CpuSnapshot {
-  double machineBusy = 0;  // CPU-seconds of the whole machine (user nice system irq softirq steal)
-  double own = 0;          // CPU-seconds of this process, llvmpipe's threads included
-};
-
-CpuSnapshot cpuSnapshot() {
-  CpuSnapshot s;
-  if (std::FILE* f = std::fopen("/proc/stat", "r")) {
-    unsigned long long v[8] = {};
-    if (std::fscanf(f, "cpu %llu %llu %llu %llu %llu %llu %llu %llu", &v[0], &v[1], &v[2], &v[3],
-                    &v[4], &v[5], &v[6], &v[7]) == 8)
-      s.machineBusy =
-          double(v[0] + v[1] + v[2] + v[5] + v[6] + v[7]) / double(::sysconf(_SC_CLK_TCK));
-    std::fclose(f);
-  }
-  rusage ru{};
-  ::getrusage(RUSAGE_SELF, &ru);
-  s.own = double(ru.ru_utime.tv_sec + ru.ru_stime.tv_sec) +
-          1e-6 * double(ru.ru_utime.tv_usec + ru.ru_stime.tv_usec);
-  return s;
-}
 
 // ---- Images: 8-bit RGB over black, .npy (numpy's format 1.0) and PNG ----
 

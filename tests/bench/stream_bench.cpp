@@ -88,6 +88,10 @@ namespace pr = volstream::protocol;
 using Clock = std::chrono::steady_clock;
 using namespace std::chrono_literals;
 using nlohmann::json;
+using volstream::testing::CpuSnapshot;
+using volstream::testing::cpuSnapshot;
+using volstream::testing::CpuUse;
+using volstream::testing::cpuUse;
 using volstream::testing::median;
 using volstream::testing::WsTestClient;
 
@@ -132,38 +136,6 @@ std::string fmtMs(double v) {
 }
 
 // ---- Machine load: cores other processes kept busy, load average ----
-
-struct CpuSnapshot {
-  double machineBusy = 0;  // CPU-seconds of the whole machine
-  double own = 0;          // CPU-seconds of this process (server, llvmpipe, clients)
-  Clock::time_point at = Clock::now();
-};
-
-CpuSnapshot cpuSnapshot() {
-  CpuSnapshot s;
-  if (std::FILE* f = std::fopen("/proc/stat", "r")) {
-    unsigned long long v[8] = {};
-    if (std::fscanf(f, "cpu %llu %llu %llu %llu %llu %llu %llu %llu", &v[0], &v[1], &v[2], &v[3],
-                    &v[4], &v[5], &v[6], &v[7]) == 8)
-      s.machineBusy =
-          double(v[0] + v[1] + v[2] + v[5] + v[6] + v[7]) / double(::sysconf(_SC_CLK_TCK));
-    std::fclose(f);
-  }
-  rusage ru{};
-  ::getrusage(RUSAGE_SELF, &ru);
-  s.own = double(ru.ru_utime.tv_sec + ru.ru_stime.tv_sec) +
-          1e-6 * double(ru.ru_utime.tv_usec + ru.ru_stime.tv_usec);
-  return s;
-}
-
-struct CpuUse {
-  double ownCores = 0, otherCores = 0;
-};
-CpuUse cpuUse(const CpuSnapshot& a, const CpuSnapshot& b) {
-  const double wall = std::chrono::duration<double>(b.at - a.at).count();
-  if (!(wall > 0)) return {};
-  return {(b.own - a.own) / wall, ((b.machineBusy - a.machineBusy) - (b.own - a.own)) / wall};
-}
 
 std::string loadAverage() {
   std::ifstream in("/proc/loadavg");
@@ -1049,7 +1021,10 @@ static int run(int argc, char** argv) {
           "{:.2f}x the bytes -> keep {}\n",
           size, oiio85->ms / tj85->ms, oiio85->ms, tj85->ms,
           double(oiio85->bytes) / double(tj85->bytes),
-          tj85->ms <= oiio85->ms ? "libjpeg-turbo (tjCompress2)" : "OpenImageIO");
+          std::abs(oiio85->ms / tj85->ms - 1.0) < 0.05
+              ? "libjpeg-turbo (tjCompress2): the same within 5%, and already the server's"
+          : tj85->ms < oiio85->ms ? "libjpeg-turbo (tjCompress2)"
+                                  : "OpenImageIO");
     if (lp && op)
       fmt::print(
           "  {}^2 PNG: OpenImageIO default / libpng level 1 = {:.2f}x the time, {:.2f}x the "

@@ -2,9 +2,13 @@
 // repeated measurements, and the process's peak resident set.
 #pragma once
 
+#include <sys/resource.h>
+#include <unistd.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cstdint>
+#include <cstdio>
 #include <fstream>
 #include <limits>
 #include <string>
@@ -42,6 +46,40 @@ inline std::uint64_t peakRssBytes() {
   while (std::getline(s, line))
     if (line.rfind("VmHWM:", 0) == 0) return std::stoull(line.substr(6)) * 1024;
   return 0;
+}
+
+struct CpuSnapshot {
+  double machineBusy = 0;  // CPU-seconds of the whole machine
+  double own = 0;          // CPU-seconds of this process (server, llvmpipe, clients)
+  BenchClock::time_point at = BenchClock::now();
+};
+
+/// The machine's and this process's CPU time now (/proc/stat, getrusage).
+inline CpuSnapshot cpuSnapshot() {
+  CpuSnapshot s;
+  if (std::FILE* f = std::fopen("/proc/stat", "r")) {
+    unsigned long long v[8] = {};
+    if (std::fscanf(f, "cpu %llu %llu %llu %llu %llu %llu %llu %llu", &v[0], &v[1], &v[2], &v[3],
+                    &v[4], &v[5], &v[6], &v[7]) == 8)
+      s.machineBusy =
+          double(v[0] + v[1] + v[2] + v[5] + v[6] + v[7]) / double(::sysconf(_SC_CLK_TCK));
+    std::fclose(f);
+  }
+  rusage ru{};
+  ::getrusage(RUSAGE_SELF, &ru);
+  s.own = double(ru.ru_utime.tv_sec + ru.ru_stime.tv_sec) +
+          1e-6 * double(ru.ru_utime.tv_usec + ru.ru_stime.tv_usec);
+  return s;
+}
+
+struct CpuUse {
+  double ownCores = 0, otherCores = 0;
+};
+/// Cores this process and the rest of the machine kept busy between a and b.
+inline CpuUse cpuUse(const CpuSnapshot& a, const CpuSnapshot& b) {
+  const double wall = std::chrono::duration<double>(b.at - a.at).count();
+  if (!(wall > 0)) return {};
+  return {(b.own - a.own) / wall, ((b.machineBusy - a.machineBusy) - (b.own - a.own)) / wall};
 }
 
 }  // namespace volstream::testing
