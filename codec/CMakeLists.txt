@@ -10,6 +10,7 @@ add_library(volstream_codec
   src/wavelet_transform.cpp
   src/zfp_codec.cpp
   src/zstd_codec.cpp
+  src/zstd_frame.cpp
 )
 add_library(volstream::codec ALIAS volstream_codec)
 target_include_directories(volstream_codec PUBLIC

@@ -32,15 +32,12 @@
 #include <stdexcept>
 #include <thread>
 
-#include <zstd.h>
-#include <zstd_errors.h>
-
 #include <volstream/codec/check.h>
 #include <volstream/codec/codec.h>
 #include <volstream/codec/errc.h>
 
-#include "zstd_context.h"
 #include "params.h"
+#include "zstd_frame.h"
 
 namespace volstream::codec::detail {
 namespace {
@@ -71,7 +68,6 @@ constexpr std::uint8_t kFlagWideMeans = 0x02;
 constexpr std::uint8_t kFlagWideIndex8 = 0x04;
 constexpr std::uint8_t kFlagWideIndex64 = 0x08;
 constexpr std::uint8_t kKnownFlags = 0x0F;
-constexpr std::uint32_t kZstdFrameMagic = 0xFD2FB528;
 
 /// Octant (0..7, x fastest) of voxel v = (z*4 + y)*4 + x of a block.
 constexpr std::array<std::uint8_t, kBlockVoxels> kOctantOf = [] {
@@ -347,10 +343,7 @@ void octantVector(const double* x, double mean, float* d8) {
 }
 
 // ---------------------------------------------------------------------------
-// zstd helpers: per-thread contexts (costly to create, not thread-safe).
-
-using detail::threadCCtx;
-using detail::threadDCtx;
+// zstd body: the shared frame rules (zstd_frame.h).
 
 /// Per-thread buffer for a decompressed body (at most 6 bytes per block plus
 /// 12, far below the brick size).
@@ -362,23 +355,9 @@ std::span<std::byte> threadScratch(std::size_t size) {
 
 /// zstd frame of `body`, or empty if it would not be smaller.
 std::vector<std::byte> compressBody(std::span<const std::byte> body) {
-  std::vector<std::byte> frame(ZSTD_compressBound(body.size()));
-  ZSTD_CCtx* cctx = threadCCtx();
-  ZSTD_CCtx_reset(cctx, ZSTD_reset_session_and_parameters);
-  for (auto [param, value] :
-       {std::pair{ZSTD_c_compressionLevel, kZstdLevel}, std::pair{ZSTD_c_contentSizeFlag, 1},
-        std::pair{ZSTD_c_checksumFlag, 0}, std::pair{ZSTD_c_dictIDFlag, 0},
-        std::pair{ZSTD_c_nbWorkers, 0}})
-    VS_CHECK(!ZSTD_isError(ZSTD_CCtx_setParameter(cctx, param, value)));
-  const std::size_t written =
-      ZSTD_compress2(cctx, frame.data(), frame.size(), body.data(), body.size());
-  if (ZSTD_isError(written)) {
-    if (ZSTD_getErrorCode(written) == ZSTD_error_memory_allocation) throw std::bad_alloc();
-    throw std::runtime_error(std::string("vq: zstd compression failed: ") +
-                             ZSTD_getErrorName(written));
-  }
-  if (written >= body.size()) return {};
-  frame.resize(written);
+  std::vector<std::byte> frame;
+  compressFrame(body, kZstdLevel, frame, "vq");
+  if (frame.size() >= body.size()) return {};
   return frame;
 }
 
@@ -784,33 +763,12 @@ class VqCodec final : public Codec {
     return {};
   }
 
-  /// Checks and decompresses a zstd body of exactly `size` bytes (the same
-  /// checks, in the same order, as the zstd codec's frame).
+  /// Checks and decompresses a zstd body of exactly `size` bytes (the shared
+  /// frame rules of zstd_frame.h).
   static std::error_code decompressBody(std::span<const std::byte> frame, std::size_t size,
                                         std::span<const std::byte>& body) {
-    std::byte magic[4];
-    const std::uint32_t magicValue = kZstdFrameMagic;
-    std::memcpy(magic, &magicValue, sizeof magic);
-    if (std::memcmp(frame.data(), magic, std::min(frame.size(), sizeof magic)) != 0)
-      return Errc::kCorruptEntropy;
-    if (frame.size() < sizeof magic) return Errc::kTruncatedPayload;
-    const std::size_t frameSize = ZSTD_findFrameCompressedSize(frame.data(), frame.size());
-    if (ZSTD_isError(frameSize))
-      return ZSTD_getErrorCode(frameSize) == ZSTD_error_srcSize_wrong ? Errc::kTruncatedPayload
-                                                                      : Errc::kCorruptEntropy;
-    if (frameSize != frame.size()) return Errc::kTrailingBytes;
-    const unsigned long long contentSize = ZSTD_getFrameContentSize(frame.data(), frame.size());
-    if (contentSize == ZSTD_CONTENTSIZE_ERROR) return Errc::kCorruptEntropy;
-    if (contentSize == ZSTD_CONTENTSIZE_UNKNOWN) return Errc::kLimitExceeded;
-    if (contentSize != size) return Errc::kSizeMismatch;
     const std::span<std::byte> target = threadScratch(size);
-    const std::size_t decoded =
-        ZSTD_decompressDCtx(threadDCtx(), target.data(), target.size(), frame.data(), frame.size());
-    if (ZSTD_isError(decoded)) {
-      if (ZSTD_getErrorCode(decoded) == ZSTD_error_memory_allocation) throw std::bad_alloc();
-      return Errc::kCorruptEntropy;
-    }
-    if (decoded != size) return Errc::kSizeMismatch;
+    if (const std::error_code ec = decompressFrame(frame, target)) return ec;
     body = target;
     return {};
   }

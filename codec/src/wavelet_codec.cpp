@@ -1,16 +1,20 @@
 // The "wavelet" codec (numeric id 3): a 3D separable lifting wavelet per brick,
-// dead-zone uniform quantisation and zstd over a run-length layout. Wavelet
-// compression of bricked volumes follows the course notes, ch. 48.1 (Nguyen &
-// Saupe's blockwise scheme: each brick is transformed and coded on its own, so
-// any brick decodes alone). Layout, arithmetic and what a decoder rejects:
-// brickstore/FORMAT.md, "Brick payloads", section "wavelet".
+// dead-zone uniform quantisation, and either octree set partitioning with an
+// adaptive binary range coder (kind 4, octree_coder.h; the default) or zstd
+// over a run-length layout (kinds 2 and 3). Wavelet compression of bricked
+// volumes follows the course notes, ch. 48.1 (Nguyen & Saupe's blockwise
+// scheme: each brick is transformed and coded on its own, so any brick decodes
+// alone). Layout, arithmetic and what a decoder rejects: brickstore/FORMAT.md,
+// "Brick payloads", section "wavelet".
 //
 // | parameter | values          | default             | meaning                                |
 // |-----------|-----------------|---------------------|----------------------------------------|
 // | mode      | lossy, lossless | lossy               | lossless: integer CDF 5/3, bit-exact   |
-// | max_error | > 0             | 1 (if no psnr)      | guaranteed max abs error, every voxel  |
+// | max_error | > 0             | 1 (if no psnr/step) | guaranteed max abs error, every voxel  |
 // | psnr      | 1..200 (dB)     | -                   | target PSNR over the brick             |
 // | range     | > 0             | the brick's range   | range in the PSNR definition           |
+// | step      | > 0             | -                   | one quantiser step for every brick     |
+// | entropy   | octree, zstd    | octree              | lossy coefficients as kind 4 or kind 2 |
 // | levels    | 0..8            | min(4, shape allows)| decomposition levels                   |
 //
 // max_error is a guarantee: the encoder decodes what it wrote (with the exact
@@ -18,9 +22,10 @@
 // the bound, so every decoded voxel is within E of the original; for integer
 // types the bound holds after rounding, and an E below 1 means lossless. psnr
 // chooses the quantiser step by bisection so the brick's PSNR (20 log10(range /
-// RMSE) over its finite voxels) is at least the target. Non-finite f32 voxels
-// are filled from a neighbour before the transform and restored bit-exact from
-// an exception list; lossless mode keeps every bit of every voxel.
+// RMSE) over its finite voxels) is at least the target; step fixes it (no
+// bound). Non-finite f32 voxels are filled from a neighbour before the
+// transform and restored bit-exact from an exception list; lossless mode keeps
+// every bit of every voxel.
 #include <algorithm>
 #include <array>
 #include <bit>
@@ -32,23 +37,27 @@
 #include <optional>
 #include <stdexcept>
 
-#include <zstd.h>
-#include <zstd_errors.h>
-
 #include <volstream/codec/check.h>
 #include <volstream/codec/codec.h>
 #include <volstream/codec/errc.h>
 
-#include "zstd_context.h"
+#include "octree_coder.h"
 #include "params.h"
 #include "payload_io.h"
 #include "wavelet_transform.h"
+#include "zstd_frame.h"
 
 namespace volstream::codec::detail {
 namespace {
 
 /// Payload kinds (FORMAT.md "wavelet": byte 0).
-enum class Kind : std::uint8_t { kStored = 0, kConstant = 1, kLossy = 2, kLossless = 3 };
+enum class Kind : std::uint8_t {
+  kStored = 0,
+  kConstant = 1,
+  kLossy = 2,     ///< CDF 9/7, run-length tokens + zstd (the layout before kind 4)
+  kLossless = 3,  ///< CDF 5/3, run-length tokens + zstd
+  kOctree = 4,    ///< CDF 9/7, octree set partitioning + range coder (octree_coder.h)
+};
 
 constexpr int kDefaultLevels = 4;
 /// zstd level of the final frame; candidates are sized with the faster kTrialZstdLevel.
@@ -96,10 +105,12 @@ constexpr std::uint64_t varintBytes(std::uint64_t v) {
 // Settings.
 
 struct Settings {
-  enum class Mode { kMaxError, kPsnr, kLossless };
+  enum class Mode { kMaxError, kPsnr, kStep, kLossless };
   Mode mode = Mode::kMaxError;
   double maxError = 1.0;
   double psnr = 0;
+  double step = 0;     // kStep: the header step of every brick
+  bool octree = true;  // lossy coefficients as kind 4 (else kind 2)
   std::optional<double> range;
   int levels = -1;  // -1: min(kDefaultLevels, what the shape allows)
 };
@@ -222,56 +233,10 @@ std::error_code parseTokens(const WaveletPlan& plan, std::span<const std::uint8_
 }
 
 // ---------------------------------------------------------------------------
-// zstd helpers (same deterministic settings as the zstd codec).
-
-using detail::threadCCtx;
-using detail::threadDCtx;
+// zstd: the shared frame rules (zstd_frame.h).
 
 void zstdCompress(std::span<const std::uint8_t> content, int level, std::vector<std::byte>& out) {
-  const std::size_t start = out.size();
-  out.resize(start + ZSTD_compressBound(content.size()));
-  ZSTD_CCtx* cctx = threadCCtx();
-  ZSTD_CCtx_reset(cctx, ZSTD_reset_session_and_parameters);
-  for (auto [param, value] :
-       {std::pair{ZSTD_c_compressionLevel, level}, std::pair{ZSTD_c_contentSizeFlag, 1},
-        std::pair{ZSTD_c_checksumFlag, 0}, std::pair{ZSTD_c_dictIDFlag, 0},
-        std::pair{ZSTD_c_nbWorkers, 0}})
-    VS_CHECK(!ZSTD_isError(ZSTD_CCtx_setParameter(cctx, param, value)));
-  const std::size_t written =
-      ZSTD_compress2(cctx, out.data() + start, out.size() - start, content.data(), content.size());
-  if (ZSTD_isError(written)) {
-    if (ZSTD_getErrorCode(written) == ZSTD_error_memory_allocation) throw std::bad_alloc();
-    throw std::runtime_error(std::string("wavelet: zstd failed: ") + ZSTD_getErrorName(written));
-  }
-  out.resize(start + written);
-}
-
-/// Validates that `frame` is exactly one zstd frame declaring `contentSize`
-/// bytes and decodes it into `out` (contentSize bytes).
-std::error_code zstdDecompress(std::span<const std::byte> frame, std::uint64_t contentSize,
-                               std::uint8_t* out) {
-  constexpr std::uint8_t kMagic[4] = {0x28, 0xB5, 0x2F, 0xFD};
-  const std::size_t magicBytes = std::min<std::size_t>(frame.size(), 4);
-  for (std::size_t i = 0; i < magicBytes; ++i)
-    if (std::to_integer<std::uint8_t>(frame[i]) != kMagic[i]) return Errc::kCorruptEntropy;
-  if (frame.size() < 4) return Errc::kTruncatedPayload;
-  const std::size_t frameSize = ZSTD_findFrameCompressedSize(frame.data(), frame.size());
-  if (ZSTD_isError(frameSize))
-    return ZSTD_getErrorCode(frameSize) == ZSTD_error_srcSize_wrong ? Errc::kTruncatedPayload
-                                                                    : Errc::kCorruptEntropy;
-  if (frameSize != frame.size()) return Errc::kTrailingBytes;
-  const unsigned long long declared = ZSTD_getFrameContentSize(frame.data(), frame.size());
-  if (declared == ZSTD_CONTENTSIZE_ERROR) return Errc::kCorruptEntropy;
-  if (declared == ZSTD_CONTENTSIZE_UNKNOWN) return Errc::kLimitExceeded;
-  if (declared != contentSize) return Errc::kCorruptEntropy;
-  const std::size_t decoded =
-      ZSTD_decompressDCtx(threadDCtx(), out, std::size_t(contentSize), frame.data(), frame.size());
-  if (ZSTD_isError(decoded)) {
-    if (ZSTD_getErrorCode(decoded) == ZSTD_error_memory_allocation) throw std::bad_alloc();
-    return Errc::kCorruptEntropy;
-  }
-  if (decoded != contentSize) return Errc::kCorruptEntropy;
-  return {};
+  compressFrame(std::as_bytes(content), level, out, "wavelet");
 }
 
 // ---------------------------------------------------------------------------
@@ -496,7 +461,8 @@ std::error_code decodeCoded(const BrickShape& shape, const Header& h, ByteReader
   } else {
     if (frame.empty()) return Errc::kTruncatedPayload;
     const std::span<std::uint8_t> content = sized(scratch.content, std::size_t(contentBytes));
-    if (const std::error_code ec = zstdDecompress(frame, contentBytes, content.data())) return ec;
+    if (const std::error_code ec = decompressFrame(frame, std::as_writable_bytes(content)))
+      return ec;
   }
   const std::uint8_t* c = scratch.content.data();
   const std::span<const std::uint8_t> runs(c, std::size_t(h.runsBytes));
@@ -549,13 +515,89 @@ std::error_code decodeCoded(const BrickShape& shape, const Header& h, ByteReader
   return applyExceptions(exceptions, h.exceptions, sizeof(T), out);
 }
 
+/// Kind 4 after the prologue (FORMAT.md "wavelet", "Kind 4"): every header
+/// field is checked, then the stream sizes against the payload, before the
+/// coefficients are decoded straight from the payload (no scratch beyond the
+/// coefficient array).
+template <typename T>
+std::error_code decodeOctreeKind(const BrickShape& shape, ByteReader& r, std::span<std::byte> out) {
+  const std::uint64_t n = shape.voxelCount();
+  const std::size_t w = bytesPerVoxel(shape.type);
+  std::uint8_t levels, offset, top;
+  float step, correctionStep = 0;
+  std::uint64_t codedBytes, corrections, correctionBytes = 0, exceptions, exceptionBytes = 0;
+  if (!r.u8(levels)) return Errc::kTruncatedPayload;
+  if (levels > maxUsefulLevels({shape.nx, shape.ny, shape.nz})) return Errc::kBadPayloadHeader;
+  if (!r.scalar(step)) return Errc::kTruncatedPayload;
+  if (!std::isfinite(step) || !(step > 0)) return Errc::kBadPayloadHeader;
+  if (!r.u8(offset) || !r.u8(top)) return Errc::kTruncatedPayload;
+  if (top > kMaxOctreeWidth) return Errc::kBadPayloadHeader;
+  VS_READ_VARINT(r, codedBytes);
+  // An encoder's stream is empty exactly when every coefficient is 0, and is
+  // at least the five bytes every range-coder stream has otherwise.
+  if ((top == 0) != (codedBytes == 0) || (top > 0 && codedBytes < 5))
+    return Errc::kBadPayloadHeader;
+  VS_READ_VARINT(r, corrections);
+  if (corrections > n) return Errc::kBadPayloadHeader;
+  if (corrections) {
+    if (!r.scalar(correctionStep)) return Errc::kTruncatedPayload;
+    if (!std::isfinite(correctionStep) || !(correctionStep > 0)) return Errc::kBadPayloadHeader;
+    if (shape.type != VoxelType::kF32 && (correctionStep != std::floor(correctionStep) ||
+                                          correctionStep > kMaxIntegerCorrectionStep))
+      return Errc::kBadPayloadHeader;
+    VS_READ_VARINT(r, correctionBytes);
+    if (correctionBytes < 2 * corrections ||
+        correctionBytes > corrections * (varintBytes(n) + varintBytes(2 * kMaxCorrection)))
+      return Errc::kBadPayloadHeader;
+  }
+  VS_READ_VARINT(r, exceptions);
+  if (exceptions > n) return Errc::kBadPayloadHeader;
+  if (exceptions) {
+    VS_READ_VARINT(r, exceptionBytes);
+    if (exceptionBytes < exceptions * (1 + w) || exceptionBytes > exceptions * (varintBytes(n) + w))
+      return Errc::kBadPayloadHeader;
+  }
+  if (codedBytes > contentCap(n)) return Errc::kLimitExceeded;
+  const std::uint64_t body = codedBytes + correctionBytes + exceptionBytes;
+  if (r.remaining() < body) return Errc::kTruncatedPayload;
+  if (r.remaining() > body) return Errc::kTrailingBytes;
+  std::span<const std::byte> coded, correctionStream, exceptionStream;
+  r.take(std::size_t(codedBytes), coded);
+  r.take(std::size_t(correctionBytes), correctionStream);
+  r.take(std::size_t(exceptionBytes), exceptionStream);
+
+  DecodeScratch& scratch = threadScratch();
+  const std::span<float> coef = sized(scratch.coefF, std::size_t(n));
+  std::fill(coef.begin(), coef.end(), 0.0f);
+  const WaveletPlan plan = makeWaveletPlan({shape.nx, shape.ny, shape.nz}, levels);
+  if (top > 0) {
+    const float rho = float(std::int8_t(offset)) / 256.0f;
+    const std::vector<float> steps = bandSteps(plan, step);
+    float* c = coef.data();
+    const bool exact =
+        decodeOctree(plan, top, reinterpret_cast<const std::uint8_t*>(coded.data()), coded.size(),
+                     [&](std::size_t band, std::size_t i, std::uint32_t m, bool negative) {
+                       c[i] = dequantise(std::int32_t(m), negative, rho, steps[band]);
+                     });
+    if (!exact) return Errc::kCorruptEntropy;
+  }
+  finishLossy<T>(plan, coef.data(), out, scratch.rowsF);
+  auto asU8 = [](std::span<const std::byte> b) {
+    return std::span<const std::uint8_t>(reinterpret_cast<const std::uint8_t*>(b.data()), b.size());
+  };
+  if (const std::error_code ec =
+          applyCorrections<T>(asU8(correctionStream), corrections, correctionStep, out))
+    return ec;
+  return applyExceptions(asU8(exceptionStream), exceptions, sizeof(T), out);
+}
+
 std::error_code decodePayload(const BrickShape& shape, std::span<const std::byte> payload,
                               std::span<std::byte> out) {
   if (out.size() != shape.byteSize()) return Errc::kSizeMismatch;
   ByteReader r(payload);
   std::uint8_t kindByte, typeByte;
   if (!r.u8(kindByte)) return Errc::kTruncatedPayload;
-  if (kindByte > std::uint8_t(Kind::kLossless)) return Errc::kBadPayloadHeader;
+  if (kindByte > std::uint8_t(Kind::kOctree)) return Errc::kBadPayloadHeader;
   const Kind kind = Kind(kindByte);
   if (!r.u8(typeByte)) return Errc::kTruncatedPayload;
   if (!voxelTypeFromByte(typeByte)) return Errc::kBadPayloadHeader;
@@ -578,6 +620,9 @@ std::error_code decodePayload(const BrickShape& shape, std::span<const std::byte
     }
     return {};
   }
+  if (kind == Kind::kOctree)
+    return visitVoxelType(shape.type,
+                          [&]<typename T>() { return decodeOctreeKind<T>(shape, r, out); });
   Header h;
   if (const std::error_code ec = readCodedHeader(r, shape, kind, h)) return ec;
   return visitVoxelType(shape.type, [&]<typename T>() { return decodeCoded<T>(shape, h, r, out); });
@@ -591,7 +636,8 @@ std::error_code decodePayload(const BrickShape& shape, std::span<const std::byte
 /// One complete candidate encoding of a coded kind.
 struct Candidate {
   Header header;
-  TokenStreams tokens;
+  TokenStreams tokens;          // kinds 2 and 3
+  std::vector<std::int32_t> q;  // kind 4: the quantised coefficients
   std::vector<std::uint8_t> corrections;
   ExceptionList exceptions;
 
@@ -606,8 +652,41 @@ struct Candidate {
   }
 };
 
+/// Kind 4 (FORMAT.md "wavelet", "Kind 4"): the header, then the range-coded
+/// octree stream, the corrections and the exceptions, none compressed further.
+std::vector<std::byte> serializeOctree(const BrickShape& shape, const Candidate& cand) {
+  const Header& h = cand.header;
+  const WaveletPlan plan = makeWaveletPlan({shape.nx, shape.ny, shape.nz}, h.levels);
+  std::vector<std::uint8_t> coded;
+  const int top = encodeOctree(plan, cand.q.data(), coded);
+  std::vector<std::uint8_t> exceptionBytes;
+  cand.exceptions.serialize(exceptionBytes);
+  const std::uint64_t corrections = h.corrections;
+  std::vector<std::byte> out;
+  out.reserve(24 + coded.size() + cand.corrections.size() + exceptionBytes.size());
+  ByteWriter w(out);
+  writePrologue(w, Kind::kOctree, shape);
+  w.u8(std::uint8_t(h.levels));
+  w.f32(h.step);
+  w.u8(std::uint8_t(h.reconOffset));
+  w.u8(std::uint8_t(top));
+  w.varint(coded.size());
+  w.varint(corrections);
+  if (corrections) {
+    w.f32(h.correctionStep);
+    w.varint(cand.corrections.size());
+  }
+  w.varint(cand.exceptions.size());
+  if (cand.exceptions.size()) w.varint(exceptionBytes.size());
+  w.bytes(coded.data(), coded.size());
+  w.bytes(cand.corrections.data(), cand.corrections.size());
+  w.bytes(exceptionBytes.data(), exceptionBytes.size());
+  return out;
+}
+
 /// Fills in the header's stream sizes and serializes the candidate.
 std::vector<std::byte> serialize(const BrickShape& shape, Candidate& cand, int zstdLevel) {
+  if (cand.header.kind == Kind::kOctree) return serializeOctree(shape, cand);
   Header& h = cand.header;
   h.count = cand.tokens.count;
   h.runsBytes = cand.tokens.runs.size();
@@ -790,13 +869,17 @@ class LossyEncoder {
 
   /// The candidate for the last quantise(), with corrections (when
   /// `maxError` is set) and exceptions for the non-finite voxels.
-  Candidate candidate(std::optional<double> maxError) const {
+  Candidate candidate(std::optional<double> maxError, bool octree) const {
     Candidate cand;
-    cand.header.kind = Kind::kLossy;
+    cand.header.kind = octree ? Kind::kOctree : Kind::kLossy;
     cand.header.levels = plan_.levels;
     cand.header.step = step_;
     cand.header.reconOffset = reconOffset_;
-    tokenize(plan_, q_.data(), cand.tokens);
+    if (octree) {
+      cand.q = q_;
+    } else {
+      tokenize(plan_, q_.data(), cand.tokens);
+    }
     // The correction step: 2E for f32 (the largest binary32 not above it, and
     // 0, meaning none, if it underflows), 2 floor(E) + 1 for integers, within
     // the range the header allows; every correction is verified below anyway.
@@ -904,7 +987,7 @@ std::vector<std::byte> encodeBrick(const Settings& settings, const BrickShape& s
         for (int i = 0; i < k; ++i) factor *= kStepGrid;
         for (int i = 0; i > k; --i) factor /= kStepGrid;
         enc.quantise(clampStep(tolerance * factor));
-        Candidate cand = enc.candidate(e);
+        Candidate cand = enc.candidate(e, settings.octree);
         const std::size_t size = serialize(shape, cand, kTrialZstdLevel).size();
         const bool better = !bestCand || size < bestSize;
         if (better) {
@@ -921,6 +1004,12 @@ std::vector<std::byte> encodeBrick(const Settings& settings, const BrickShape& s
         keepSmaller(best, serialize(shape, *bestCand, kZstdLevel));
         if (best->size() > shape.byteSize() / 2) wantLossless = true;
       }
+    } else if (settings.mode == Settings::Mode::kStep) {
+      // One step for every brick (the volume's quantiser): no search.
+      enc.quantise(clampStep(settings.step));
+      Candidate cand = enc.candidate(std::nullopt, settings.octree);
+      if (cand.header.contentBytes() <= contentCap(n))
+        keepSmaller(best, serialize(shape, cand, kZstdLevel));
     } else {
       // psnr: the largest step whose brick PSNR reaches the target.
       const double range = settings.range ? *settings.range : enc.range();
@@ -955,7 +1044,7 @@ std::vector<std::byte> encodeBrick(const Settings& settings, const BrickShape& s
       }
       if (good) {
         enc.quantise(*good);
-        Candidate cand = enc.candidate(std::nullopt);
+        Candidate cand = enc.candidate(std::nullopt, settings.octree);
         if (cand.header.contentBytes() <= contentCap(n))
           keepSmaller(best, serialize(shape, cand, kZstdLevel));
       } else {
@@ -998,15 +1087,16 @@ CodecRegistry::Entry waveletCodecEntry() {
       .id = "wavelet",
       .numericId = 3,
       .summary =
-          "3D CDF 9/7 wavelet + zstd, max-error bound or PSNR target (lossy); CDF 5/3 "
-          "lossless mode",
+          "3D CDF 9/7 wavelet, octree set partitioning + range coder (or zstd), max-error "
+          "bound, PSNR target or fixed step (lossy); CDF 5/3 lossless mode",
       .parameters =
           "mode: lossy|lossless (default lossy); max_error: > 0 (default 1); psnr: "
-          "1..200 dB; range: > 0 (default: the brick's); levels: 0..8 (default "
-          "min(4, what the shape allows))",
+          "1..200 dB; range: > 0 (default: the brick's); step: > 0 (one quantiser step "
+          "for every brick); entropy: octree|zstd (default octree); levels: 0..8 "
+          "(default min(4, what the shape allows))",
       .factory = [](const CodecParams& params) -> std::unique_ptr<Codec> {
-        const ParamReader reader("wavelet", params,
-                                 {"mode", "max_error", "psnr", "range", "levels"});
+        const ParamReader reader(
+            "wavelet", params, {"mode", "max_error", "psnr", "range", "levels", "step", "entropy"});
         auto fail = [](const std::string& what) {
           throw CodecError(Errc::kBadParameter, "wavelet: " + what);
         };
@@ -1023,9 +1113,23 @@ CodecRegistry::Entry waveletCodecEntry() {
         const bool hasRange = params.contains("range");
         if (s.mode == Settings::Mode::kLossless && (hasMaxError || hasPsnr || hasRange))
           fail("mode=lossless takes no max_error, psnr or range");
+        const bool hasStep = params.contains("step");
+        if (hasStep && (hasMaxError || hasPsnr || s.mode == Settings::Mode::kLossless))
+          fail("step excludes max_error, psnr and mode=lossless");
         if (hasMaxError && hasPsnr) fail("give either max_error or psnr, not both");
+        if (const auto it = params.find("entropy"); it != params.end()) {
+          if (it->second == "zstd") {
+            s.octree = false;
+          } else if (it->second != "octree") {
+            fail("entropy must be one of octree, zstd, got '" + it->second + "'");
+          }
+        }
         if (hasRange && !hasPsnr) fail("range applies only with psnr");
-        if (hasPsnr) {
+        if (hasStep) {
+          s.mode = Settings::Mode::kStep;
+          s.step = reader.real("step", std::numeric_limits<double>::min(),
+                               double(std::numeric_limits<float>::max()), 1);
+        } else if (hasPsnr) {
           s.mode = Settings::Mode::kPsnr;
           s.psnr = reader.real("psnr", 1, 200, 0);
           if (hasRange) {

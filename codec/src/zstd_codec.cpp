@@ -1,6 +1,7 @@
 // The "zstd" codec (numeric id 2): an optional byte shuffle (Blosc's "shuffle"
 // filter: byte b of every voxel goes to plane b) followed by one zstd frame.
-// Lossless. Layout and what a decoder rejects: brickstore/FORMAT.md, "Brick payloads", section "zstd".
+// Lossless. Layout and what a decoder rejects: brickstore/FORMAT.md, "Brick payloads", section
+// "zstd".
 //
 // | parameter | values | default | meaning                                        |
 // |-----------|--------|---------|------------------------------------------------|
@@ -18,14 +19,13 @@
 #include <stdexcept>
 
 #include <zstd.h>
-#include <zstd_errors.h>
 
 #include <volstream/codec/check.h>
 #include <volstream/codec/codec.h>
 #include <volstream/codec/errc.h>
 
-#include "zstd_context.h"
 #include "params.h"
+#include "zstd_frame.h"
 
 namespace volstream::codec::detail {
 namespace {
@@ -35,11 +35,7 @@ static_assert(std::endian::native == std::endian::little,
 
 constexpr std::uint8_t kShuffleFlag = 0x01;
 constexpr std::uint8_t kReservedFlags = static_cast<std::uint8_t>(~kShuffleFlag);
-constexpr std::uint32_t kZstdFrameMagic = 0xFD2FB528;  // little-endian on disk
 constexpr int kDefaultLevel = 3;
-
-using detail::threadCCtx;
-using detail::threadDCtx;
 
 // Per-thread buffer for the shuffled bytes. It grows to the largest brick the
 // thread has handled (shape.byteSize(), within the decoder's allocation bound)
@@ -87,12 +83,6 @@ void unshuffle(std::size_t elementSize, std::span<const std::byte> src, std::spa
   VS_CHECK(false && "unshuffle: unsupported element size");
 }
 
-void setParameter(ZSTD_CCtx* cctx, ZSTD_cParameter param, int value) {
-  const std::size_t r = ZSTD_CCtx_setParameter(cctx, param, value);
-  // Levels are range-checked by the factory, so zstd refusing one is a bug.
-  VS_CHECK(!ZSTD_isError(r));
-}
-
 class ZstdCodec final : public Codec {
  public:
   ZstdCodec(int level, bool shuffle) : level_(level), shuffle_(shuffle) {}
@@ -119,29 +109,10 @@ class ZstdCodec final : public Codec {
       source = planes;
     }
 
-    std::vector<std::byte> payload(1 + ZSTD_compressBound(source.size()));
-    payload[0] = std::byte{shuffled ? kShuffleFlag : std::uint8_t{0}};
-
-    ZSTD_CCtx* cctx = threadCCtx();
-    ZSTD_CCtx_reset(cctx, ZSTD_reset_session_and_parameters);
-    setParameter(cctx, ZSTD_c_compressionLevel, level_);
-    // The decoder needs the content size to check it before decoding; a checksum
-    // would duplicate the store's per-brick checksum; no dictionary is used.
-    setParameter(cctx, ZSTD_c_contentSizeFlag, 1);
-    setParameter(cctx, ZSTD_c_checksumFlag, 0);
-    setParameter(cctx, ZSTD_c_dictIDFlag, 0);
-    // Single-threaded compression is what makes the output deterministic.
-    setParameter(cctx, ZSTD_c_nbWorkers, 0);
-
-    const std::size_t written =
-        ZSTD_compress2(cctx, payload.data() + 1, payload.size() - 1, source.data(), source.size());
-    if (ZSTD_isError(written)) {
-      // The destination is ZSTD_compressBound() bytes, so only allocation can fail.
-      if (ZSTD_getErrorCode(written) == ZSTD_error_memory_allocation) throw std::bad_alloc();
-      throw std::runtime_error(std::string("zstd: compression failed: ") +
-                               ZSTD_getErrorName(written));
-    }
-    payload.resize(1 + written);
+    std::vector<std::byte> payload;
+    payload.reserve(1 + ZSTD_compressBound(source.size()));
+    payload.push_back(std::byte{shuffled ? kShuffleFlag : std::uint8_t{0}});
+    compressFrame(source, level_, payload, "zstd");
     return payload;
   }
 
@@ -156,40 +127,10 @@ class ZstdCodec final : public Codec {
     const bool shuffled = (flags & kShuffleFlag) != 0;
     if (shuffled && elementSize == 1) return Errc::kBadPayloadHeader;
 
-    const std::span<const std::byte> frame = payload.subspan(1);
-    // Only a zstd frame is accepted: zstd itself would also skip "skippable"
-    // frames, which have no place in a brick.
-    std::byte magic[4];
-    std::uint32_t magicValue = kZstdFrameMagic;
-    std::memcpy(magic, &magicValue, sizeof magic);
-    const std::size_t magicBytes = std::min(frame.size(), sizeof magic);
-    if (std::memcmp(frame.data(), magic, magicBytes) != 0) return Errc::kCorruptEntropy;
-    if (frame.size() < sizeof magic) return Errc::kTruncatedPayload;
-
-    // Walks the frame and block headers without decoding or allocating.
-    const std::size_t frameSize = ZSTD_findFrameCompressedSize(frame.data(), frame.size());
-    if (ZSTD_isError(frameSize))
-      return ZSTD_getErrorCode(frameSize) == ZSTD_error_srcSize_wrong ? Errc::kTruncatedPayload
-                                                                      : Errc::kCorruptEntropy;
-    if (frameSize != frame.size()) return Errc::kTrailingBytes;
-
-    // The content size is checked before anything is decoded, so a hostile frame
-    // can neither make us allocate nor overrun `out`.
-    const unsigned long long contentSize = ZSTD_getFrameContentSize(frame.data(), frame.size());
-    if (contentSize == ZSTD_CONTENTSIZE_ERROR) return Errc::kCorruptEntropy;
-    if (contentSize == ZSTD_CONTENTSIZE_UNKNOWN) return Errc::kLimitExceeded;
-    if (contentSize != out.size()) return Errc::kSizeMismatch;
-
+    // The frame rules (magic, walk, trailing bytes, content size == S) are the
+    // shared ones of zstd_frame.h.
     const std::span<std::byte> target = shuffled ? threadScratch(out.size()) : out;
-    const std::size_t decoded =
-        ZSTD_decompressDCtx(threadDCtx(), target.data(), target.size(), frame.data(), frame.size());
-    if (ZSTD_isError(decoded)) {
-      if (ZSTD_getErrorCode(decoded) == ZSTD_error_memory_allocation) throw std::bad_alloc();
-      return Errc::kCorruptEntropy;
-    }
-    // zstd verifies the declared content size itself; this keeps the guarantee
-    // that a success fills all of `out` independent of that.
-    if (decoded != out.size()) return Errc::kSizeMismatch;
+    if (const std::error_code ec = decompressFrame(payload.subspan(1), target)) return ec;
     if (shuffled) unshuffle(elementSize, target, out);
     return {};
   }

@@ -11,11 +11,19 @@
 // whether each max-error bound held on every voxel of every brick. It writes a
 // PNG of PSNR against bits per voxel per volume and brick size. Not a test.
 //
-//   codec_rd [--quick] [--brick 32,64] [--apron 2] [--png-dir DIR] [VOLUME ...]
+//   codec_rd [--quick] [--brick 32,64] [--apron 2] [--family NAME]... [--png-dir DIR]
+//            [VOLUME ...]
 //
 // VOLUME is anything the importers open (a NIfTI path, "phantom:KIND:XxYxZ:TYPE");
 // the default is ch2better (u8), inia19-t1-brain (f32) and a Marschner-Lobb
-// phantom (u16). --quick: ch2better only, B = 32, fewer settings (under a minute).
+// phantom (u16). --quick: ch2better only, B = 32, fewer settings (a few minutes).
+// --family NAME (repeatable): only the settings of that family ("wavelet step").
+// The wavelet families measure the levers of issue 11 one each: "wavelet psnr"
+// (per-brick PSNR bisection, octree + range coder: kind 4) against "wavelet
+// psnr zstd" (the run-length + zstd layout, kind 2); "wavelet step" (one
+// quantiser step for the whole volume) against "wavelet step zstd"; and
+// "wavelet step no apron" (the same bricks coded without their apron, which a
+// loader would rebuild from the neighbours: what the apron costs).
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -123,6 +131,9 @@ struct Setting {
   std::string codec;
   vc::CodecParams params;
   std::optional<double> bound;  ///< a max abs error every voxel must meet
+  /// Apron coded for this setting when not the run's: 0 measures the lever
+  /// "code the interior only, rebuild the apron from the neighbours on load".
+  std::optional<std::uint32_t> apron;
 };
 
 struct Row {
@@ -143,8 +154,9 @@ std::string number(double v) {
   return s;
 }
 
-Row runSetting(const vc::CodecRegistry& registry, const Volume& v, std::uint32_t b, std::uint32_t a,
-               const Setting& setting) {
+Row runSetting(const vc::CodecRegistry& registry, const Volume& v, std::uint32_t b,
+               std::uint32_t runApron, const Setting& setting) {
+  const std::uint32_t a = setting.apron.value_or(runApron);
   const auto codec = registry.create(setting.codec, setting.params);
   const std::uint32_t e = b + 2 * a;
   const vc::BrickShape shape{v.type, e, e, e};
@@ -219,8 +231,9 @@ std::vector<Setting> settingsFor(const Volume& v, bool quick) {
   const double range = v.max - v.min;
   std::vector<Setting> s;
   auto add = [&](std::string family, std::string codec, vc::CodecParams params,
-                 std::optional<double> bound = std::nullopt) {
-    s.push_back({std::move(family), std::move(codec), std::move(params), bound});
+                 std::optional<double> bound = std::nullopt,
+                 std::optional<std::uint32_t> apron = std::nullopt) {
+    s.push_back({std::move(family), std::move(codec), std::move(params), bound, apron});
   };
   // --quick keeps what brackets 40 and 50 dB on ch2better for both lossy
   // codecs, and the cheap lossless references.
@@ -235,19 +248,36 @@ std::vector<Setting> settingsFor(const Volume& v, bool quick) {
   if (integer) {
     const double unit = std::max(1.0, std::round(range / 130));
     for (double e : quick ? List{1, 6} : List{1, 2, 3, 4, 6, 8, 12, 16}) errors.push_back(e * unit);
-    for (double t : quick ? List{16, 64, 128} : List{4, 8, 16, 32, 64, 128, 256, 512})
+    for (double t : quick ? List{16, 64, 128, 256} : List{4, 8, 16, 32, 64, 128, 256, 512})
       tolerances.push_back(t * unit);
   } else {
     for (double f : quick ? List{0.01, 0.04} : List{0.002, 0.005, 0.01, 0.02, 0.04, 0.08})
       errors.push_back(f * range);
-    for (double f : quick ? List{0.1, 0.4, 0.8} : List{0.025, 0.05, 0.1, 0.2, 0.4, 0.8, 1.6, 3.2})
+    for (double f :
+         quick ? List{0.1, 0.4, 0.8, 1.6} : List{0.025, 0.05, 0.1, 0.2, 0.4, 0.8, 1.6, 3.2})
       tolerances.push_back(f * range);
   }
   // A bound is checked against the value the codec parses from its text.
   for (double e : errors)
     add("wavelet max_error", "wavelet", {{"max_error", number(e)}}, std::stod(number(e)));
-  for (double p : quick ? List{36, 48} : List{35, 38, 41, 44, 47, 50, 53, 56})
+  // The levers of issue 11, one family each: the coefficient coder (octree set
+  // partitioning + range coder, the default, against the run-length + zstd
+  // layout), one quantiser step for the whole volume instead of a per-brick
+  // PSNR bisection, and the apron not coded at all (its cost).
+  const List psnrs = quick ? List{32, 36, 42, 48} : List{32, 35, 38, 41, 44, 47, 50, 53, 56};
+  for (double p : psnrs)
     add("wavelet psnr", "wavelet", {{"psnr", number(p)}, {"range", number(range)}});
+  for (double p : psnrs)
+    add("wavelet psnr zstd", "wavelet",
+        {{"psnr", number(p)}, {"range", number(range)}, {"entropy", "zstd"}});
+  const List steps =
+      quick ? List{0.008, 0.011, 0.016, 0.032, 0.045, 0.064, 0.09, 0.13, 0.18}
+            : List{0.004, 0.006, 0.008, 0.011, 0.016, 0.023, 0.032, 0.045, 0.064, 0.09, 0.13, 0.18};
+  for (double f : steps) add("wavelet step", "wavelet", {{"step", number(f * range)}});
+  for (double f : steps)
+    add("wavelet step zstd", "wavelet", {{"step", number(f * range)}, {"entropy", "zstd"}});
+  for (double f : steps)
+    add("wavelet step no apron", "wavelet", {{"step", number(f * range)}}, {}, 0);
   for (double t : tolerances)
     add("zfp tolerance", "zfp", {{"tolerance", number(t)}}, std::stod(number(t)));
   for (double r : quick ? List{1} : List{0.5, 1, 2, 4, 8})
@@ -326,14 +356,14 @@ void writePlot(const std::string& path, const std::string& title, const std::vec
 }
 
 void printRows(const std::vector<Row>& rows) {
-  fmt::print("{:<18} {:<30} {:>7} {:>7} {:>7} {:>9} {:>8} {:>8} {:>8} {:>6}\n", "codec", "params",
+  fmt::print("{:<22} {:<30} {:>7} {:>7} {:>7} {:>9} {:>8} {:>8} {:>8} {:>6}\n", "codec", "params",
              "bpv", "ratio", "PSNR", "max abs", "enc MB/s", "dec MB/s", "dec Mv/s", "bound");
   for (const Row& r : rows) {
     const std::string bound = !r.setting.bound         ? "-"
                               : r.boundViolations == 0 ? "ok"
                                                        : fmt::format("FAIL {}", r.boundViolations);
     fmt::print(
-        "{:<18} {:<30} {:>7.3f} {:>7.2f} {:>7.2f} {:>9.4g} {:>8.1f} {:>8.1f} {:>8.1f} {:>6}\n",
+        "{:<22} {:<30} {:>7.3f} {:>7.2f} {:>7.2f} {:>9.4g} {:>8.1f} {:>8.1f} {:>8.1f} {:>6}\n",
         r.setting.family, paramsText(r.setting.params), r.bpv, r.ratio, r.psnr, r.maxAbs,
         r.encodeMBs, r.decodeMBs, r.decodeMvox, bound);
   }
@@ -375,7 +405,7 @@ void printSummary(const std::vector<Row>& rows) {
       if (zfp && f.rfind("wavelet", 0) == 0)
         versus = fmt::format("  {:.2f}x fewer bits than zfp tolerance, {:.2f}x its decode speed",
                              zfp->first / at->first, at->second / zfp->second);
-      fmt::print("at {:.0f} dB: {:<18} {:6.3f} bpv, decode {:6.1f} Mvox/s{}\n", db, f, at->first,
+      fmt::print("at {:.0f} dB: {:<22} {:6.3f} bpv, decode {:6.1f} Mvox/s{}\n", db, f, at->first,
                  at->second, versus);
     }
   }
@@ -389,6 +419,7 @@ int main(int argc, char** argv) {
   std::uint32_t apron = 2;
   std::string pngDir = ".";
   std::vector<std::string> volumes;
+  std::vector<std::string> families;
   try {
     for (int i = 1; i < argc; ++i) {
       const std::string arg = argv[i];
@@ -408,12 +439,14 @@ int main(int argc, char** argv) {
         }
       } else if (arg == "--apron") {
         apron = std::uint32_t(std::stoul(next()));
+      } else if (arg == "--family") {
+        families.push_back(next());
       } else if (arg == "--png-dir") {
         pngDir = next();
       } else if (arg == "--help" || arg == "-h") {
         fmt::print(
-            "usage: codec_rd [--quick] [--brick 32,64] [--apron 2] [--png-dir DIR] "
-            "[VOLUME ...]\n");
+            "usage: codec_rd [--quick] [--brick 32,64] [--apron 2] [--family NAME]... "
+            "[--png-dir DIR] [VOLUME ...]\n");
         return 0;
       } else if (arg.rfind("--", 0) == 0) {
         throw std::invalid_argument("unknown option " + arg);
@@ -440,6 +473,9 @@ int main(int argc, char** argv) {
                    v.dims.x, v.dims.y, v.dims.z, vc::toString(v.type), v.min, v.max, b, apron);
         std::vector<Row> rows;
         for (const Setting& s : settingsFor(v, quick)) {
+          if (!families.empty() &&
+              std::find(families.begin(), families.end(), s.family) == families.end())
+            continue;
           rows.push_back(runSetting(registry, v, b, apron, s));
           ++runs;
           std::fflush(stdout);

@@ -25,6 +25,10 @@
 #include <volstream/codec/errc.h>
 #include <volstream/codec/metrics.h>
 
+// The range coder is private to codec/; its contract is tested directly here
+// (the wavelet codec's kind 4 is its only user, tested through the codec below).
+#include "../../codec/src/range_coder.h"
+
 namespace volstream::codec {
 namespace {
 
@@ -52,6 +56,10 @@ std::vector<CodecConfig> codecConfigs() {
     configs.push_back({"wavelet", {{"mode", "lossless"}}, "wavelet_lossless"});
     configs.push_back({"wavelet", {{"max_error", "0.25"}}, "wavelet_max_error_0_25"});
     configs.push_back({"wavelet", {{"max_error", "40"}, {"levels", "1"}}, "wavelet_levels1"});
+    // The run-length + zstd layout (kind 2) beside the default octree coder (kind 4).
+    configs.push_back({"wavelet", {{"entropy", "zstd"}}, "wavelet_entropy_zstd"});
+    configs.push_back(
+        {"wavelet", {{"entropy", "zstd"}, {"max_error", "0.25"}}, "wavelet_entropy_zstd_0_25"});
   }
   if (registry.find("zfp")) {
     configs.push_back({"zfp", {{"tolerance", "0.5"}}, "zfp_tolerance_0_5"});
@@ -79,10 +87,13 @@ std::optional<double> lossyMaxAbsBound(const CodecConfig& config, VoxelType type
   // at most that range, and so at most the type's (FORMAT.md "vq (id 4)").
   if (config.id == "vq") {
     switch (type) {
-      case VoxelType::kU8: return 255.0;
+      case VoxelType::kU8:
+        return 255.0;
       case VoxelType::kU16:
-      case VoxelType::kI16: return 65535.0;
-      case VoxelType::kF32: return 2.0 * double(std::numeric_limits<float>::max());
+      case VoxelType::kI16:
+        return 65535.0;
+      case VoxelType::kF32:
+        return 2.0 * double(std::numeric_limits<float>::max());
     }
   }
   // wavelet max_error and zfp tolerance are guarantees on every voxel (integer
@@ -609,6 +620,191 @@ TEST_F(ZstdPayload, RejectsASecondFrameAsTrailingBytes) {
   const Bytes again = handMadePayload(0x00, 8, data_);
   p.insert(p.end(), again.begin() + 1, again.end());
   EXPECT_EQ(codec_->decode(u8Shape_, p, out_), Errc::kTrailingBytes);
+}
+
+// ---------------------------------------------------------------------------
+// The zstd frame rules are one definition (FORMAT.md "zstd frames") shared by
+// every codec that stores a frame: a frame whose declared content size is not
+// the one its container expects is kSizeMismatch in each of them (the wavelet
+// codec used to call it kCorruptEntropy).
+
+void append(Bytes& to, const Bytes& more) {
+  to.insert(to.end(), more.begin(), more.end());
+}
+
+// One frame with a raw block of `content` (< 256 bytes), declaring its size.
+Bytes oneRawBlockFrame(const Bytes& content) {
+  Bytes f = bytesOf({0x28, 0xB5, 0x2F, 0xFD, 0x20, unsigned(content.size())});
+  const unsigned header = unsigned(content.size()) << 3 | 1u;  // raw block, last
+  for (unsigned v : {header & 0xFF, (header >> 8) & 0xFF, header >> 16}) f.push_back(std::byte(v));
+  f.insert(f.end(), content.begin(), content.end());
+  return f;
+}
+
+TEST(ZstdFrameRules, AContentSizeMismatchIsSizeMismatchInEveryCodecThatStoresAFrame) {
+  const CodecRegistry registry = CodecRegistry::withBuiltins();
+  const Bytes wrong = oneRawBlockFrame(bytesOf({7}));
+
+  // zstd: flags byte, then the frame; the brick is 8 bytes.
+  {
+    const BrickShape shape{VoxelType::kU8, 8, 1, 1};
+    Bytes out(shape.byteSize());
+    Bytes p = bytesOf({0});
+    append(p, oneRawBlockFrame(Bytes(8, std::byte{1})));
+    ASSERT_EQ(registry.create("zstd")->decode(shape, p, out), std::error_code());
+    p.resize(1);
+    append(p, wrong);
+    EXPECT_EQ(registry.create("zstd")->decode(shape, p, out), Errc::kSizeMismatch);
+  }
+  // wavelet, kind 3 (lossless) on a 2x1x1 u8 brick: levels 0, two tokens
+  // (runs 0 0, mags 4 6), no corrections or exceptions, signs 0; content 4 bytes.
+  {
+    const BrickShape shape{VoxelType::kU8, 2, 1, 1};
+    Bytes out(shape.byteSize());
+    const Bytes head = bytesOf({3, 0, 2, 1, 1, /*levels*/ 0, /*count*/ 2, /*runs*/ 2,
+                                /*mags*/ 2, /*corrections*/ 0, /*exceptions*/ 0, /*signs*/ 0});
+    Bytes p = head;
+    append(p, oneRawBlockFrame(bytesOf({0, 0, 4, 6})));
+    ASSERT_EQ(registry.create("wavelet")->decode(shape, p, out), std::error_code());
+    EXPECT_TRUE(out == bytesOf({5, 7}));
+    p = head;
+    append(p, wrong);
+    EXPECT_EQ(registry.create("wavelet")->decode(shape, p, out), Errc::kSizeMismatch);
+  }
+  // vq with its zstd body: the frame follows the header (and the run list, empty
+  // for finite voxels); replace it by one that holds a single byte.
+  {
+    const BrickShape shape{VoxelType::kF32, 36, 36, 36};
+    const auto vq = createCodec({"vq", {}, "vq"}, VoxelType::kF32);
+    Bytes out(shape.byteSize());
+    Bytes p =
+        vq->encode(shape, fieldBrick(shape, [](std::uint32_t x, std::uint32_t y, std::uint32_t z) {
+                     return 0.5 + 0.4 * std::sin(0.2 * x) * std::cos(0.15 * y + 0.1 * z);
+                   }));
+    ASSERT_EQ(std::to_integer<unsigned>(p[0]) & 1u, 1u) << "the body is not zstd-compressed";
+    ASSERT_EQ(vq->decode(shape, p, out), std::error_code());
+    const Bytes magic = bytesOf({0x28, 0xB5, 0x2F, 0xFD});
+    const auto at = std::search(p.begin() + 1, p.end(), magic.begin(), magic.end());
+    ASSERT_NE(at, p.end());
+    p.erase(at, p.end());
+    append(p, wrong);
+    EXPECT_EQ(vq->decode(shape, p, out), Errc::kSizeMismatch);
+  }
+}
+
+// ---------------------------------------------------------------------------
+// The adaptive binary range coder (codec/src/range_coder.h; FORMAT.md "wavelet",
+// "Range coder"): exact round trips, deterministic output, and a decoder that
+// tells an encoder's exact output from a truncated, extended or altered one.
+
+struct CodedSymbols {
+  std::vector<unsigned> bits;      // modelled bits, model = index % kModels
+  std::vector<std::uint32_t> raw;  // direct values of rawWidth bits, one after each 16th bit
+  std::vector<std::uint8_t> stream;
+};
+
+constexpr int kModels = 5;
+constexpr int kRawWidth = 7;
+
+CodedSymbols codeSymbols(std::uint32_t seed, std::size_t count) {
+  std::mt19937 rng(seed);
+  CodedSymbols c;
+  // Skewed sources (p(1) from 1% to 70%) so the models matter.
+  const double p1[kModels] = {0.01, 0.1, 0.3, 0.5, 0.7};
+  std::array<detail::BitModel, kModels> models{};
+  detail::RangeEncoder enc(c.stream);
+  for (std::size_t i = 0; i < count; ++i) {
+    const unsigned b = std::uniform_real_distribution<double>(0, 1)(rng) < p1[i % kModels];
+    c.bits.push_back(b);
+    enc.bit(models[i % kModels], b);
+    if (i % 16 == 15) {
+      c.raw.push_back(rng() & ((1u << kRawWidth) - 1));
+      enc.direct(c.raw.back(), kRawWidth);
+    }
+  }
+  enc.finish();
+  return c;
+}
+
+// Decodes `c`'s symbols from `stream`; true if they all match and the decoder
+// reports the stream as exactly an encoder's output.
+bool decodesExactly(const CodedSymbols& c, const std::vector<std::uint8_t>& stream) {
+  detail::RangeDecoder dec(stream.data(), stream.size());
+  if (!dec.validStart()) return false;
+  std::array<detail::BitModel, kModels> models{};
+  bool same = true;
+  std::size_t r = 0;
+  for (std::size_t i = 0; i < c.bits.size(); ++i) {
+    same &= dec.bit(models[i % kModels]) == c.bits[i];
+    if (i % 16 == 15) same &= dec.direct(kRawWidth) == c.raw[r++];
+  }
+  return same && dec.finishedExactly();
+}
+
+TEST(RangeCoder, RoundTripsModelledAndDirectBitsExactly) {
+  for (std::size_t count : {std::size_t{0}, std::size_t{1}, std::size_t{17}, std::size_t{20000}}) {
+    const CodedSymbols c = codeSymbols(7, count);
+    ASSERT_GE(c.stream.size(), 5u);
+    EXPECT_EQ(c.stream[0], 0u) << "every stream starts with a 0 byte";
+    EXPECT_TRUE(decodesExactly(c, c.stream)) << count << " symbols";
+  }
+}
+
+TEST(RangeCoder, IsDeterministicAndCompressesSkewedBits) {
+  const CodedSymbols a = codeSymbols(11, 20000), b = codeSymbols(11, 20000);
+  EXPECT_EQ(a.stream, b.stream);
+  // The five sources' mean entropy is 0.662 bits per modelled bit (H(0.01) =
+  // 0.081, H(0.1) = 0.469, H(0.3) = H(0.7) = 0.881, H(0.5) = 1), plus 7/16
+  // direct bits per symbol: 1.100 bits per symbol; adaptation may cost 3 %.
+  const double bitsPerSymbol = 8.0 * double(a.stream.size()) / 20000.0;
+  EXPECT_LT(bitsPerSymbol, 1.100 * 1.03);
+  EXPECT_GT(bitsPerSymbol, 1.100 * 0.99);
+}
+
+TEST(RangeCoder, RejectsTruncatedExtendedAndNonzeroStartStreams) {
+  const CodedSymbols c = codeSymbols(3, 3000);
+  for (std::size_t cut = 0; cut < c.stream.size(); ++cut) {
+    const std::vector<std::uint8_t> shorter(c.stream.begin(),
+                                            c.stream.begin() + std::ptrdiff_t(cut));
+    EXPECT_FALSE(decodesExactly(c, shorter)) << "cut to " << cut << " bytes";
+  }
+  for (std::uint8_t extra : {0x00, 0x5A, 0xFF}) {
+    std::vector<std::uint8_t> longer = c.stream;
+    longer.push_back(extra);
+    EXPECT_FALSE(decodesExactly(c, longer)) << "extra byte " << int(extra);
+  }
+  std::vector<std::uint8_t> start = c.stream;
+  start[0] = 1;
+  detail::RangeDecoder dec(start.data(), start.size());
+  EXPECT_FALSE(dec.validStart());
+}
+
+TEST(RangeCoder, DetectsEveryBitFlipOfAStream) {
+  // The final code-is-zero check makes an undetected change about as likely as
+  // 2^-24 per flip; this stream has about 3000 flips, all caught.
+  const CodedSymbols c = codeSymbols(5, 3000);
+  for (std::size_t bit = 0; bit < 8 * c.stream.size(); ++bit) {
+    std::vector<std::uint8_t> flipped = c.stream;
+    flipped[bit / 8] ^= std::uint8_t(1u << (bit % 8));
+    EXPECT_FALSE(decodesExactly(c, flipped)) << "bit " << bit;
+  }
+}
+
+TEST(RangeCoder, ADecoderReadsNothingOutsideItsSpan) {
+  // Garbage of every small length: the decoder may only see those bytes (ASan
+  // builds check it) and must not report an exact end for most of them.
+  std::mt19937 rng(1);
+  int exact = 0;
+  for (std::size_t size = 0; size < 64; ++size) {
+    std::vector<std::uint8_t> garbage(size);
+    for (auto& g : garbage) g = std::uint8_t(rng());
+    if (!garbage.empty()) garbage[0] = 0;
+    detail::RangeDecoder dec(garbage.data(), garbage.size());
+    detail::BitModel m;
+    for (int i = 0; i < 200; ++i) dec.bit(m), dec.direct(3);
+    exact += dec.finishedExactly();
+  }
+  EXPECT_EQ(exact, 0);
 }
 
 TEST(ZstdCompression, ShufflingShrinksASmoothU16Brick) {

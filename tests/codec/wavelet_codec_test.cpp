@@ -311,7 +311,9 @@ TEST(WaveletParameters, RejectsBadOnesByName) {
         CodecParams{{"psnr", "40"}, {"range", "0"}},
         CodecParams{{"mode", "lossless"}, {"psnr", "40"}},
         CodecParams{{"mode", "lossless"}, {"max_error", "1"}}, CodecParams{{"levels", "9"}},
-        CodecParams{{"levels", "-1"}}}) {
+        CodecParams{{"levels", "-1"}}, CodecParams{{"step", "0"}},
+        CodecParams{{"step", "1"}, {"psnr", "40"}}, CodecParams{{"step", "1"}, {"max_error", "1"}},
+        CodecParams{{"entropy", "lzma"}}}) {
     try {
       registry.create("wavelet", params);
       ADD_FAILURE() << "accepted " << params.begin()->first << "=" << params.begin()->second;
@@ -415,7 +417,7 @@ TEST_F(WaveletPayload, DecodesCorrectionsAndExceptions) {
 }
 
 TEST_F(WaveletPayload, RejectsUnknownKindsAndTypesAsBadHeader) {
-  for (unsigned kind = 4; kind < 256; kind += 17) {
+  for (unsigned kind = 5; kind < 256; kind += 17) {
     Bytes p = lossyTwoVoxels();
     p[0] = std::byte(kind);
     EXPECT_EQ(codec_->decode(f32x2_, p, out_), Errc::kBadPayloadHeader) << kind;
@@ -469,11 +471,12 @@ TEST_F(WaveletPayload, RejectsStreamsThatDisagreeAsCorruptEntropy) {
   p.resize(p.size() - 4);
   append(p, bytesOf({0, 1, 2, 0}));
   EXPECT_EQ(codec_->decode(f32x2_, p, out_), Errc::kCorruptEntropy);
-  // A frame whose content size disagrees with the header's stream sizes.
+  // A frame whose content size disagrees with the header's stream sizes: the
+  // shared frame rule (FORMAT.md "zstd frames") makes it a size mismatch.
   p = lossyTwoVoxels();
   p.resize(p.size() - rawZstdFrame(bytesOf({0, 0, 2, 0})).size());
   append(p, rawZstdFrame(bytesOf({0, 0, 2})));
-  EXPECT_EQ(codec_->decode(f32x2_, p, out_), Errc::kCorruptEntropy);
+  EXPECT_EQ(codec_->decode(f32x2_, p, out_), Errc::kSizeMismatch);
 }
 
 Bytes varint(std::uint64_t v) {
@@ -511,6 +514,144 @@ TEST_F(WaveletPayload, RejectsContentBeyondTheCapAsLimitExceeded) {
   append(p, varint(0));
   Bytes out(shape.byteSize());
   EXPECT_EQ(codec_->decode(shape, p, out), Errc::kLimitExceeded);
+}
+
+// ---------------------------------------------------------------------------
+// Kind 4: octree set partitioning + range coder (FORMAT.md "wavelet", "Kind 4").
+
+// A smooth, noisy 20^3 u8 brick coded at a PSNR target: kind 4 with neither
+// corrections nor exceptions, so the coded stream is the payload's tail.
+struct Kind4Payload {
+  BrickShape shape{VoxelType::kU8, 20, 20, 20};
+  Bytes voxels = testBricks(shape)[5].voxels;
+  Bytes payload = wavelet({{"psnr", "40"}})->encode(shape, voxels);
+  // Prologue (5 bytes), levels, step (4), offset, top, then codedBytes...
+  std::size_t streamBytes() const {
+    std::size_t v = 0, shift = 0, i = 12;
+    do {
+      v |= std::size_t(std::to_integer<unsigned>(payload[i]) & 0x7F) << shift;
+      shift += 7;
+    } while (std::to_integer<unsigned>(payload[i++]) & 0x80);
+    return v;
+  }
+};
+
+TEST(WaveletKind4, IsTheDefaultLossyLayoutAndRoundTripsWithinTheBound) {
+  for (VoxelType type : kTypes)
+    for (const BrickShape& shape : testShapes(type))
+      for (const Brick& brick : testBricks(shape)) {
+        for (const char* e : {"0.5", "6"}) {
+          const auto codec = wavelet({{"max_error", e}});
+          const Bytes payload = codec->encode(shape, brick.voxels);
+          ASSERT_EQ(codec->encode(shape, brick.voxels), payload) << "not deterministic";
+          Bytes decoded(shape.byteSize());
+          ASSERT_EQ(codec->decode(shape, payload, decoded), std::error_code());
+          const BrickError err = measureError(shape, brick.voxels, decoded);
+          EXPECT_LE(err.maxAbsError, std::stod(e)) << brick.name << " " << shape.toString();
+          EXPECT_EQ(err.nanMismatches + err.infMismatches, 0u) << brick.name;
+          const bool lossless = type != VoxelType::kF32 && std::stod(e) < 1;
+          if (shape.voxelCount() >= 1000 && brick.name == "smooth" && !lossless) {
+            EXPECT_EQ(payload[0], std::byte{4}) << shape.toString() << " max_error " << e;
+          }
+        }
+      }
+}
+
+TEST(WaveletKind4, IsSmallerThanTheZstdLayoutOnNoisyBricks) {
+  // MRI-like noise on a smooth field is where the coder pays (codec_rd has the
+  // volumes). On the noise-free "smooth" brick at 50 dB the run-length layout
+  // is smaller (943 against 1135 bytes for u16 36^3), so it is not asserted.
+  for (VoxelType type : kTypes) {
+    const BrickShape shape{type, 36, 36, 36};
+    const Brick brick = testBricks(shape)[5];
+    ASSERT_EQ(brick.name, "noisy");
+    const std::size_t octree = wavelet({{"psnr", "50"}})->encode(shape, brick.voxels).size();
+    const std::size_t zstd =
+        wavelet({{"psnr", "50"}, {"entropy", "zstd"}})->encode(shape, brick.voxels).size();
+    EXPECT_LT(octree, zstd) << toString(type);
+  }
+}
+
+TEST(WaveletKind4, RejectsEveryTruncationAsTruncatedAndAnExtraByteAsTrailing) {
+  const Kind4Payload k;
+  ASSERT_EQ(k.payload[0], std::byte{4});
+  Bytes out(k.shape.byteSize());
+  const auto codec = wavelet();
+  for (std::size_t cut = 1; cut < k.payload.size(); ++cut) {
+    const Bytes shorter(k.payload.begin(), k.payload.begin() + std::ptrdiff_t(cut));
+    EXPECT_EQ(codec->decode(k.shape, shorter, out), Errc::kTruncatedPayload) << cut;
+  }
+  Bytes longer = k.payload;
+  longer.push_back(std::byte{0});
+  EXPECT_EQ(codec->decode(k.shape, longer, out), Errc::kTrailingBytes);
+}
+
+TEST(WaveletKind4, RejectsBitFlipsAllOverTheCodedStreamAsCorruptEntropy) {
+  const Kind4Payload k;
+  const std::size_t bytes = k.streamBytes();
+  ASSERT_GT(bytes, 5u);
+  ASSERT_LT(bytes, k.payload.size());
+  Bytes out(k.shape.byteSize());
+  const auto codec = wavelet();
+  // Every 5th bit (all bit positions of a byte, every byte of the stream).
+  for (std::size_t bit = 0; bit < 8 * bytes; bit += 5) {
+    Bytes p = k.payload;
+    p[p.size() - bytes + bit / 8] ^= std::byte(1u << (bit % 8));
+    EXPECT_EQ(codec->decode(k.shape, p, out), Errc::kCorruptEntropy) << "bit " << bit;
+  }
+}
+
+TEST(WaveletKind4, RejectsHeaderFieldsOutOfRangeAsBadHeader) {
+  const Kind4Payload k;
+  Bytes out(k.shape.byteSize());
+  const auto codec = wavelet();
+  auto withByte = [&](std::size_t at, unsigned value) {
+    Bytes p = k.payload;
+    p[at] = std::byte(value);
+    return codec->decode(k.shape, p, out);
+  };
+  EXPECT_EQ(withByte(5, 9), Errc::kBadPayloadHeader);    // levels beyond the shape's maximum
+  EXPECT_EQ(withByte(11, 26), Errc::kBadPayloadHeader);  // width above 25
+  EXPECT_EQ(withByte(11, 0), Errc::kBadPayloadHeader);   // width 0 with a stream
+  for (float step : {0.0f, -2.0f, std::numeric_limits<float>::infinity(),
+                     std::numeric_limits<float>::quiet_NaN()}) {
+    Bytes p = k.payload;
+    std::memcpy(p.data() + 6, &step, 4);
+    EXPECT_EQ(codec->decode(k.shape, p, out), Errc::kBadPayloadHeader) << step;
+  }
+  // A stream of fewer than 5 bytes cannot be a range coder's.
+  const BrickShape two{VoxelType::kU8, 2, 1, 1};
+  Bytes tiny = bytesOf({4, 0, 2, 1, 1, 0});
+  append(tiny, bytesOfScalar(1.0f));
+  append(tiny, bytesOf({0, 1, 4, 0, 0, 0, 0, 0, 0}));
+  Bytes out2(2);
+  EXPECT_EQ(codec->decode(two, tiny, out2), Errc::kBadPayloadHeader);
+}
+
+TEST(WaveletKind4, DecodesAnAllZeroPayloadWithoutAStream) {
+  // levels 0, step 1, offset 0, width 0, no stream, no corrections or exceptions.
+  const BrickShape two{VoxelType::kF32, 2, 1, 1};
+  Bytes p = bytesOf({4, 3, 2, 1, 1, 0});
+  append(p, bytesOfScalar(1.0f));
+  append(p, bytesOf({0, 0, 0, 0, 0}));
+  Bytes out(8, std::byte{0xAB});
+  ASSERT_EQ(wavelet()->decode(two, p, out), std::error_code());
+  EXPECT_EQ(get<float>(out, 0), 0.0f);
+  EXPECT_EQ(get<float>(out, 1), 0.0f);
+  p.push_back(std::byte{0});
+  EXPECT_EQ(wavelet()->decode(two, p, out), Errc::kTrailingBytes);
+}
+
+TEST(WaveletStep, UsesTheGivenStepForEveryBrick) {
+  const BrickShape shape{VoxelType::kU8, 20, 20, 20};
+  for (const Brick& brick : testBricks(shape)) {
+    if (brick.name != "smooth" && brick.name != "noisy") continue;
+    const Bytes p = wavelet({{"step", "2.5"}})->encode(shape, brick.voxels);
+    ASSERT_EQ(p[0], std::byte{4}) << brick.name;
+    EXPECT_EQ(get<float>(Bytes(p.begin() + 6, p.begin() + 10), 0), 2.5f) << brick.name;
+    // A larger step costs fewer bits.
+    EXPECT_LT(wavelet({{"step", "10"}})->encode(shape, brick.voxels).size(), p.size());
+  }
 }
 
 TEST(WaveletEncoding, StoresRandomVoxelsAndCodesConstantsAsOneValue) {

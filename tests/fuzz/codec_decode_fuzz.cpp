@@ -2,7 +2,10 @@
 // brick shape never crashes, never reads outside the payload or writes outside
 // the output, and either fails with a codec error code or fills exactly the
 // output; for lossless codecs, encoding the input bytes (taken as a brick)
-// decodes back to the same bytes, and encoding is deterministic.
+// decodes back to the same bytes, and encoding is deterministic; for the
+// wavelet codec with its default max_error of 1 (whose payloads are kind 4, the
+// octree + range coder layout), the same brick decodes within 1 of every voxel
+// (non-finite f32 voxels bit for bit) and encoding is deterministic.
 //
 // Input: byte 0 selects the case (bits 0-2 codec configuration, bits 3-4 voxel
 // type, bits 5-7 brick shape); the remaining bytes are the payload.
@@ -17,6 +20,7 @@
 
 #include <volstream/codec/codec.h>
 #include <volstream/codec/errc.h>
+#include <volstream/codec/metrics.h>
 
 namespace {
 
@@ -87,11 +91,22 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   if (!ea && a != b)
     propertyFailed("a successful decode left output bytes unwritten", codec, shape);
 
+  // The payload bytes, repeated to fill the brick, as voxels.
+  std::vector<std::byte> voxels(shape.byteSize());
+  for (std::size_t i = 0; i < voxels.size() && !payload.empty(); ++i)
+    voxels[i] = payload[i % payload.size()];
+  if (codec.id() == "wavelet" && !codec.lossless()) {
+    const std::vector<std::byte> encoded = codec.encode(shape, voxels);
+    if (codec.encode(shape, voxels) != encoded)
+      propertyFailed("encode is not deterministic", codec, shape);
+    std::vector<std::byte> decoded(shape.byteSize());
+    if (codec.decode(shape, encoded, decoded))
+      propertyFailed("decode of an encoded brick failed", codec, shape);
+    const volstream::codec::BrickError err = volstream::codec::measureError(shape, voxels, decoded);
+    if (!(err.maxAbsError <= 1.0) || err.nanMismatches || err.infMismatches)
+      propertyFailed("max_error 1 exceeded", codec, shape);
+  }
   if (codec.lossless()) {
-    // The payload bytes, repeated to fill the brick, as voxels.
-    std::vector<std::byte> voxels(shape.byteSize());
-    for (std::size_t i = 0; i < voxels.size() && !payload.empty(); ++i)
-      voxels[i] = payload[i % payload.size()];
     const std::vector<std::byte> encoded = codec.encode(shape, voxels);
     if (codec.encode(shape, voxels) != encoded)
       propertyFailed("encode is not deterministic", codec, shape);
