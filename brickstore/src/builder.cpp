@@ -161,8 +161,9 @@ class Builder {
       const std::uint64_t count = std::min(slabSlices, desc.dims.z - z0);
       source_.readSlab(z0, count, std::span(slab.data(), count * sliceBytes));
       for (std::uint64_t s = 0; s < count; ++s) {
-        Slice slice{z0 + s, std::vector<std::byte>(slab.begin() + std::ptrdiff_t(s * sliceBytes),
-                                                   slab.begin() + std::ptrdiff_t((s + 1) * sliceBytes))};
+        Slice slice{z0 + s,
+                    std::vector<std::byte>(slab.begin() + std::ptrdiff_t(s * sliceBytes),
+                                           slab.begin() + std::ptrdiff_t((s + 1) * sliceBytes))};
         accumulateHeaderStats(slice);
         push(0, std::move(slice));
       }
@@ -232,11 +233,13 @@ class Builder {
     const std::uint32_t B = layout_.brickSize(), A = layout_.apron();
     const std::uint32_t rows = layout_.bricksPerAxis(level)[2];
     while (st.nextRow < rows) {
-      const std::uint64_t needed = std::min<std::uint64_t>(std::uint64_t(st.nextRow + 1) * B + A, d.z) - 1;
+      const std::uint64_t needed =
+          std::min<std::uint64_t>(std::uint64_t(st.nextRow + 1) * B + A, d.z) - 1;
       if (st.window.back().z < needed) break;
       emitRow(level, st.nextRow);
       ++st.nextRow;
-      const std::uint64_t keepFrom = std::uint64_t(st.nextRow) * B >= A ? std::uint64_t(st.nextRow) * B - A : 0;
+      const std::uint64_t keepFrom =
+          std::uint64_t(st.nextRow) * B >= A ? std::uint64_t(st.nextRow) * B - A : 0;
       while (!st.window.empty() && st.window.front().z < keepFrom) st.window.pop_front();
     }
   }
@@ -267,12 +270,14 @@ class Builder {
     const std::size_t count = std::size_t(nb[0]) * nb[1];
     std::vector<BrickResult> results(count);
     pool_.parallelFor(count, [&](std::size_t n) {
-      const BrickKey key{std::uint32_t(level), std::uint32_t(n % nb[0]), std::uint32_t(n / nb[0]), k};
+      const BrickKey key{std::uint32_t(level), std::uint32_t(n % nb[0]), std::uint32_t(n / nb[0]),
+                         k};
       results[n] = makeBrick(st, key);
     });
     LevelInfo& errors = levelErrors_[std::size_t(level)];
     for (std::size_t n = 0; n < count; ++n) {
-      const BrickKey key{std::uint32_t(level), std::uint32_t(n % nb[0]), std::uint32_t(n / nb[0]), k};
+      const BrickKey key{std::uint32_t(level), std::uint32_t(n % nb[0]), std::uint32_t(n / nb[0]),
+                         k};
       writer_.entry(key) = results[n].info;
       if (!results[n].payload.empty()) writer_.writePayload(key, results[n].payload);
       if (level == 0) {
@@ -299,7 +304,8 @@ class Builder {
     // apron columns outside it are copies of the border voxel.
     const std::int64_t x0 = std::int64_t(key.i) * B - A;
     const std::uint64_t uIn0 = std::uint64_t(std::clamp<std::int64_t>(-x0, 0, n));
-    const std::uint64_t uIn1 = std::uint64_t(std::clamp<std::int64_t>(std::int64_t(d.x) - x0, 0, n));
+    const std::uint64_t uIn1 =
+        std::uint64_t(std::clamp<std::int64_t>(std::int64_t(d.x) - x0, 0, n));
     const std::uint64_t windowZ0 = st.window.front().z;
     for (std::uint32_t w = 0; w < n; ++w) {
       const std::uint64_t z = clampTo(std::int64_t(key.k) * B - A + w, d.z);
@@ -309,7 +315,8 @@ class Builder {
         const T* row = slice + clampTo(std::int64_t(key.j) * B - A + v, d.y) * d.x;
         T* dst = out + (std::size_t(w) * n + v) * n;
         std::fill(dst, dst + uIn0, row[0]);
-        if (uIn1 > uIn0) std::memcpy(dst + uIn0, row + (x0 + std::int64_t(uIn0)), (uIn1 - uIn0) * sizeof(T));
+        if (uIn1 > uIn0)
+          std::memcpy(dst + uIn0, row + (x0 + std::int64_t(uIn0)), (uIn1 - uIn0) * sizeof(T));
         std::fill(dst + std::max(uIn0, uIn1), dst + n, row[d.x - 1]);
       }
     }
@@ -373,7 +380,8 @@ class Builder {
     for (std::uint64_t z = box.lo[2]; z < box.hi[2]; ++z)
       for (std::uint64_t y = box.lo[1]; y < box.hi[1]; ++y)
         for (std::uint64_t x = box.lo[0]; x < box.hi[0]; ++x) {
-          const std::size_t i = ((z - box.lo[2] + A) * n + (y - box.lo[1] + A)) * n + (x - box.lo[0] + A);
+          const std::size_t i =
+              ((z - box.lo[2] + A) * n + (y - box.lo[1] + A)) * n + (x - box.lo[0] + A);
           if (!isFiniteValue(a[i]) || !isFiniteValue(b[i])) continue;
           const double e = std::abs(double(a[i]) - double(b[i]));
           maxAbs = std::max(maxAbs, e);
@@ -415,7 +423,7 @@ void Builder<T>::measureErrors(std::uint64_t slabSlices,
   if (levels <= 1) return;
   const std::uint32_t B = layout_.brickSize(), A = layout_.apron(), n = layout_.storedEdge();
   const codec::BrickShape shape{typeOf(), n, n, n};
-  detail::ReadFile temp(writer_.tempPath());
+  const std::shared_ptr<const ByteSource> temp = writer_.fileSystem().openRead(writer_.tempPath());
   std::vector<BrickInfo>& entries = writer_.entries();
 
   // Per level >= 1: the decoded interiors of the current brick row, laid out as
@@ -450,8 +458,9 @@ void Builder<T>::measureErrors(std::uint64_t slabSlices,
         sumSq += band.sumSq[b];
         count += band.count[b];
       }
-      BrickInfo& info = entries[layout_.linearIndex(
-          {std::uint32_t(L), std::uint32_t(b % nb[0]), std::uint32_t(b / nb[0]), std::uint32_t(rs.row)})];
+      BrickInfo& info =
+          entries[layout_.linearIndex({std::uint32_t(L), std::uint32_t(b % nb[0]),
+                                       std::uint32_t(b / nb[0]), std::uint32_t(rs.row)})];
       info.maxError = float(maxAbs);
       info.rmsError = count ? float(std::sqrt(sumSq / double(count))) : 0.f;
       LevelInfo& le = levelErrors_[std::size_t(L)];
@@ -481,15 +490,18 @@ void Builder<T>::measureErrors(std::uint64_t slabSlices,
           fillBrick(shape, double(background_), decoded);
         } else {
           payload.resize(info.payloadSize);
-          temp.readAt(info.payloadOffset, payload);
+          if (const std::error_code ec = readFully(*temp, info.payloadOffset, payload))
+            throw Error(Errc::kIo, fmt::format("{}: cannot read brick {} back at byte {}: {}",
+                                               writer_.tempPath(), key.toString(),
+                                               info.payloadOffset, ec.message()));
           // Bricks of this build's codec decode with the (possibly trained)
           // encoder itself; a stateful codec's shared decoder has no state.
           const codec::CodecRegistry::Entry* entry = codecs.findNumeric(info.codecId);
           VS_CHECK(entry != nullptr);
           const codec::Codec& dec = info.codecId == codecId_ ? codec_ : *entry->decoder;
           if (auto ec = dec.decode(shape, payload, decoded))
-            throw Error(Errc::kDecodeFailed, fmt::format("brick {} does not decode: {}",
-                                                         key.toString(), ec.message()));
+            throw Error(Errc::kDecodeFailed,
+                        fmt::format("brick {} does not decode: {}", key.toString(), ec.message()));
         }
         const T* src = reinterpret_cast<const T*>(decoded.data());
         const VoxelBox box = layout_.interiorBox(key);
@@ -637,12 +649,14 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
   std::uint64_t levelBytes = 0;
   for (int L = 0; L < layout.levelCount(); ++L) {
     const Dims& d = layout.levelDims(L);
-    levelBytes += (std::uint64_t(layout.storedEdge()) + 2) * d.x * d.y * codec::bytesPerVoxel(desc.type);
+    levelBytes +=
+        (std::uint64_t(layout.storedEdge()) + 2) * d.x * d.y * codec::bytesPerVoxel(desc.type);
   }
   const int threads = options.threads > 0 ? options.threads
-                                           : int(std::max(1u, std::thread::hardware_concurrency()));
-  const std::uint64_t rowBytes = std::uint64_t(layout.bricksPerAxis(0)[0]) * layout.bricksPerAxis(0)[1] *
-                                 layout.storedVoxels() * codec::bytesPerVoxel(desc.type);
+                                          : int(std::max(1u, std::thread::hardware_concurrency()));
+  const std::uint64_t rowBytes = std::uint64_t(layout.bricksPerAxis(0)[0]) *
+                                 layout.bricksPerAxis(0)[1] * layout.storedVoxels() *
+                                 codec::bytesPerVoxel(desc.type);
   const std::uint64_t fixedBytes = levelBytes + rowBytes +
                                    std::uint64_t(threads) * 3 * layout.storedVoxels() * 4 +
                                    layout.totalBricks() * sizeof(BrickInfo);
@@ -664,8 +678,8 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
   } else if (desc.background) {
     background = *desc.background;
   } else {
-    const VolumeStats stats = computeVolumeStats(
-        source, slabSlices * sliceBytes, [&](std::uint64_t done, std::uint64_t) {
+    const VolumeStats stats =
+        computeVolumeStats(source, slabSlices * sliceBytes, [&](std::uint64_t done, std::uint64_t) {
           if (progress) progress({"scan", std::min(done, total), total});
           if (cancel && cancel->load()) throw Error(Errc::kCancelled, "build cancelled");
         });
@@ -696,7 +710,8 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
     codecStates.push_back({entry->numericId, codec->state()});
   }
 
-  detail::StoreWriter writer(outPath, layout);
+  detail::StoreWriter writer(outPath, layout,
+                             options.fileSystem ? *options.fileSystem : localFileSystem());
   WorkerPool pool(threads);
   BuildSummary summary;
   StoreHeader header;
@@ -710,13 +725,19 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
 
   codec::visitVoxelType(desc.type, [&]<typename T>() {
     Builder<T> b(source, layout, *codec, entry->numericId, background, writer, pool);
-    b.build(slabSlices, [&](std::uint64_t done) {
-      if (progress) progress({"build", done, total});
-    }, cancel);
+    b.build(
+        slabSlices,
+        [&](std::uint64_t done) {
+          if (progress) progress({"build", done, total});
+        },
+        cancel);
     if (options.measureErrors) {
-      b.measureErrors(slabSlices, [&](std::uint64_t done) {
-        if (progress) progress({"errors", done, total});
-      }, cancel, codecs);
+      b.measureErrors(
+          slabSlices,
+          [&](std::uint64_t done) {
+            if (progress) progress({"errors", done, total});
+          },
+          cancel, codecs);
     } else {
       b.markErrorsUnmeasured();
     }
@@ -742,7 +763,8 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
   // Summed from the index: after finish() the file also holds the sections.
   for (const BrickInfo& e : writer.entries()) summary.payloadBytes += e.payloadSize;
   summary.bricksTotal = layout.totalBricks();
-  for (const BrickInfo& e : writer.entries()) (e.empty() ? summary.bricksEmpty : summary.bricksStored)++;
+  for (const BrickInfo& e : writer.entries())
+    (e.empty() ? summary.bricksEmpty : summary.bricksStored)++;
   summary.levels = layout.levelCount();
   summary.seconds = std::chrono::duration<double>(Clock::now() - start).count();
   summary.pipelineBytes = fixedBytes + slabSlices * sliceBytes;

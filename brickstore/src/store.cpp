@@ -1,8 +1,5 @@
 #include <volstream/brickstore/store.h>
 
-#include <fcntl.h>
-#include <unistd.h>
-
 #include <algorithm>
 #include <cerrno>
 #include <cmath>
@@ -12,8 +9,8 @@
 
 #include <volstream/brickstore/errc.h>
 #include <volstream/codec/check.h>
+#include <volstream/codec/errc.h>
 
-#include "file_io.h"
 #include "store_format.h"
 
 namespace volstream::brickstore {
@@ -26,14 +23,31 @@ std::string BrickInfo::toString() const {
 
 namespace {
 
-std::vector<std::byte> readRange(const detail::ReadFile& file, std::uint64_t offset,
+std::vector<std::byte> readRange(const ByteSource& source, std::uint64_t offset,
                                  std::uint64_t size) {
   std::vector<std::byte> out(size);
-  file.readAt(offset, out);
+  std::uint64_t at = offset;
+  if (const std::error_code ec = readFully(source, offset, out, &at)) {
+    if (ec == Errc::kTruncated)
+      throw Error(Errc::kTruncated, fmt::format("{}: file ends at byte {}, expected {} more bytes",
+                                                source.name(), at, offset + size - at));
+    throw Error(Errc::kIo,
+                fmt::format("{}: read failed at byte {}: {}", source.name(), at, ec.message()));
+  }
   return out;
 }
 
 }  // namespace
+
+std::string BrickReadError::toString() const {
+  std::string s = fmt::format("{}: brick {}", store, key.toString());
+  if (size) s += fmt::format(" ({} bytes at byte {})", size, offset);
+  s += fmt::format(": {}", code.message());
+  if (code.category() == std::system_category() || code.category() == std::generic_category())
+    s += fmt::format(" (errno {})", code.value());
+  if (failedAt) s += fmt::format(" at byte {}", *failedAt);
+  return s;
+}
 
 std::shared_ptr<const Store> Store::open(const std::string& path) {
   static const codec::CodecRegistry builtins = codec::CodecRegistry::withBuiltins();
@@ -42,13 +56,21 @@ std::shared_ptr<const Store> Store::open(const std::string& path) {
 
 std::shared_ptr<const Store> Store::open(const std::string& path,
                                          const codec::CodecRegistry& codecs) {
-  detail::ReadFile file(path);
+  // One descriptor, opened once: what is validated is what later reads see,
+  // even if `path` is replaced (an atomic rebuild) meanwhile.
+  return open(openFileSource(path), codecs);
+}
+
+std::shared_ptr<const Store> Store::open(std::shared_ptr<const ByteSource> source,
+                                         const codec::CodecRegistry& codecs) {
+  VS_CHECK(source != nullptr);
+  const ByteSource& file = *source;
+  const std::string& path = file.name();
   const std::uint64_t size = file.size();
   if (size < format::kHeaderSize + format::kFooterSize) {
     // Distinguish "not a store at all" from "a store cut short".
     if (size >= format::kMagic.size()) {
-      std::array<std::byte, 8> magic{};
-      file.readAt(0, magic);
+      const auto magic = readRange(file, 0, format::kMagic.size());
       if (std::memcmp(magic.data(), format::kMagic.data(), 8) != 0)
         throw Error(Errc::kBadMagic, fmt::format("{}: not a volstream store (bad magic)", path));
     }
@@ -57,18 +79,19 @@ std::shared_ptr<const Store> Store::open(const std::string& path,
   }
 
   std::shared_ptr<Store> s(new Store());
-  s->path_ = path;
+  s->source_ = std::move(source);
   s->fileSize_ = size;
   s->header_ = format::parseHeader(readRange(file, 0, format::kHeaderSize), path);
   const format::Footer footer =
       format::parseFooter(readRange(file, size - format::kFooterSize, format::kFooterSize), path);
   if (footer.version != s->header_.version)
-    throw Error(Errc::kCorruptStore, fmt::format("{}: footer version {} differs from header version {}",
-                                                 path, footer.version, s->header_.version));
+    throw Error(Errc::kCorruptStore,
+                fmt::format("{}: footer version {} differs from header version {}", path,
+                            footer.version, s->header_.version));
   if (footer.fileSize != size)
-    throw Error(footer.fileSize > size ? Errc::kTruncated : Errc::kCorruptStore,
-                fmt::format("{}: file is {} bytes but the footer records {}", path, size,
-                            footer.fileSize));
+    throw Error(
+        footer.fileSize > size ? Errc::kTruncated : Errc::kCorruptStore,
+        fmt::format("{}: file is {} bytes but the footer records {}", path, size, footer.fileSize));
   const std::uint64_t dirBytes = std::uint64_t(footer.sectionCount) * format::kSectionEntrySize;
   if (footer.sectionCount > format::kMaxSections ||
       footer.sectionDirOffset != size - format::kFooterSize - dirBytes ||
@@ -77,8 +100,9 @@ std::shared_ptr<const Store> Store::open(const std::string& path,
                 fmt::format("{}: section directory ({} entries at {}) is out of range", path,
                             footer.sectionCount, footer.sectionDirOffset));
   const auto dirBytesRead = readRange(file, footer.sectionDirOffset, dirBytes);
-  if (format::checksum(dirBytesRead) != footer.sectionDirChecksum)
-    throw Error(Errc::kChecksumMismatch, fmt::format("{}: section directory checksum mismatch", path));
+  if (!format::checksumMatches(dirBytesRead, footer.sectionDirChecksum))
+    throw Error(Errc::kChecksumMismatch,
+                fmt::format("{}: section directory checksum mismatch", path));
   const auto sections = format::parseSections(dirBytesRead, path);
 
   // Geometry first: the layout constructor rejects impossible dims, brick sizes
@@ -86,7 +110,8 @@ std::shared_ptr<const Store> Store::open(const std::string& path,
   try {
     s->layout_ = OctreeLayout(s->header_.dims, s->header_.brickSize, s->header_.apron);
   } catch (const Error& e) {
-    throw Error(Errc::kCorruptStore, fmt::format("{}: header geometry is invalid: {}", path, e.what()));
+    throw Error(Errc::kCorruptStore,
+                fmt::format("{}: header geometry is invalid: {}", path, e.what()));
   }
   if (s->header_.levelCount != std::uint32_t(s->layout_.levelCount()))
     throw Error(Errc::kCorruptStore,
@@ -106,10 +131,18 @@ std::shared_ptr<const Store> Store::open(const std::string& path,
                               sec.type, sec.size, sec.offset));
     payloadEnd = std::min(payloadEnd, sec.offset);
     switch (static_cast<format::SectionType>(sec.type)) {
-      case format::SectionType::kLevelTable: levelSection = &sec; break;
-      case format::SectionType::kBrickIndex: indexSection = &sec; break;
-      case format::SectionType::kMetadata: metadataSection = &sec; break;
-      case format::SectionType::kCodecState: stateSections.push_back(&sec); break;
+      case format::SectionType::kLevelTable:
+        levelSection = &sec;
+        break;
+      case format::SectionType::kBrickIndex:
+        indexSection = &sec;
+        break;
+      case format::SectionType::kMetadata:
+        metadataSection = &sec;
+        break;
+      case format::SectionType::kCodecState:
+        stateSections.push_back(&sec);
+        break;
       default:
         if (sec.flags & format::kSectionRequired)
           throw Error(Errc::kUnsupportedVersion,
@@ -121,7 +154,7 @@ std::shared_ptr<const Store> Store::open(const std::string& path,
     throw Error(Errc::kCorruptStore, fmt::format("{}: level table or brick index missing", path));
   auto loadSection = [&](const format::Section& sec, const char* what) {
     auto bytes = readRange(file, sec.offset, sec.size);
-    if (format::checksum(bytes) != sec.checksum)
+    if (!format::checksumMatches(bytes, sec.checksum))
       throw Error(Errc::kChecksumMismatch, fmt::format("{}: {} checksum mismatch", path, what));
     return bytes;
   };
@@ -144,8 +177,8 @@ std::shared_ptr<const Store> Store::open(const std::string& path,
   const auto index = loadSection(*indexSection, "brick index");
   s->entries_.resize(total);
   for (std::uint64_t n = 0; n < total; ++n) {
-    std::span<const std::byte, format::kBrickEntrySize> e(index.data() + n * format::kBrickEntrySize,
-                                                          format::kBrickEntrySize);
+    std::span<const std::byte, format::kBrickEntrySize> e(
+        index.data() + n * format::kBrickEntrySize, format::kBrickEntrySize);
     auto where = [&] { return fmt::format("{}: brick {}", path, s->layout_.keyAt(n).toString()); };
     BrickInfo& info = s->entries_[n];
     info = format::parseBrickEntry(e, path);
@@ -198,14 +231,15 @@ std::shared_ptr<const Store> Store::open(const std::string& path,
     s->metadata_.assign(reinterpret_cast<const char*>(bytes.data()), bytes.size());
   }
   s->payloadEnd_ = payloadEnd;
-  s->fd_ = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
-  if (s->fd_ < 0)
-    throw Error(Errc::kIo, fmt::format("{}: cannot open: {}", path, detail::errnoMessage()));
   return s;
 }
 
-Store::~Store() {
-  if (fd_ >= 0) ::close(fd_);
+Store::~Store() = default;
+Store::Store(Store&&) noexcept = default;
+Store& Store::operator=(Store&&) noexcept = default;
+
+const std::string& Store::path() const {
+  return source_->name();
 }
 
 codec::BrickShape Store::brickShape() const {
@@ -218,40 +252,48 @@ const BrickInfo* Store::find(const BrickKey& key) const {
   return &entries_[layout_.linearIndex(key)];
 }
 
-std::error_code Store::readPayload(const BrickKey& key, std::vector<std::byte>& out) const {
+std::error_code Store::readPayload(const BrickKey& key, std::vector<std::byte>& out,
+                                   BrickReadError* error) const {
   const BrickInfo* info = find(key);
-  if (!info) return Errc::kNoSuchBrick;
-  out.resize(info->payloadSize);
-  std::size_t done = 0;
-  while (done < out.size()) {
-    const ssize_t n = ::pread(fd_, out.data() + done, out.size() - done,
-                              off_t(info->payloadOffset + done));
-    if (n < 0) {
-      if (errno == EINTR) continue;
-      return Errc::kIo;
+  auto fail = [&](std::error_code ec, std::optional<std::uint64_t> at = std::nullopt) {
+    if (error) {
+      *error = {ec, path(), key, info ? info->payloadOffset : 0, info ? info->payloadSize : 0u, at};
     }
-    if (n == 0) return Errc::kTruncated;
-    done += std::size_t(n);
-  }
-  if (format::checksum(out) != info->checksum) return Errc::kChecksumMismatch;
+    return ec;
+  };
+  if (!info) return fail(Errc::kNoSuchBrick);
+  out.resize(info->payloadSize);
+  std::uint64_t at = info->payloadOffset;
+  if (const std::error_code ec = readFully(*source_, info->payloadOffset, out, &at))
+    return fail(ec, at);
+  if (!format::checksumMatches(out, info->checksum)) return fail(Errc::kChecksumMismatch);
   return {};
 }
 
 std::error_code Store::readBrick(const BrickKey& key, const codec::CodecRegistry& codecs,
-                                 std::span<std::byte> out) const {
+                                 std::span<std::byte> out, BrickReadError* error) const {
   const BrickInfo* info = find(key);
-  if (!info) return Errc::kNoSuchBrick;
+  if (!info) {
+    if (error) *error = {Errc::kNoSuchBrick, path(), key, 0, 0, std::nullopt};
+    return Errc::kNoSuchBrick;
+  }
   const codec::BrickShape shape = brickShape();
   VS_CHECK_EQ(out.size(), shape.byteSize());
   if (info->empty()) {
     fillBrick(shape, header_.background, out);
     return {};
   }
+  auto fail = [&](std::error_code ec) {
+    if (error) *error = {ec, path(), key, info->payloadOffset, info->payloadSize, std::nullopt};
+    return ec;
+  };
   const codec::Codec* dec = decoder(info->codecId, codecs);
-  if (!dec) return Errc::kDecodeFailed;
+  if (!dec) return fail(codec::Errc::kUnknownCodec);
   thread_local std::vector<std::byte> payload;
-  if (auto ec = readPayload(key, payload)) return ec;
-  if (dec->decode(shape, payload, out)) return Errc::kDecodeFailed;
+  if (auto ec = readPayload(key, payload, error)) return ec;
+  // The codec's own error (codec::Errc), not a generic one: it says what is
+  // wrong with the payload; `ec == Condition::kDecodeFailed` still matches it.
+  if (const std::error_code ec = dec->decode(shape, payload, out)) return fail(ec);
   return {};
 }
 

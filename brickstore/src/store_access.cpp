@@ -11,9 +11,9 @@
 
 namespace volstream::brickstore {
 
-void readRegion(const Store& store, const codec::CodecRegistry& codecs, int level,
-                const VoxelBox& box,
-                const std::function<void(std::uint64_t, std::uint64_t, std::span<const std::byte>)>& fn) {
+void readRegion(
+    const Store& store, const codec::CodecRegistry& codecs, int level, const VoxelBox& box,
+    const std::function<void(std::uint64_t, std::uint64_t, std::span<const std::byte>)>& fn) {
   const OctreeLayout& layout = store.layout();
   if (level < 0 || level >= layout.levelCount())
     throw Error(Errc::kInvalidArgument, fmt::format("{}: level {} does not exist (0..{})",
@@ -35,16 +35,19 @@ void readRegion(const Store& store, const codec::CodecRegistry& codecs, int leve
     run.assign((z1 - z0) * by * bx * bpv, std::byte{0});
     for (std::uint64_t j = box.lo[1] / B; j * B < box.hi[1]; ++j)
       for (std::uint64_t i = box.lo[0] / B; i * B < box.hi[0]; ++i) {
-        const BrickKey key{std::uint32_t(level), std::uint32_t(i), std::uint32_t(j), std::uint32_t(k)};
-        if (auto ec = store.readBrick(key, codecs, brick))
-          throw Error(ec.category() == errorCategory() ? Errc(ec.value()) : Errc::kDecodeFailed,
-                      fmt::format("{}: brick {}: {}", store.path(), key.toString(), ec.message()));
+        const BrickKey key{std::uint32_t(level), std::uint32_t(i), std::uint32_t(j),
+                           std::uint32_t(k)};
+        BrickReadError why;
+        if (auto ec = store.readBrick(key, codecs, brick, &why))
+          throw Error(toErrc(ec), why.toString());
         const std::uint64_t x0 = std::max(box.lo[0], i * B), x1 = std::min(box.hi[0], (i + 1) * B);
         const std::uint64_t y0 = std::max(box.lo[1], j * B), y1 = std::min(box.hi[1], (j + 1) * B);
         for (std::uint64_t z = z0; z < z1; ++z)
           for (std::uint64_t y = y0; y < y1; ++y) {
-            const std::size_t src = (((z - k * B + A) * n + (y - j * B + A)) * n + (x0 - i * B + A)) * bpv;
-            const std::size_t dst = (((z - z0) * by + (y - box.lo[1])) * bx + (x0 - box.lo[0])) * bpv;
+            const std::size_t src =
+                (((z - k * B + A) * n + (y - j * B + A)) * n + (x0 - i * B + A)) * bpv;
+            const std::size_t dst =
+                (((z - z0) * by + (y - box.lo[1])) * bx + (x0 - box.lo[0])) * bpv;
             std::memcpy(run.data() + dst, brick.data() + src, (x1 - x0) * bpv);
           }
       }

@@ -5,10 +5,13 @@
 #include <bit>
 #include <cmath>
 #include <cstring>
+#include <limits>
+#include <type_traits>
 
 #include <fmt/format.h>
 
 #include <volstream/brickstore/errc.h>
+#include <volstream/codec/voxel_type.h>
 
 namespace volstream::brickstore::format {
 namespace {
@@ -79,12 +82,13 @@ StoreHeader parseHeader(std::span<const std::byte> b, const std::string& path) {
   h.version = get<std::uint32_t>(b, 8);
   if (h.version == 0 || h.version > kStoreVersion)
     throw Error(Errc::kUnsupportedVersion,
-                fmt::format("{}: store version {} is not supported (this reader knows 1..{})",
-                            path, h.version, kStoreVersion));
-  if (get<std::uint64_t>(b, 120) != checksum(b.first(120)))
+                fmt::format("{}: store version {} is not supported (this reader knows 1..{})", path,
+                            h.version, kStoreVersion));
+  if (!checksumMatches(b.first(120), get<std::uint64_t>(b, 120)))
     throw Error(Errc::kChecksumMismatch, fmt::format("{}: header checksum mismatch", path));
   if (get<std::uint32_t>(b, 12) != kHeaderSize)
-    throw corrupt(path, fmt::format("header size {} is not {}", get<std::uint32_t>(b, 12), kHeaderSize));
+    throw corrupt(path,
+                  fmt::format("header size {} is not {}", get<std::uint32_t>(b, 12), kHeaderSize));
   h.dims = {get<std::uint64_t>(b, 16), get<std::uint64_t>(b, 24), get<std::uint64_t>(b, 32)};
   const auto type = codec::voxelTypeFromByte(get<std::uint8_t>(b, 40));
   if (!type) throw corrupt(path, fmt::format("unknown voxel type {}", get<std::uint8_t>(b, 40)));
@@ -101,6 +105,19 @@ StoreHeader parseHeader(std::span<const std::byte> b, const std::string& path) {
   h.infCount = get<std::uint64_t>(b, 112);
   for (double s : h.spacing)
     if (!(s > 0) || !std::isfinite(s)) throw corrupt(path, fmt::format("spacing {} is invalid", s));
+  // Empty bricks decode as copies of the background: it must be a value of
+  // the voxel type (found by store_read_fuzz: a NaN background of a u8 store).
+  const bool representable = codec::visitVoxelType(h.type, [&]<typename T>() {
+    if constexpr (std::is_floating_point_v<T>)
+      return std::isnan(h.background) || double(T(h.background)) == h.background;
+    else
+      return h.background >= double(std::numeric_limits<T>::lowest()) &&
+             h.background <= double(std::numeric_limits<T>::max()) &&
+             double(T(h.background)) == h.background;
+  });
+  if (!representable)
+    throw corrupt(path, fmt::format("background {} is not a value of type {}", h.background,
+                                    codec::toString(h.type)));
   return h;
 }
 
@@ -124,7 +141,7 @@ Footer parseFooter(std::span<const std::byte> b, const std::string& path) {
                 fmt::format("{}: no store footer at the end of the file (truncated or not a "
                             "finished store)",
                             path));
-  if (get<std::uint64_t>(b, 48) != checksum(b.first(48)))
+  if (!checksumMatches(b.first(48), get<std::uint64_t>(b, 48)))
     throw Error(Errc::kChecksumMismatch, fmt::format("{}: footer checksum mismatch", path));
   Footer f;
   f.sectionDirOffset = get<std::uint64_t>(b, 0);
@@ -171,7 +188,8 @@ std::vector<std::byte> encodeLevelTable(const std::vector<LevelInfo>& levels) {
     put<std::uint64_t>(e, 0, l.dims.x);
     put<std::uint64_t>(e, 8, l.dims.y);
     put<std::uint64_t>(e, 16, l.dims.z);
-    for (int a = 0; a < 3; ++a) put<std::uint32_t>(e, 24 + 4 * std::size_t(a), l.bricks[std::size_t(a)]);
+    for (int a = 0; a < 3; ++a)
+      put<std::uint32_t>(e, 24 + 4 * std::size_t(a), l.bricks[std::size_t(a)]);
     put<std::uint64_t>(e, 40, l.storedBricks);
     put<std::uint64_t>(e, 48, l.storedBytes);
     put<float>(e, 56, l.maxError);
@@ -188,7 +206,8 @@ std::vector<LevelInfo> parseLevelTable(std::span<const std::byte> b, const std::
     auto e = b.subspan(n * kLevelRecordSize, kLevelRecordSize);
     LevelInfo& l = out[n];
     l.dims = {get<std::uint64_t>(e, 0), get<std::uint64_t>(e, 8), get<std::uint64_t>(e, 16)};
-    for (int a = 0; a < 3; ++a) l.bricks[std::size_t(a)] = get<std::uint32_t>(e, 24 + 4 * std::size_t(a));
+    for (int a = 0; a < 3; ++a)
+      l.bricks[std::size_t(a)] = get<std::uint32_t>(e, 24 + 4 * std::size_t(a));
     if (!allZero(e.subspan(36, 4)))
       throw corrupt(path, fmt::format("level {} record has reserved bytes set", n));
     l.storedBricks = get<std::uint64_t>(e, 40);

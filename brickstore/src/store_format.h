@@ -47,6 +47,19 @@ struct Section {
 };
 
 std::uint64_t checksum(std::span<const std::byte> bytes);
+/// checksum(bytes) == expected. In fuzzing builds
+/// (FUZZING_BUILD_MODE_UNSAFE_FOR_PRODUCTION, tests/fuzz/CMakeLists.txt) always
+/// true, as zstd and OpenSSL do, so that mutated inputs reach the level table,
+/// the index and the payload decoders instead of stopping at the first hash.
+inline bool checksumMatches(std::span<const std::byte> bytes, std::uint64_t expected) {
+#ifdef FUZZING_BUILD_MODE_UNSAFE_FOR_PRODUCTION
+  (void)bytes;
+  (void)expected;
+  return true;
+#else
+  return checksum(bytes) == expected;
+#endif
+}
 
 std::array<std::byte, kHeaderSize> encodeHeader(const StoreHeader& h);
 /// Throws Error (kBadMagic, kUnsupportedVersion, kChecksumMismatch, kCorruptStore)

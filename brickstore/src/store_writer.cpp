@@ -11,8 +11,8 @@
 
 namespace volstream::brickstore::detail {
 
-StoreWriter::StoreWriter(const std::string& path, const OctreeLayout& layout)
-    : layout_(layout), file_(path), entries_(layout.totalBricks()) {
+StoreWriter::StoreWriter(const std::string& path, const OctreeLayout& layout, FileSystem& fs)
+    : layout_(layout), fs_(fs), file_(path, fs), entries_(layout.totalBricks()) {
   static_assert(kPayloadStart == format::kHeaderSize);
   // The header is written last (it is final only then); reserve its bytes.
   const std::array<std::byte, format::kHeaderSize> zeros{};
@@ -53,17 +53,17 @@ void StoreWriter::finish(const StoreHeader& header, const std::vector<LevelInfo>
   std::vector<format::Section> sections;
   auto addSection = [&](format::SectionType type, std::uint32_t flags,
                         std::span<const std::byte> bytes) {
-    sections.push_back({std::uint32_t(type), flags, file_.size(), bytes.size(),
-                        format::checksum(bytes)});
+    sections.push_back(
+        {std::uint32_t(type), flags, file_.size(), bytes.size(), format::checksum(bytes)});
     file_.write(bytes);
   };
   addSection(format::SectionType::kLevelTable, format::kSectionRequired,
              format::encodeLevelTable(levels));
   std::vector<std::byte> index(entries_.size() * format::kBrickEntrySize);
   for (std::size_t n = 0; n < entries_.size(); ++n)
-    format::encodeBrickEntry(entries_[n], std::span<std::byte, format::kBrickEntrySize>(
-                                              index.data() + n * format::kBrickEntrySize,
-                                              format::kBrickEntrySize));
+    format::encodeBrickEntry(
+        entries_[n], std::span<std::byte, format::kBrickEntrySize>(
+                         index.data() + n * format::kBrickEntrySize, format::kBrickEntrySize));
   addSection(format::SectionType::kBrickIndex, format::kSectionRequired, index);
   for (const format::CodecStateRecord& record : codecStates)
     addSection(format::SectionType::kCodecState, format::kSectionRequired,

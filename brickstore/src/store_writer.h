@@ -16,14 +16,17 @@ namespace volstream::brickstore::detail {
 
 class StoreWriter {
  public:
-  StoreWriter(const std::string& path, const OctreeLayout& layout);
+  /// Writes through `fs` (which must outlive the writer).
+  StoreWriter(const std::string& path, const OctreeLayout& layout,
+              FileSystem& fs = localFileSystem());
 
   /// Appends a payload for `key` and fills the entry's offset, size and checksum.
   void writePayload(const BrickKey& key, std::span<const std::byte> payload);
   BrickInfo& entry(const BrickKey& key) { return entries_[layout_.linearIndex(key)]; }
   std::vector<BrickInfo>& entries() { return entries_; }
-  /// Path of the temporary file, readable (pread) while the writer is open.
+  /// Path of the temporary file, readable (fileSystem().openRead) while the writer is open.
   const std::string& tempPath() const { return file_.tempPath(); }
+  FileSystem& fileSystem() const { return fs_; }
   std::uint64_t payloadBytes() const { return file_.size() - kPayloadStart; }
 
   /// Writes level table (stored counts and bytes recomputed from the entries;
@@ -38,6 +41,7 @@ class StoreWriter {
  private:
   static constexpr std::uint64_t kPayloadStart = 128;
   OctreeLayout layout_;
+  FileSystem& fs_;
   AtomicFileWriter file_;
   std::vector<BrickInfo> entries_;
 };

@@ -37,6 +37,7 @@
 #include <volstream/codec/check.h>
 
 #include "file_io.h"
+#include "vdb_header.h"
 
 namespace volstream::brickstore {
 namespace {
@@ -354,6 +355,17 @@ class VdbImporter final : public Importer {
 };
 
 }  // namespace
+
+namespace detail {
+
+std::vector<VdbGridDescriptor> readVdbGridDirectory(const std::string& path) {
+  const ReadFile file(path);
+  std::vector<VdbGridDescriptor> out;
+  for (const GridEntry& g : readGridDirectory(file)) out.push_back({g.lookupName(), g.type});
+  return out;
+}
+
+}  // namespace detail
 
 std::unique_ptr<Importer> makeVdbImporter() {
   return std::make_unique<VdbImporter>();

@@ -153,6 +153,18 @@ codec::CodecRegistry gatedRegistry() {
   return gated;
 }
 
+// Polls `done` until it holds; false after 10 s, so a lost event fails the
+// test instead of hanging it.
+template <typename Pred>
+bool eventually(Pred done) {
+  const auto deadline = std::chrono::steady_clock::now() + 10s;
+  while (!done()) {
+    if (std::chrono::steady_clock::now() > deadline) return false;
+    std::this_thread::sleep_for(1ms);
+  }
+  return true;
+}
+
 void expectConsistent(const BrickCache& cache) {
   const BrickCacheCounters c = cache.counters();
   EXPECT_EQ(c.bytesResident, c.bricksResident * cache.brickBytes()) << c.toString();
@@ -597,16 +609,17 @@ TEST(BrickCache, ConcurrentAcquiresOfOneMissingBrickLoadItOnce) {
   const codec::CodecRegistry gated = gatedRegistry();
   BrickCache cache(ts.store, gated, 1ull << 30, 0);
   const BrickKey key = ts.stored[0];
-  GateOpener holdDecodes;
   std::atomic<int> ok{0};
   auto reader = [&] {
     AcquireResult r = cache.acquire(key);
     if (r && ts.matches(r.brick)) ++ok;
   };
-  std::thread first(reader);
+  std::jthread first, second;  // joined after the gate opens, also when an assertion fails
+  GateOpener holdDecodes;
+  first = std::jthread(reader);
   ASSERT_TRUE(gate().waitForHeld(1));  // the first reader is decoding
-  std::thread second(reader);
-  while (cache.counters().sharedLoads < 1) std::this_thread::sleep_for(1ms);
+  second = std::jthread(reader);
+  ASSERT_TRUE(eventually([&] { return cache.counters().sharedLoads >= 1; }));
   gate().open();
   first.join();
   second.join();
@@ -623,15 +636,16 @@ TEST(BrickCache, AcquireWaitsForABrickThatPrefetchIsLoading) {
   const codec::CodecRegistry gated = gatedRegistry();
   BrickCache cache(ts.store, gated, 1ull << 30, 1);
   const BrickKey key = ts.stored[0];
+  std::atomic<bool> matched = false;
+  std::jthread reader;  // joined after the gate opens, also when an assertion fails
   GateOpener holdDecodes;
   cache.prefetch({{key, 1}});
   ASSERT_TRUE(gate().waitForHeld(1));
-  bool matched = false;
-  std::thread reader([&] {
+  reader = std::jthread([&] {
     AcquireResult r = cache.acquire(key);
     matched = r && ts.matches(r.brick);
   });
-  while (cache.counters().sharedLoads < 1) std::this_thread::sleep_for(1ms);
+  ASSERT_TRUE(eventually([&] { return cache.counters().sharedLoads >= 1; }));
   gate().open();
   reader.join();
   EXPECT_TRUE(matched);
@@ -648,12 +662,14 @@ TEST(BrickCache, ConcurrentReadersAndPrefetchersSeeCorrectVoxels) {
   constexpr int kThreads = 6;
   constexpr std::size_t kHeldPerThread = 2;
   BrickCache cache(ts.store, ts.codecs, kBudgetBricks * ts.brickBytes(), 2);
-  std::atomic<bool> stop{false};
-  std::atomic<std::uint64_t> acquires{0}, wrong{0}, failures{0}, overBudget{0};
+  // A fixed number of operations per thread, not a time slice: the checks
+  // below count events, whatever the machine's speed (or a sanitizer's).
+  constexpr int kOpsPerThread = 400;
+  std::atomic<std::uint64_t> acquires{0}, acquireCalls{0}, wrong{0}, failures{0}, overBudget{0};
   auto hammer = [&](unsigned seed) {
     std::mt19937 rng(seed);
     std::vector<PinnedBrick> held;
-    while (!stop.load(std::memory_order_relaxed)) {
+    for (int op = 0; op < kOpsPerThread; ++op) {
       const BrickKey key = keys[rng() % keys.size()];
       const unsigned action = rng() % 16;
       if (action == 0) {
@@ -677,6 +693,7 @@ TEST(BrickCache, ConcurrentReadersAndPrefetchersSeeCorrectVoxels) {
       if (action < 5) {
         if (auto probe = cache.tryAcquire(key)) brick = std::move(*probe);
       } else {
+        ++acquireCalls;
         AcquireResult r = cache.acquire(key);
         if (!r) {
           ++failures;
@@ -699,11 +716,10 @@ TEST(BrickCache, ConcurrentReadersAndPrefetchersSeeCorrectVoxels) {
   };
   std::vector<std::thread> threads;
   for (int t = 0; t < kThreads; ++t) threads.emplace_back(hammer, unsigned(100 + t));
-  std::this_thread::sleep_for(1s);
-  stop = true;
   for (auto& t : threads) t.join();
   cache.waitIdle();
-  EXPECT_GT(acquires.load(), 1000u);
+  EXPECT_GT(acquireCalls.load(), std::uint64_t(kThreads * kOpsPerThread / 2));
+  EXPECT_GE(acquires.load(), acquireCalls.load());  // every acquire() returned a brick
   EXPECT_EQ(wrong.load(), 0u);
   EXPECT_EQ(failures.load(), 0u);
   EXPECT_EQ(overBudget.load(), 0u);

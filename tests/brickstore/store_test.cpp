@@ -2,6 +2,7 @@
 // damaged payload is caught on read, never returned.
 #include <volstream/brickstore/store.h>
 
+#include <cmath>
 #include <cstring>
 #include <filesystem>
 
@@ -111,6 +112,19 @@ TEST_F(StoreFile, RejectsAFlippedHeaderByte) {
   auto b = good_;
   b[20] ^= std::byte{0x01};
   expectOpenFails(b, Errc::kChecksumMismatch, "header checksum mismatch");
+}
+
+// Empty bricks decode as copies of the background, so it must be a value of
+// the voxel type (u16 here); found by store_read_fuzz as a NaN background.
+TEST_F(StoreFile, RejectsABackgroundTheVoxelTypeCannotHold) {
+  for (double background : {std::nan(""), 65536.0, -1.0, 0.5, HUGE_VAL}) {
+    auto b = good_;
+    StoreHeader h = format::parseHeader(b, "x");
+    h.background = background;
+    const auto hb = format::encodeHeader(h);
+    std::memcpy(b.data(), hb.data(), hb.size());
+    expectOpenFails(b, Errc::kCorruptStore, "is not a value of type u16");
+  }
 }
 
 TEST_F(StoreFile, RejectsATruncatedFileAtAnyLength) {

@@ -3,8 +3,11 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <memory>
 #include <span>
 #include <string>
+
+#include <volstream/brickstore/byte_source.h>
 
 namespace volstream::brickstore {
 
@@ -14,11 +17,15 @@ namespace volstream::brickstore {
 /// so a failed or killed write never replaces or damages an existing `path`
 /// (a SIGKILL can leave the hidden temporary behind, never a partial `path`).
 ///
-/// Errors: Error(kIo) naming the path and errno (ENOSPC reads "No space left on device").
+/// Every file operation goes through `fs` (the seam tests use to inject ENOSPC,
+/// EIO and fsync failures); it must outlive the writer.
+///
+/// Errors: Error(kIo), one line naming the path, the operation and errno
+/// ("out.vbs: write failed at byte 4096: No space left on device").
 /// Not thread-safe.
 class AtomicFileWriter {
  public:
-  explicit AtomicFileWriter(const std::string& path);
+  explicit AtomicFileWriter(const std::string& path, FileSystem& fs = localFileSystem());
   ~AtomicFileWriter();
   AtomicFileWriter(const AtomicFileWriter&) = delete;
   AtomicFileWriter& operator=(const AtomicFileWriter&) = delete;
@@ -37,7 +44,8 @@ class AtomicFileWriter {
  private:
   std::string path_;
   std::string tempPath_;
-  int fd_ = -1;
+  FileSystem& fs_;
+  std::unique_ptr<WritableFile> file_;
   std::uint64_t size_ = 0;
   bool committed_ = false;
 };

@@ -104,10 +104,10 @@ class PinnedBrick {
 /// What acquire() gives: a pinned brick, or why it could not be loaded.
 struct AcquireResult {
   PinnedBrick brick;      ///< valid exactly when !error
-  std::error_code error;  ///< kNoSuchBrick, Store::readBrick's error (kIo, kTruncated,
-                          ///< kChecksumMismatch, kDecodeFailed), or
-                          ///< std::errc::not_enough_memory if the brick's buffer could not
-                          ///< be allocated
+  std::error_code error;  ///< kNoSuchBrick, Store::readBrick's error (an errno,
+                          ///< kTruncated, kChecksumMismatch, a codec::Errc: compare
+                          ///< with a Condition), or std::errc::not_enough_memory if
+                          ///< the brick's buffer could not be allocated
   explicit operator bool() const { return !error; }
 };
 

@@ -7,6 +7,7 @@
 #include <optional>
 #include <string>
 
+#include <volstream/brickstore/byte_source.h>
 #include <volstream/brickstore/volume_source.h>
 #include <volstream/codec/codec.h>
 
@@ -20,7 +21,7 @@ struct BuildOptions {
   /// (one per volume, used for every level) is stored in the file.
   std::string codec = "zstd";
   codec::CodecParams codecParams;
-  int threads = 0;                            ///< encoder threads; 0 = hardware concurrency
+  int threads = 0;                              ///< encoder threads; 0 = hardware concurrency
   std::uint64_t memoryLimitBytes = 1ull << 30;  ///< budget for the streaming pipeline
   /// Value of empty space. Default: the source's own background if it has one
   /// (OpenVDB), else the volume minimum, found by a first scan pass.
@@ -29,6 +30,9 @@ struct BuildOptions {
   /// more pass over the source). Off: levels >= 1 record NaN ("not measured").
   bool measureErrors = true;
   std::string metadataSource;  ///< recorded in the store's metadata ("source")
+  /// Where the store is written (byte_source.h); nullptr: localFileSystem().
+  /// Tests pass a fault-injecting one. Must outlive the call.
+  FileSystem* fileSystem = nullptr;
 };
 
 /// Progress of a build: `stage` is "scan", "train" (codecs that need training,

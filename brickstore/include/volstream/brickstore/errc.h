@@ -39,6 +39,27 @@ inline std::error_code make_error_code(Errc e) noexcept {
   return {static_cast<int>(e), errorCategory()};
 }
 
+/// Classes of brick read errors, whatever their category (Beast's error /
+/// condition pair): `if (ec == Condition::kDecodeFailed)` matches every
+/// codec::Errc as well as Errc::kDecodeFailed. Values are never renumbered.
+enum class Condition : int {
+  kIoFailed = 1,  ///< the bytes could not be read: any errno, Errc::kIo, Errc::kTruncated
+  kCorruptData =
+      2,  ///< read, but wrong: kChecksumMismatch, kIndexOutOfRange, kCorruptStore, kBadMagic
+  kDecodeFailed = 3,  ///< the codec rejected the payload: any codec::Errc, Errc::kDecodeFailed
+};
+
+/// The category behind Condition; name() is "volstream.brickstore.condition".
+const std::error_category& conditionCategory() noexcept;
+
+inline std::error_condition make_error_condition(Condition c) noexcept {
+  return {static_cast<int>(c), conditionCategory()};
+}
+
+/// The Errc that best names `ec` for an Error: `ec` itself if it is one, else
+/// its Condition's (kIo, kCorruptStore, kDecodeFailed).
+Errc toErrc(const std::error_code& ec) noexcept;
+
 /// The exception cold paths (open, import, build) throw. what() is a single line
 /// that names the file and the problem, e.g. "scan.nii.gz: truncated gzip stream".
 class Error : public std::runtime_error {
@@ -55,3 +76,5 @@ class Error : public std::runtime_error {
 
 template <>
 struct std::is_error_code_enum<volstream::brickstore::Errc> : std::true_type {};
+template <>
+struct std::is_error_condition_enum<volstream::brickstore::Condition> : std::true_type {};

@@ -11,6 +11,7 @@
 #include <system_error>
 #include <vector>
 
+#include <volstream/brickstore/byte_source.h>
 #include <volstream/brickstore/octree_layout.h>
 #include <volstream/brickstore/volume.h>
 #include <volstream/codec/codec.h>
@@ -61,8 +62,26 @@ struct StoreHeader {
   std::uint64_t nanCount = 0, infCount = 0;
 };
 
+/// Why one brick read failed, with its context (for logs and exceptions).
+struct BrickReadError {
+  /// The specific error: errno (std::system_category) for an I/O failure,
+  /// Errc::kTruncated, Errc::kChecksumMismatch, Errc::kNoSuchBrick, or the
+  /// codec's codec::Errc for a payload it rejects. Compare with a Condition
+  /// to classify it.
+  std::error_code code;
+  std::string store;                      ///< the store's name (path or URL)
+  BrickKey key;                           ///< the brick
+  std::uint64_t offset = 0;               ///< its payload's byte offset (0 if none)
+  std::uint32_t size = 0;                 ///< its payload's size
+  std::optional<std::uint64_t> failedAt;  ///< where the failing read stopped (I/O errors)
+  /// "head.vbs: brick L0(1,1,1) (4096 bytes at byte 81920): Input/output error (errno 5)
+  /// at byte 81920".
+  std::string toString() const;
+};
+
 /// An open store. Immutable after open(): every method is const and thread-safe;
-/// reads use pread on one descriptor (no lock). Share it via shared_ptr.
+/// reads go through one ByteSource (pread on one descriptor for a file; no lock).
+/// Share it via shared_ptr. Move-only: it owns its source and state.
 class Store {
  public:
   /// Opens and validates `path` (magic, version, footer, section checksums, level
@@ -81,9 +100,23 @@ class Store {
   /// during the call).
   static std::shared_ptr<const Store> open(const std::string& path,
                                            const codec::CodecRegistry& codecs);
+  /// As open(path, codecs), reading from `source` (the file-access seam:
+  /// byte_source.h). The path overload opens the file once and calls this, so
+  /// the descriptor validated is the one every later read uses. Errors of the
+  /// source are reported as kIo (with its message) or kTruncated.
+  static std::shared_ptr<const Store> open(std::shared_ptr<const ByteSource> source,
+                                           const codec::CodecRegistry& codecs);
 
   ~Store();
-  const std::string& path() const { return path_; }
+  Store(const Store&) = delete;
+  Store& operator=(const Store&) = delete;
+  Store(Store&&) noexcept;  ///< a moved-from Store may only be destroyed or assigned
+  Store& operator=(Store&&) noexcept;
+
+  /// The source's name: the path it was opened from (or a source's URL).
+  const std::string& path() const;
+  /// The bytes this store reads; identity() says which version of path() they are.
+  const ByteSource& source() const { return *source_; }
   const StoreHeader& header() const { return header_; }
   const OctreeLayout& layout() const { return layout_; }
   const LevelInfo& level(int level) const { return levels_.at(std::size_t(level)); }
@@ -98,8 +131,11 @@ class Store {
   const BrickInfo& info(std::uint64_t linearIndex) const { return entries_[linearIndex]; }
 
   /// Reads the payload of a stored brick into `out` (resized) and verifies its
-  /// checksum. Errors: kNoSuchBrick, kIo, kTruncated, kChecksumMismatch.
-  std::error_code readPayload(const BrickKey& key, std::vector<std::byte>& out) const;
+  /// checksum. Errors: kNoSuchBrick, the source's errno (system_category; matches
+  /// Condition::kIoFailed), kTruncated, kChecksumMismatch. `error`, if given, gets
+  /// the error with its context (errno, key, offset) on failure.
+  std::error_code readPayload(const BrickKey& key, std::vector<std::byte>& out,
+                              BrickReadError* error = nullptr) const;
 
   /// The decoder for bricks of codec `codecId`: the store's own (built from
   /// its codec-state section) for a codec with trained state, else the shared
@@ -112,14 +148,15 @@ class Store {
 
   /// Reads, verifies and decodes one brick into `out` (brickShape().byteSize()
   /// bytes); an empty brick is filled with the background. The decoder is
-  /// decoder(codecId, codecs). Errors as readPayload plus kDecodeFailed.
+  /// decoder(codecId, codecs). Errors as readPayload, plus the codec's own
+  /// codec::Errc when it rejects the payload (codec::Errc::kUnknownCodec when no
+  /// decoder knows the codec id); all of those match Condition::kDecodeFailed.
   std::error_code readBrick(const BrickKey& key, const codec::CodecRegistry& codecs,
-                            std::span<std::byte> out) const;
+                            std::span<std::byte> out, BrickReadError* error = nullptr) const;
 
  private:
   Store() = default;
-  std::string path_;
-  int fd_ = -1;
+  std::shared_ptr<const ByteSource> source_;
   std::uint64_t fileSize_ = 0;
   StoreHeader header_;
   OctreeLayout layout_{Dims{1, 1, 1}, 4, 0};
