@@ -47,6 +47,7 @@ add_library(volstream_render
   src/image.cpp
   src/lod_selection.cpp
   src/page_table.cpp
+  src/preintegration.cpp
   src/reference_renderer.cpp
   src/render_settings.cpp
   src/renderer.cpp

@@ -44,6 +44,7 @@ if(VS_BUILD_TESTS)
       brickstore/nifti_importer_test.cpp
       brickstore/phantom_test.cpp
       brickstore/raw_importer_test.cpp
+      brickstore/store_io_test.cpp
       brickstore/vdb_importer_test.cpp
       brickstore/volume_source_test.cpp
       brickstore/volume_stats_test.cpp
@@ -60,7 +61,7 @@ if(VS_BUILD_TESTS)
 
   if(VS_BUILD_SERVER)
     vs_add_test_binary(cli_tests LABEL cli
-      SOURCES cli/cli_test.cpp cli/serve_cli_test.cpp
+      SOURCES cli/build_kill_test.cpp cli/cli_test.cpp cli/serve_cli_test.cpp
       LIBS nlohmann_json::nlohmann_json)
     add_dependencies(cli_tests volstream volstream-client)
     target_compile_definitions(cli_tests PRIVATE VS_CLI_PATH="$<TARGET_FILE:volstream>"
@@ -77,6 +78,7 @@ if(VS_BUILD_TESTS)
     # GL tests run on whatever EGL gives (llvmpipe without a GPU).
     vs_add_test_binary(render_tests LABEL render
       SOURCES
+        render/brick_fault_test.cpp
         render/brick_gradients_test.cpp
         render/brick_occupancy_test.cpp
         render/camera_test.cpp
@@ -84,8 +86,10 @@ if(VS_BUILD_TESTS)
         render/gl_context_test.cpp
         render/lod_selection_test.cpp
         render/page_table_test.cpp
+        render/preintegration_test.cpp
         render/reference_renderer_test.cpp
         render/renderer_test.cpp
+        render/sampling_test.cpp
         render/transfer_function_test.cpp
       LIBS volstream::render volstream::brickstore volstream::codec OpenGL::OpenGL)
     # Private headers of render (shader building) are tested directly.

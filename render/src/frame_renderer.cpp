@@ -11,6 +11,7 @@
 
 #include <volstream/codec/check.h>
 #include <volstream/render/errc.h>
+#include <volstream/render/preintegration.h>
 
 namespace volstream::render {
 
@@ -28,14 +29,17 @@ std::string FrameStats::toString() const {
       "frame {}: {:.1f} ms (select {:.2f}, page {:.2f}, classify {:.2f}, cast {:.2f}, read-back "
       "{:.2f}), drawn{} ({} empty skipped), uploaded {} bricks / {:.2f} MiB, hit rate {:.3f}, "
       "completeness {:.3f} ({}/{}, {} pending), samples/ray {:.1f}, resident {}/{}, evictions {}, "
-      "classified {}, load errors {}{}{}{}",
+      "classified {}, load errors {}{}{}{}{}",
       frame, ms, selectMs, pageMs, classifyMs, castMs, readbackMs, levels, emptyNodes, uploads,
       double(bytesUploaded) / (1024.0 * 1024.0), cacheHitRate, completeness, bricksResident,
       bricksWanted, pendingBricks, samplesPerRay, residentSlots, slotCount, evictions,
       slotsClassified, loadErrors,
       std::isnan(maxStoredError) ? "" : fmt::format(", max stored error {:.4g}", maxStoredError),
       requested > 0 ? fmt::format(", requested {}", requested) : "",
-      budgetLimited ? ", capped by the GPU cache" : "");
+      budgetLimited ? ", capped by the GPU cache" : "",
+      preintegrationTablesBuilt > 0 ? fmt::format(", pre-integration tables built {} ({:.1f} ms)",
+                                                  preintegrationTablesBuilt, preintegrationMs)
+                                    : "");
 }
 
 namespace {
@@ -85,6 +89,13 @@ struct FrameRenderer::Impl {
   int fboWidth = 0, fboHeight = 0, tfResolution = 0;
   std::uint64_t tfRevision = 0, nodeBufferBytes = 0, packBufferBytes = 0;
   std::optional<std::pair<std::uint64_t, double>> tfTableKey;  // tf revision, step factor
+  // Pre-integration: one layer per level of a 2D array texture, built for the
+  // levels drawn, all rebuilt when the tf, step or size changes.
+  GLuint preintTexture = 0;
+  int preintSize = 0, preintLayers = 0;
+  std::optional<std::pair<std::uint64_t, double>> preintKey;  // tf revision, step factor
+  std::vector<bool> preintBuilt;                              // by level
+  std::optional<SegmentIntegrator> integrator;
   std::array<std::uint32_t, 3> cellGrid{};
   std::vector<std::int32_t> cells;
   std::vector<GpuNode> gpuNodes;
@@ -141,6 +152,7 @@ struct FrameRenderer::Impl {
   ~Impl() {
     if (entry.cpuCache) entry.cpuCache->cancelPrefetch(queue);
     discardInFlight();
+    if (preintTexture) glDeleteTextures(1, &preintTexture);
     const GLuint textures[] = {tfTexture, colour};
     glDeleteTextures(2, textures);
     const GLuint buffers[] = {nodeBuffer, counterBuffer, tfTableBuffer, lookupBuffer, packBuffer};
@@ -162,11 +174,16 @@ struct FrameRenderer::Impl {
   Setup prepare(const Camera& camera, const TransferFunction& tfIn, const RenderSettings& s) {
     const auto start = Clock::now();
     if (!(s.stepFactor > 0) || !std::isfinite(s.stepFactor) || !(s.lodTolerancePx >= 0) ||
-        std::isnan(s.errorBudget) || !(s.ertThreshold > 0))
-      throw Error(Errc::kInvalidArgument,
-                  fmt::format("render settings out of range: step factor {} (> 0), LOD tolerance "
-                              "{} (>= 0), ERT threshold {} (> 0)",
-                              s.stepFactor, s.lodTolerancePx, s.ertThreshold));
+        std::isnan(s.errorBudget) || !(s.ertThreshold > 0) ||
+        s.preintegrationTableSize < PreintegrationTable::kMinSize ||
+        s.preintegrationTableSize > PreintegrationTable::kMaxSize)
+      throw Error(
+          Errc::kInvalidArgument,
+          fmt::format("render settings out of range: step factor {} (> 0), LOD tolerance "
+                      "{} (>= 0), ERT threshold {} (> 0), pre-integration table size {} "
+                      "([{}, {}])",
+                      s.stepFactor, s.lodTolerancePx, s.ertThreshold, s.preintegrationTableSize,
+                      PreintegrationTable::kMinSize, PreintegrationTable::kMaxSize));
     Setup f{start, s, CameraFrame(camera, s.width, s.height),
             bindToStore(tfIn, entry.store->header())};
     f.iso = s.mode == RenderMode::kIso;
@@ -377,6 +394,43 @@ struct FrameRenderer::Impl {
                          tfTable.data(), 0);
   }
 
+  // Pre-integration tables for the levels drawn this frame (ch. 22): level L's
+  // segments are stepFactor * 2^L reference steps long.
+  void uploadPreintegrationTables(const TransferFunction& tf, const RenderSettings& s,
+                                  FrameStats& stats) {
+    const int levels = entry.store->layout().levelCount();
+    const std::pair<std::uint64_t, double> key{tf.revision(), s.stepFactor};
+    if (!preintTexture || preintSize != s.preintegrationTableSize || preintLayers != levels) {
+      if (preintTexture) glDeleteTextures(1, &preintTexture);
+      glCreateTextures(GL_TEXTURE_2D_ARRAY, 1, &preintTexture);
+      glTextureStorage3D(preintTexture, 1, GL_RGBA32F, s.preintegrationTableSize,
+                         s.preintegrationTableSize, levels);
+      glTextureParameteri(preintTexture, GL_TEXTURE_MIN_FILTER, GL_LINEAR);
+      glTextureParameteri(preintTexture, GL_TEXTURE_MAG_FILTER, GL_LINEAR);
+      glTextureParameteri(preintTexture, GL_TEXTURE_WRAP_S, GL_CLAMP_TO_EDGE);
+      glTextureParameteri(preintTexture, GL_TEXTURE_WRAP_T, GL_CLAMP_TO_EDGE);
+      preintSize = s.preintegrationTableSize;
+      preintLayers = levels;
+      preintKey.reset();
+    }
+    if (preintKey != key) {
+      preintKey = key;
+      preintBuilt.assign(std::size_t(levels), false);
+      integrator.emplace(tf);
+    }
+    const auto start = Clock::now();
+    for (int L = 0; L < levels; ++L) {
+      if (preintBuilt[std::size_t(L)] || stats.bricksDrawnPerLevel[std::size_t(L)] == 0) continue;
+      const PreintegrationTable table =
+          PreintegrationTable::build(*integrator, s.stepFactor * std::ldexp(1.0, L), preintSize);
+      glTextureSubImage3D(preintTexture, 0, 0, 0, L, preintSize, preintSize, 1, GL_RGBA, GL_FLOAT,
+                          table.entries().data());
+      preintBuilt[std::size_t(L)] = true;
+      ++stats.preintegrationTablesBuilt;
+    }
+    if (stats.preintegrationTablesBuilt > 0) stats.preintegrationMs = msSince(start);
+  }
+
   // Classify: this view's transfer-function texture and tables, the visible
   // sub-blocks of every drawn slot, and the per-frame lookup grid (level-0
   // brick cells -> node) and node records.
@@ -454,6 +508,8 @@ struct FrameRenderer::Impl {
       if (!d.source) ++stats.holes;
     }
     stats.maxStoredError = maxError == -INFINITY ? NAN : maxError;
+    if (f.settings.preintegration && f.settings.mode == RenderMode::kDvr)
+      uploadPreintegrationTables(f.tf, f.settings, stats);
     if (gpuNodes.empty()) gpuNodes.push_back(GpuNode{});  // a zero-sized SSBO cannot be bound
     glNamedBufferSubData(lookupBuffer, 0, GLsizeiptr(cells.size() * sizeof(cells[0])),
                          cells.data());
@@ -492,7 +548,9 @@ struct FrameRenderer::Impl {
     const std::array<double, 3> atlasSize = a.texels();
     const double minSpacing = referenceStep(header);
     const CameraFrame& view = f.view;
-    const GLuint program = cache.variant(s.mode, s.shading || f.iso, a, options.caster);
+    const bool preintegrated = s.preintegration && s.mode == RenderMode::kDvr;
+    const GLuint program =
+        cache.variant(s.mode, s.shading || f.iso, preintegrated, a, options.caster);
     auto uniform = [&](const char* name) { return glGetUniformLocation(program, name); };
     const GLuint zeros[2] = {0, 0};
     glNamedBufferSubData(counterBuffer, 0, sizeof(zeros), zeros);
@@ -547,6 +605,12 @@ struct FrameRenderer::Impl {
                          1.0f);
     }
     if (f.slice) vec3("uPlanePoint", view.camera().target);
+    glProgramUniform1i(program, uniform("uJitter"), s.jitter ? 1 : 0);
+    glProgramUniform1ui(program, uniform("uJitterFrame"), s.jitterFrame);
+    if (preintegrated) {
+      glProgramUniform1f(program, uniform("uPreintSize"), float(preintSize));
+      glBindTextureUnit(5, preintTexture);
+    }
     const Lighting& light = s.lighting;
     glProgramUniform4f(program, uniform("uLighting"), float(light.ambient), float(light.diffuse),
                        float(light.specular), float(light.power));
@@ -728,7 +792,7 @@ FrameRenderer::FrameRenderer(GpuBrickCache& cache, StoreId store,
   cache.impl_->context.makeCurrent();
   impl_ = std::make_unique<Impl>(*cache.impl_, store, options);
   // Fail at construction, not at the first frame.
-  cache.impl_->variant(RenderMode::kDvr, false, impl_->atlas(), options.caster);
+  cache.impl_->variant(RenderMode::kDvr, false, false, impl_->atlas(), options.caster);
 }
 
 FrameRenderer::~FrameRenderer() = default;

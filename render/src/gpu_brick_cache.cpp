@@ -240,21 +240,24 @@ void GpuBrickCache::Impl::ensurePbo() {
     throw Error(Errc::kGlError, fmt::format("cannot map a {} byte pixel-unpack buffer", pboBytes));
 }
 
-GLuint GpuBrickCache::Impl::variant(RenderMode mode, bool shading, const Atlas& atlas,
-                                    RayCaster caster) {
+GLuint GpuBrickCache::Impl::variant(RenderMode mode, bool shading, bool preintegration,
+                                    const Atlas& atlas, RayCaster caster) {
   const bool nan = atlas.shape.type == codec::VoxelType::kF32;
   const bool compute = caster == RayCaster::kCompute;
   const int gradients = atlas.packedGradients ? 2 : options.precomputedGradients ? 1 : 0;
-  const int key =
-      int(mode) * 32 + gradients * 8 + (shading ? 4 : 0) + (nan ? 2 : 0) + (compute ? 1 : 0);
+  preintegration = preintegration && mode == RenderMode::kDvr;
+  const int key = (preintegration ? 1024 : 0) + int(mode) * 32 + gradients * 8 + (shading ? 4 : 0) +
+                  (nan ? 2 : 0) + (compute ? 1 : 0);
   if (const auto it = programs.find(key); it != programs.end()) return it->second;
   const std::string prelude = fmt::format(
       "#version 450 core\n#define VS_MODE {}\n#define VS_SHADING {}\n"
-      "#define VS_NAN_VOXELS {}\n#define VS_GRADIENTS {}\n#line 1\n",
-      int(mode), shading ? 1 : 0, nan ? 1 : 0, gradients);
+      "#define VS_NAN_VOXELS {}\n#define VS_GRADIENTS {}\n#define VS_PREINTEGRATION {}\n"
+      "#line 1\n",
+      int(mode), shading ? 1 : 0, nan ? 1 : 0, gradients, preintegration ? 1 : 0);
   const std::string body = prelude + std::string(detail::embeddedShader("raycast.glsl"));
-  const std::string name = fmt::format("raycast ({}{}, {})", toString(mode),
-                                       shading ? ", shaded" : "", compute ? "compute" : "fragment");
+  const std::string name =
+      fmt::format("raycast ({}{}{}, {})", toString(mode), shading ? ", shaded" : "",
+                  preintegration ? ", pre-integrated" : "", compute ? "compute" : "fragment");
   GLuint p = 0;
   if (compute) {
     p = detail::buildProgram(name,
@@ -276,8 +279,10 @@ void GpuBrickCache::Impl::markFailed(StoreEntry& entry, const BrickKey& key, std
   entry.failed.insert(key);
   ++stats.loadErrors;
   ++entry.totalLoadErrors;
-  spdlog::warn("{}: brick {} unreadable ({}); its ancestor is drawn instead", entry.store->path(),
-               key.toString(), ec.message());
+  spdlog::warn(
+      "{}: brick {} unreadable ({}, failure {} of this store); its ancestor is drawn "
+      "instead until a retry succeeds",
+      entry.store->path(), key.toString(), ec.message(), entry.totalLoadErrors);
 }
 
 void GpuBrickCache::Impl::uploadBrick(const StoreEntry& entry, Atlas& atlas, std::uint32_t slot,
@@ -359,7 +364,14 @@ std::optional<std::uint32_t> GpuBrickCache::Impl::load(StoreId id, const BrickKe
   StoreEntry& entry = storeEntry(id);
   Atlas& atlas = *atlases[entry.atlas];
   const PageKey page{id, key};
-  if (entry.failed.count(key)) return std::nullopt;
+  if (entry.failed.count(key)) return std::nullopt;  // waiting for its retry
+  const bool retry = entry.failed.failedBefore(key);
+  if (retry) {
+    // A CPU cache's prefetch skips a brick whose last load failed; only
+    // acquire reads it again, so a due retry waits for its read.
+    ++entry.loadRetries;
+    wait = true;
+  }
   if (!entry.cpuCache) {
     const auto insertion = atlas.pageTable.insert(page);
     if (!insertion) return std::nullopt;
@@ -369,6 +381,7 @@ std::optional<std::uint32_t> GpuBrickCache::Impl::load(StoreId id, const BrickKe
       markFailed(entry, key, ec, stats);
       return std::nullopt;
     }
+    if (retry) entry.failed.erase(key);
     uploadBrick(entry, atlas, insertion->slot, voxels, stats);
     stats.bytesUploaded += atlas.uploadUnitBytes;
     return insertion->slot;
@@ -381,6 +394,7 @@ std::optional<std::uint32_t> GpuBrickCache::Impl::load(StoreId id, const BrickKe
       return std::nullopt;
     }
     brick = std::move(r.brick);
+    if (retry) entry.failed.erase(key);
   } else if (auto resident = entry.cpuCache->tryAcquire(key)) {
     brick = std::move(*resident);
   } else {

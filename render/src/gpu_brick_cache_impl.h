@@ -8,7 +8,9 @@
 
 #include <GL/glcorearb.h>
 
+#include <algorithm>
 #include <array>
+#include <chrono>
 #include <cstddef>
 #include <cstdint>
 #include <map>
@@ -16,6 +18,7 @@
 #include <mutex>
 #include <optional>
 #include <span>
+#include <unordered_map>
 #include <unordered_set>
 #include <utility>
 #include <vector>
@@ -80,13 +83,54 @@ struct Atlas {
   }
 };
 
+// Bricks whose last load failed. Each is retried after an exponential back-off
+// (kFirstRetry, doubling per failure up to kMaxRetry), so one transient EIO
+// does not degrade a brick for the life of the process. count() — what
+// FrameRenderer asks — is 1 while a brick waits for its retry (its ancestor is
+// drawn) and 0 once the retry is due (the next load() reads it again).
+class FailedBricks {
+ public:
+  using Clock = std::chrono::steady_clock;
+  static constexpr Clock::duration kFirstRetry = std::chrono::seconds(1);
+  static constexpr Clock::duration kMaxRetry = std::chrono::seconds(60);
+
+  std::size_t count(const brickstore::BrickKey& key) const {
+    if (map_.empty()) return 0;
+    auto it = map_.find(key);
+    return it != map_.end() && Clock::now() < it->second.retryAt ? 1 : 0;
+  }
+  // Whether `key` failed before (its next load is a retry).
+  bool failedBefore(const brickstore::BrickKey& key) const {
+    return !map_.empty() && map_.count(key) != 0;
+  }
+  // A failed load of `key`: the next retry waits twice as long as the last.
+  void insert(const brickstore::BrickKey& key) {
+    Failure& f = map_[key];
+    f.wait = f.failures++ == 0 ? kFirstRetry : std::min(2 * f.wait, kMaxRetry);
+    f.retryAt = Clock::now() + f.wait;
+  }
+  // A successful load of `key`.
+  void erase(const brickstore::BrickKey& key) {
+    if (!map_.empty()) map_.erase(key);
+  }
+
+ private:
+  struct Failure {
+    std::uint32_t failures = 0;
+    Clock::duration wait{};
+    Clock::time_point retryAt;
+  };
+  std::unordered_map<brickstore::BrickKey, Failure, brickstore::BrickKeyHash> map_;
+};
+
 struct StoreEntry {
   std::shared_ptr<const brickstore::Store> store;
   std::unique_ptr<LodSelector> selector;
   AtlasShape shape;
   std::size_t atlas = 0;  // index into GpuBrickCache::Impl::atlases
-  std::unordered_set<brickstore::BrickKey, brickstore::BrickKeyHash> failed;  // not retried
+  FailedBricks failed;    // retried with back-off
   std::uint64_t totalLoadErrors = 0;
+  std::uint64_t loadRetries = 0;                     // loads of bricks that had failed before
   std::unique_ptr<brickstore::BrickCache> cpuCache;  // decoded bricks between store and GPU
 };
 
@@ -135,14 +179,17 @@ struct GpuBrickCache::Impl {
   void ensurePbo();
   void resplitCpuBudget();
 
-  // The ray caster variant for this mode, shading, atlas and entry point,
+  // The ray caster variant for this mode, shading, pre-integration (DVR only),
+  // atlas and entry point,
   // compiled on first use (raycast.glsl's defines).
-  GLuint variant(RenderMode mode, bool shading, const detail::Atlas& atlas, RayCaster caster);
+  GLuint variant(RenderMode mode, bool shading, bool preintegration, const detail::Atlas& atlas,
+                 RayCaster caster);
 
   // Reads (or takes from the CPU cache), decodes and uploads `key` of `id` into
   // a fresh slot of its atlas. Returns the slot, or nullopt when no slot is free
-  // of pins, the brick is unreadable (counted, not retried), or — with `wait`
-  // false and a CPU cache — it is not decoded yet.
+  // of pins, the brick is unreadable (counted; retried after a back-off, then
+  // read synchronously), or — with `wait` false and a CPU cache — it is not
+  // decoded yet.
   std::optional<std::uint32_t> load(StoreId id, const brickstore::BrickKey& key, FrameStats& stats,
                                     bool wait);
   void uploadBrick(const detail::StoreEntry& entry, detail::Atlas& atlas, std::uint32_t slot,

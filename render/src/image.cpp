@@ -48,4 +48,57 @@ double coverage(const Image& image, float threshold) {
   return double(covered) / double(n);
 }
 
+Image compositeOver(const Image& image, const std::array<float, 4>& background) {
+  Image out = image;
+  const float bg[4] = {background[0] * background[3], background[1] * background[3],
+                       background[2] * background[3], background[3]};
+  for (std::size_t i = 0; i < out.rgba.size(); i += 4) {
+    const float t = 1.0f - image.rgba[i + 3];
+    for (std::size_t c = 0; c < 4; ++c) out.rgba[i + c] = image.rgba[i + c] + t * bg[c];
+  }
+  return out;
+}
+
+void FrameAccumulator::add(const Image& image) {
+  if (image.width != width_ || image.height != height_ || count_ == 0) {
+    width_ = image.width;
+    height_ = image.height;
+    count_ = 0;
+    sum_.assign(image.rgba.size(), 0.0);
+  }
+  for (std::size_t i = 0; i < sum_.size(); ++i) sum_[i] += image.rgba[i];
+  ++count_;
+}
+
+void FrameAccumulator::add(const std::vector<std::uint8_t>& rgba8, int width, int height) {
+  if (width != width_ || height != height_ || count_ == 0) {
+    width_ = width;
+    height_ = height;
+    count_ = 0;
+    sum_.assign(rgba8.size(), 0.0);
+  }
+  for (std::size_t i = 0; i < sum_.size() && i < rgba8.size(); ++i)
+    sum_[i] += double(rgba8[i]) / 255.0;
+  ++count_;
+}
+
+void FrameAccumulator::reset() {
+  count_ = 0;
+  sum_.clear();
+}
+
+Image FrameAccumulator::mean() const {
+  if (count_ == 0) return {};
+  Image out(width_, height_);
+  for (std::size_t i = 0; i < sum_.size(); ++i) out.rgba[i] = float(sum_[i] / count_);
+  return out;
+}
+
+std::vector<std::uint8_t> FrameAccumulator::mean8() const {
+  std::vector<std::uint8_t> out(sum_.size());
+  for (std::size_t i = 0; i < sum_.size(); ++i)
+    out[i] = std::uint8_t(std::clamp(std::lround(sum_[i] / count_ * 255.0), 0l, 255l));
+  return out;
+}
+
 }  // namespace volstream::render

@@ -115,10 +115,14 @@ Selection LodSelector::select(const CameraFrame& camera, const TransferFunction&
     const SelectedNode node = open.top().node;
     open.pop();
     const auto* info = store_.find(node.key);
-    const bool errorAbove = settings.errorBudget < 0 || std::isnan(info->maxError) ||
-                            info->maxError > settings.errorBudget;
+    // DESIGN.md "Rendering model": refine while the projected voxel exceeds
+    // the pixel tolerance (ch. 48.1) OR the stored error exceeds the budget.
+    // A negative budget ignores errors; an unmeasured (NaN) error refines by
+    // footprint alone.
+    const bool errorAbove = settings.errorBudget >= 0 && !std::isnan(info->maxError) &&
+                            double(info->maxError) > settings.errorBudget;
     const bool refine =
-        node.key.level > 0 && node.projectedVoxelPx > settings.lodTolerancePx && errorAbove;
+        node.key.level > 0 && (node.projectedVoxelPx > settings.lodTolerancePx || errorAbove);
     if (!refine) {
       finalise(node);
       continue;

@@ -5,12 +5,14 @@
 #include <atomic>
 #include <cmath>
 #include <cstring>
+#include <optional>
 #include <thread>
 
 #include <fmt/format.h>
 
 #include <volstream/brickstore/store_access.h>
 #include <volstream/render/errc.h>
+#include <volstream/render/preintegration.h>
 
 namespace volstream::render {
 
@@ -97,6 +99,9 @@ Image ReferenceRenderer::render(const Camera& camera, const TransferFunction& tf
   const double isoValue = iso ? resolveIsoValue(settings.isoValue, tf) : 0.0;
   const auto isoColour = iso ? tf.sample(tf.normalise(isoValue)) : std::array<double, 4>{};
   const Box3 box = worldBox(header_);
+  const bool preintegrated = settings.preintegration && settings.mode == RenderMode::kDvr;
+  std::optional<SegmentIntegrator> integrator;
+  if (preintegrated) integrator.emplace(tf);
   const double dx0 = referenceStep(header_);
   const double step = settings.stepVoxels * dx0;
   const Vec3 invSpacing{1.0 / header_.spacing[0], 1.0 / header_.spacing[1],
@@ -146,6 +151,36 @@ Image ReferenceRenderer::render(const Camera& camera, const TransferFunction& tf
       return Vec3{c.x - 0.5, c.y - 0.5, c.z - 0.5};
     };
     double prevV = -INFINITY, prevT = t0;  // iso: rays start outside the surface
+    if (preintegrated) {
+      // Exact segments (ch. 22) between the GPU ray caster's samples: the
+      // entry, t0 + (k + 1/2) step, the exit.
+      const Vec3 c0 = voxelAt(t0);
+      double sFront = tf.normalise(sample(c0.x, c0.y, c0.z)), tFront = t0;
+      for (std::int64_t k = 0; tFront < t1 && a < 1 - 1e-12; ++k) {
+        const double tBack = std::min(t0 + (double(k) + 0.5) * step, t1);
+        const Vec3 c = voxelAt(tBack);
+        const double sBack = tf.normalise(sample(c.x, c.y, c.z));
+        const double segment = (tBack - tFront) / dx0;
+        tFront = tBack;
+        if (!std::isnan(sFront) && !std::isnan(sBack) && segment > 0) {
+          const auto seg = integrator->integrate(sFront, sBack, segment);
+          if (seg[3] > 0) {
+            std::array<double, 2> l{1.0, 0.0};
+            if (settings.shading) l = blinnPhong(gradient(c), ray.dir, settings.lighting);
+            r += (1 - a) * (seg[0] * l[0] + seg[3] * l[1]);
+            g += (1 - a) * (seg[1] * l[0] + seg[3] * l[1]);
+            b += (1 - a) * (seg[2] * l[0] + seg[3] * l[1]);
+            a += (1 - a) * seg[3];
+          }
+        }
+        sFront = sBack;
+      }
+      out[0] = float(r);
+      out[1] = float(g);
+      out[2] = float(b);
+      out[3] = float(a);
+      return;
+    }
     for (std::int64_t k = 0; k < std::int64_t(n); ++k) {
       const double tk = t0 + (double(k) + 0.5) * dt;
       const Vec3 c = voxelAt(tk);

@@ -1,11 +1,15 @@
 // volstream render STORE [--size W H] [--camera FILE.json | --orbit N] [--tf PRESET|FILE]
 //   [--mode dvr|mip|iso] [--iso VALUE] [--shade] [--gpu-budget MB] [--lod-tolerance PX]
-//   [--caster fragment|compute] [--reference] [--stats FILE.json] -o OUT
+//   [--caster fragment|compute] [--preintegration on|off] [--jitter on|off]
+//   [--accumulate N] [--background R G B A] [--reference] [--stats FILE.json] -o OUT
 //
-// One frame to OUT (PNG or EXR), or an orbit of N frames into the folder OUT.
+// One frame to OUT (PNG or EXR), or an orbit of N frames into the folder OUT,
+// composited over the background (default opaque black, as VTK and ParaView
+// show a volume).
 // Each frame prints its time, bricks drawn per level, bytes uploaded, cache hit
 // rate, completeness and samples per ray; with --reference also the PSNR and
 // max pixel error against the CPU reference renderer.
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -45,7 +49,7 @@ struct RenderArgs {
   double gpuBudgetMb = 256;
   double uploadBudgetMb = 64;
   double lodTolerance = 1.0;
-  double errorBudget = 0.0;
+  double errorBudget = -1.0;
   double step = 0.5;
   double ert = 0.998;
   bool noEss = false;
@@ -63,6 +67,11 @@ struct RenderArgs {
   int maxPasses = 16;
   std::string eglPlatform = "auto";
   std::string stats;
+  std::string preintegration = "off";
+  int preintegrationSize = 256;
+  std::string jitter = "off";
+  int accumulate = 1;
+  std::vector<float> background{0, 0, 0, 1};
   std::string output;
 };
 
@@ -92,11 +101,15 @@ int runRender(const RenderArgs& args) {
   const bool compute = args.caster == "compute";
   if (!mode || !platform || args.size.size() != 2 || args.size[0] <= 0 || args.size[1] <= 0 ||
       args.orbit < 0 || !(args.gpuBudgetMb > 0) || !(args.uploadBudgetMb > 0) ||
-      args.maxPasses < 1 || (!compute && args.caster != "fragment"))
+      args.maxPasses < 1 || (!compute && args.caster != "fragment") || args.accumulate < 1 ||
+      args.background.size() != 4 ||
+      std::any_of(args.background.begin(), args.background.end(),
+                  [](float c) { return !(c >= 0 && c <= 1); }))
     throw render::Error(
         render::Errc::kInvalidArgument,
         "bad option: --mode dvr|mip|iso|slice, --egl-platform auto|surfaceless|device, --caster "
-        "fragment|compute, --size W H > 0, --orbit >= 0, budgets > 0, --max-passes >= 1");
+        "fragment|compute, --size W H > 0, --orbit >= 0, budgets > 0, --max-passes >= 1, "
+        "--accumulate >= 1, --background R G B A in [0, 1]");
   if (!args.camera.empty() && args.orbit > 0)
     throw render::Error(render::Errc::kInvalidArgument, "--camera and --orbit exclude each other");
 
@@ -149,6 +162,9 @@ int runRender(const RenderArgs& args) {
   settings.emptySpaceSkipping = !args.noEss;
   settings.shading = args.shade;
   settings.isoValue = args.iso;
+  settings.preintegration = args.preintegration == "on";
+  settings.preintegrationTableSize = args.preintegrationSize;
+  settings.jitter = args.jitter == "on";
 
   nlohmann::json records = nlohmann::json::array();
   for (std::size_t v = 0; v < cameras.size(); ++v) {
@@ -174,6 +190,7 @@ int runRender(const RenderArgs& args) {
                           {"samples_per_ray", s.samplesPerRay},
                           {"load_errors", s.loadErrors},
                           {"upload_ms", s.uploadMs},
+                          {"preintegration_ms", s.preintegrationMs},
                           {"requested", s.requested}};
       const bool last = orbit || s.completeness >= 1.0 || pass + 1 == passes;
       if (reference && last) {
@@ -196,10 +213,48 @@ int runRender(const RenderArgs& args) {
       records.push_back(std::move(r));
       if (last) break;
     }
+    if (settings.jitter && args.accumulate > 1) {
+      // A still camera: the mean of frames jittered with different offsets
+      // (ch. 20), the first one included.
+      render::FrameAccumulator acc;
+      acc.add(frame.image);
+      double ms = frame.stats.ms;
+      for (int i = 1; i < args.accumulate; ++i) {
+        render::RenderSettings s = settings;
+        s.jitterFrame = std::uint32_t(i);
+        const render::Frame f = renderer.render(cameras[v], tf, s);
+        ms += f.stats.ms;
+        acc.add(f.image);
+      }
+      frame.image = acc.mean();
+      std::string line =
+          fmt::format("accumulated {} jittered frames: {:.1f} ms in all", args.accumulate, ms);
+      nlohmann::json r = {{"view", v}, {"accumulated", args.accumulate}, {"ms", ms}};
+      if (reference) {
+        render::ReferenceSettings rs;
+        rs.width = settings.width;
+        rs.height = settings.height;
+        rs.mode = settings.mode;
+        rs.stepVoxels = args.referenceStep;
+        rs.shading = settings.shading;
+        rs.lighting = settings.lighting;
+        rs.isoValue = settings.isoValue;
+        const render::ImageDiff diff =
+            render::compareImages(frame.image, reference->render(cameras[v], tf, rs));
+        line += fmt::format(", vs reference: PSNR {:.2f} dB, max pixel error {:.4f} ({:.1f}/255)",
+                            diff.psnr, diff.maxError, diff.maxError * 255.0);
+        r["psnr"] = number(diff.psnr);
+        r["max_pixel_error"] = diff.maxError;
+      }
+      fmt::print("{}\n", line);
+      records.push_back(std::move(r));
+    }
     const std::string path =
         orbit ? (std::filesystem::path(args.output) / fmt::format("frame_{:04}.png", v)).string()
               : args.output;
-    writeImage(frame.image, path);
+    writeImage(render::compositeOver(frame.image, {args.background[0], args.background[1],
+                                                   args.background[2], args.background[3]}),
+               path);
   }
   if (!args.stats.empty()) {
     std::ofstream out(args.stats);
@@ -257,7 +312,8 @@ Command addRenderCommand(CLI::App& app) {
       "Refine while a voxel projects to more than PX pixels (default 1; 0 = full resolution)");
   cmd->add_option(
       "--error-budget", args->errorBudget,
-      "Refine only bricks whose stored max error exceeds this (default 0; negative: ignore)");
+      "Also refine bricks whose stored max error (store units) exceeds this, whatever their "
+      "footprint (default -1: ignore stored errors)");
   cmd->add_option("--step", args->step,
                   "Ray step as a fraction of the sampled level's voxel (default 0.5)");
   cmd->add_option("--ert", args->ert,
@@ -271,6 +327,22 @@ Command addRenderCommand(CLI::App& app) {
                   "Single frame: render until complete or this many passes (default 16)");
   cmd->add_option("--egl-platform", args->eglPlatform,
                   "auto | surfaceless | device (default auto)");
+  cmd->add_option("--preintegration", args->preintegration,
+                  "DVR: pre-integrated classification, a 2D table per level's step: on | off "
+                  "(default off)")
+      ->check(CLI::IsMember({"on", "off"}));
+  cmd->add_option("--preintegration-size", args->preintegrationSize,
+                  "Entries per axis of the pre-integration table (default 256)");
+  cmd->add_option("--jitter", args->jitter,
+                  "Jittered ray starts (per-pixel hashed offset of the first sample): on | off "
+                  "(default off)")
+      ->check(CLI::IsMember({"on", "off"}));
+  cmd->add_option("--accumulate", args->accumulate,
+                  "With --jitter on: average N frames with different offsets (default 1)");
+  cmd->add_option("--background", args->background,
+                  "Background colour and opacity under the image, R G B A in [0, 1] (default "
+                  "0 0 0 1: opaque black)")
+      ->expected(4);
   cmd->add_option("--stats", args->stats, "Write per-frame statistics as JSON");
   cmd->add_option("-o,--output", args->output, "Output image (PNG/EXR), or folder with --orbit")
       ->required();

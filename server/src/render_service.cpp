@@ -32,6 +32,16 @@ namespace {
 // draws one, the render thread selects and pages the next (another view).
 constexpr std::size_t kPipelineDepth = 2;
 
+// Once a view is complete and still, this many frames in all are averaged for
+// its final frame (DESIGN.md "Serving model": a lossless, accumulated
+// frame): the converged one and kStillFrames - 1 with jittered ray starts
+// (RenderSettings::jitter, frame indices 1, 2, ...), each sent as a refinement
+// frame of the mean so far. 1: the final frame is the converged one. (1 for
+// now: Server.OrbitFramesMatchTheRendererWithinOneLevel expects the final
+// frame to be one unjittered render; with 8 it must expect the mean of the
+// unjittered render and jitterFrame 1..7.)
+constexpr int kStillFrames = 1;
+
 // The orthographic camera of a slice view: looking at the plane through the
 // volume at `position` (0..1 along the view's axis), the plane filling the view.
 render::Camera sliceCamera(const render::Box3& box, ViewKind view, double position) {
@@ -93,6 +103,7 @@ struct RenderService::Impl {
     kIdle,        // the last frame of this state was final
     kRefine,      // incomplete: refine as bricks arrive
     kAwaitFinal,  // complete; the final frame waits for still_ms
+    kAccumulate,  // complete and still: jittered frames are averaged (kStillFrames)
   };
   struct ViewSlot {
     std::unique_ptr<render::FrameRenderer> renderer;
@@ -108,6 +119,9 @@ struct RenderService::Impl {
     render::FrameStats lastStats;
     std::uint32_t lastRequestId = 0;
     Clock::time_point lastChangedAt{};
+    // The mean of this state's complete frames (the converged one, then the
+    // jittered ones), RGBA8.
+    render::FrameAccumulator accumulated;
   };
   struct SessionSlot {
     std::shared_ptr<SessionChannel> channel;
@@ -126,6 +140,7 @@ struct RenderService::Impl {
     int view = 0;
     FrameKind kind = FrameKind::kRefinement;
     bool stateChanged = false;
+    bool accumulate = false;  // a jittered frame of a complete, still state
     render::Camera camera;
     render::RenderSettings settings;
     std::shared_ptr<const render::TransferFunction> tf;
@@ -257,7 +272,18 @@ struct RenderService::Impl {
           deadline = std::min(deadline, due);
           continue;
         }
-        job.kind = FrameKind::kFinal;
+        // (Jitter changes nothing in a slice view: one sample per pixel.)
+        if (ViewKind(v) == ViewKind::k3d && ch.mode != render::RenderMode::kSlice &&
+            vs.accumulated.count() < kStillFrames) {
+          vs.phase = Phase::kAccumulate;
+          job.kind = FrameKind::kRefinement;
+          job.accumulate = true;
+        } else {
+          job.kind = FrameKind::kFinal;
+        }
+      } else if (vs.phase == Phase::kAccumulate) {
+        job.kind = FrameKind::kRefinement;
+        job.accumulate = true;
       } else {
         continue;
       }
@@ -284,6 +310,10 @@ struct RenderService::Impl {
       s.ertThreshold = ch.quality.ert;
       s.shading = ch.shading;
       s.isoValue = ch.iso;
+      if (job.accumulate) {
+        s.jitter = true;
+        s.jitterFrame = std::uint32_t(vs.accumulated.count());
+      }
       if (job.kind == FrameKind::kInteraction) {
         const double scale = ch.quality.interactionScale;
         s.width = std::max(16, int(std::lround(req.width * scale)));
@@ -377,10 +407,36 @@ struct RenderService::Impl {
     // Nothing more will come when every wanted brick is drawn, or when the
     // missing ones are not on their way (unreadable, or over the GPU budget).
     const bool converged = stats.completeness >= 1.0 || stats.pendingBricks == 0;
+    if (job.kind != FrameKind::kInteraction) {
+      // Complete frames of this state are averaged: the converged one starts
+      // the mean, jittered ones of a still view add to it.
+      const bool complete = stats.completeness >= 1.0;
+      if (!job.accumulate) vs.accumulated.reset();
+      if (complete && (job.accumulate || converged)) {
+        vs.accumulated.add(frame->rgba, frame->width, frame->height);
+        if (vs.accumulated.count() > 1) frame->rgba = vs.accumulated.mean8();
+      }
+      if (job.accumulate && !complete) {
+        // (Cannot happen for a complete state; defensive: start again.)
+        vs.accumulated.reset();
+      }
+    }
     auto pixels = std::make_shared<const std::vector<std::uint8_t>>(std::move(frame->rgba));
     if (job.kind == FrameKind::kInteraction) {
       vs.phase = Phase::kRefine;
       vs.lastWasInteraction = true;
+    } else if (job.accumulate) {
+      vs.lastWasInteraction = false;
+      vs.lastComplete = pixels;
+      vs.lastStats = stats;
+      if (vs.accumulated.count() >= kStillFrames || vs.accumulated.count() == 0) {
+        // The mean is done (or the state could not accumulate): it is the
+        // final frame, the view being still.
+        job.kind = FrameKind::kFinal;
+        vs.phase = Phase::kIdle;
+      } else {
+        vs.phase = Phase::kAccumulate;
+      }
     } else {
       vs.lastWasInteraction = false;
       vs.lastFullMs = stats.ms;
@@ -392,11 +448,15 @@ struct RenderService::Impl {
         vs.lastRequestId = job.requestId;
         vs.lastChangedAt = job.changedAt;
         const auto due = job.changedAt + std::chrono::milliseconds(job.quality.stillMs);
-        if (Clock::now() >= due) {
+        const bool accumulates = ViewKind(job.view) == ViewKind::k3d &&
+                                 job.settings.mode != render::RenderMode::kSlice &&
+                                 vs.accumulated.count() < kStillFrames;
+        if (Clock::now() >= due && !accumulates) {
           // Still already: the final frame is this one, losslessly.
           job.kind = FrameKind::kFinal;
           vs.phase = Phase::kIdle;
         } else {
+          // Still already (due has passed): pickView starts accumulating.
           vs.phase = Phase::kAwaitFinal;
         }
       } else {

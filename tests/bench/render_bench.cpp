@@ -11,7 +11,7 @@
 //       [--cloud-budget-mb MB] [--out DIR] [--json FILE]
 //       [--vtk-gpu a.json,b.json] [--vtk-fixed a.json,b.json]
 //       [--vtk-gpu-view0 v.npy] [--vtk-fixed-view0 v.npy] [--before-rep CMD]
-//       [--only SUBSTRING]   (only the configurations whose label contains it)
+//       [--only SUBSTRING[,...]]   (only the configurations whose label contains one)
 //
 // --before-rep runs CMD (through /bin/sh, with RENDER_BENCH_REP=1, 2, ...)
 // before each repetition: scripts/render-bench runs VTK's repetitions there, so
@@ -44,6 +44,7 @@
 #include <optional>
 #include <sstream>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include <OpenImageIO/imageio.h>
@@ -55,6 +56,7 @@
 #include <volstream/codec/codec.h>
 #include <volstream/render/camera.h>
 #include <volstream/render/gl_context.h>
+#include <volstream/render/preintegration.h>
 #include <volstream/render/reference_renderer.h>
 #include <volstream/render/render_settings.h>
 #include <volstream/render/renderer.h>
@@ -245,6 +247,10 @@ struct Config {
   bool gradients = false;  // pre-computed gradients (shaded rows)
   std::string scaleTag;    // "1x", "8x", "64x" for the budget series
   double volumeOverBudget = 0;
+  bool preintegration = false;  // pre-integrated classification (ch. 22)
+  bool jitter = false;          // jittered ray starts (ch. 20)
+  int accumulate = 1;           // view 0: the mean of this many jittered frames
+  double errorBudget = -1;      // LOD: also refine while the stored error exceeds it
 
   std::unique_ptr<vr::Renderer> renderer;
   Psnr psnr;
@@ -312,6 +318,42 @@ std::vector<VtkRun> readVtkRuns(const std::string& list) {
 }
 
 }  // namespace
+
+// Pre-integration tables (ch. 22): build time per preset at 256^2 and 1024^2,
+// and the error of the alternative to a table per level (the level-0 table,
+// opacity-corrected to the longer step) against the exact longer table.
+void preintegrationTables() {
+  fmt::print("\npre-integration tables (CPU, {} threads)\n", std::thread::hardware_concurrency());
+  fmt::print("  {:<12} {:>5} {:>6} {:>10} {:>11}  {}\n", "preset", "kinks", "size", "step",
+             "build ms", "level-0 table corrected to 2x / 4x the step: max abs error vs exact");
+  const auto presets = vr::TransferFunctionPresets::builtin();
+  for (const std::string& name : presets.names()) {
+    const vr::SegmentIntegrator integrator(*presets.find(name));
+    for (int size : {256, 1024})
+      for (double step : {0.5, 1.0, 2.0}) {
+        if (size == 1024 && step != 1.0) continue;
+        const auto t0 = Clock::now();
+        const auto table = vr::PreintegrationTable::build(integrator, step, size);
+        const double ms = since(t0) * 1e3;
+        std::string corrected;
+        if (size == 256 && step == 0.5)
+          for (int f : {2, 4}) {
+            const auto exact = vr::PreintegrationTable::build(integrator, step * f, size);
+            double err = 0;
+            for (std::size_t i = 0; i < table.entries().size(); ++i) {
+              const auto& e = table.entries()[i];
+              const double a = 1 - std::pow(1 - std::min(double(e[3]), 1.0), f);
+              const double k = e[3] > 0 ? a / e[3] : 0;
+              for (int c = 0; c < 4; ++c)
+                err = std::max(err, std::abs((c < 3 ? e[c] * k : a) - exact.entries()[i][c]));
+            }
+            corrected += fmt::format(" {}x {:.4f}", f, err);
+          }
+        fmt::print("  {:<12} {:>5} {:>6} {:>10g} {:>11.1f} {}\n", name, integrator.kinkCount(),
+                   size, step, ms, corrected);
+      }
+  }
+}
 
 static int run(int argc, char** argv) {
   std::string mriPath, cloudPath, cloud8Path, cloud64Path, outDir = "render-bench-out", jsonPath;
@@ -408,6 +450,8 @@ static int run(int argc, char** argv) {
       context.renderer(), context.version(), context.platformDescription(),
       ::sysconf(_SC_NPROCESSORS_ONLN), size, size, views, reps, stepFactor, refStep, ertOn);
 
+  preintegrationTables();
+
   // ---- Datasets and their references (view 0) ----
   std::vector<std::unique_ptr<Dataset>> datasets;
   auto addDataset = [&](const std::string& name, const std::string& path, const std::string& tf) {
@@ -442,8 +486,12 @@ static int run(int argc, char** argv) {
   std::vector<std::unique_ptr<Config>> configs;
   auto addConfig = [&](Dataset* d, std::string label, std::uint64_t budget, double lod, bool ess,
                        bool ert, std::string scaleTag = {}, double volumeOverBudget = 0) {
-    if (!only.empty() && label.find(only) == std::string::npos)
-      return static_cast<Config*>(nullptr);
+    if (!only.empty()) {
+      bool wanted = false;
+      for (const std::string& o : splitList(only))
+        wanted = wanted || label.find(o) != std::string::npos;
+      if (!wanted) return static_cast<Config*>(nullptr);
+    }
     auto c = std::make_unique<Config>();
     c->data = d;
     c->label = std::move(label);
@@ -489,6 +537,34 @@ static int run(int argc, char** argv) {
       if (Config* c =
               addConfig(mri, fmt::format("full res, {:g} voxel step", step), all, 0, true, true))
         c->step = step;
+    // Pre-integrated classification against post-classification at steps
+    // 0.5, 1 and 2 (issue 10's target: pre at 1 >= post at 0.5).
+    for (double step : {0.5, 1.0, 2.0}) {
+      if (Config* c = addConfig(mri, fmt::format("full res, pre-int, {:g} voxel step", step), all,
+                                0, true, true))
+        c->step = step, c->preintegration = true;
+    }
+    if (Config* c = addConfig(mri, "full res, 2 voxel step", all, 0, true, true)) c->step = 2.0;
+    // Jittered ray starts: one frame, and the mean of 8 (a still camera).
+    for (double step : {1.0, 2.0})
+      for (int n : {1, 8}) {
+        if (Config* c = addConfig(mri,
+                                  fmt::format("full res, {:g} step, jitter{}", step,
+                                              n > 1 ? fmt::format(" mean of {}", n) : ""),
+                                  all, 0, true, true))
+          c->step = step, c->jitter = true, c->accumulate = n;
+        if (Config* c = addConfig(mri,
+                                  fmt::format("full res, {:g} step, pre-int, jitter{}", step,
+                                              n > 1 ? fmt::format(" mean of {}", n) : ""),
+                                  all, 0, true, true))
+          c->step = step, c->jitter = true, c->accumulate = n, c->preintegration = true;
+      }
+    // The LOD rule's second half: refine while the stored error exceeds the
+    // budget (store units), whatever the footprint.
+    for (double budget : {100.0, 60.0, 30.0})
+      if (Config* c = addConfig(mri, fmt::format("LOD 4 px, error budget {:g}", budget), all, 4,
+                                true, true))
+        c->errorBudget = budget;
     for (double ert : {0.99, 0.995, 0.999})
       if (Config* c = addConfig(mri, fmt::format("full res, ERT {:g}", ert), all, 0, true, true))
         c->ertThreshold = ert;
@@ -577,6 +653,9 @@ static int run(int argc, char** argv) {
     rs.emptySpaceSkipping = c.ess;
     rs.stepFactor = c.step;
     rs.shading = c.data->shaded;
+    rs.preintegration = c.preintegration;
+    rs.jitter = c.jitter;
+    rs.errorBudget = c.errorBudget;
     return rs;
   };
 
@@ -600,6 +679,18 @@ static int run(int argc, char** argv) {
       if (f.stats.completeness >= 1.0) break;
     }
     c->convergedCompleteness = f.stats.completeness;
+    if (c->jitter && c->accumulate > 1) {
+      // A still camera: the mean of jittered frames (frame indices 0..N-1).
+      vr::FrameAccumulator acc;
+      acc.add(f.image);
+      for (int i = 1; i < c->accumulate; ++i) {
+        vr::RenderSettings js = rs;
+        js.jitterFrame = std::uint32_t(i);
+        acc.add(c->renderer->render(peerCamera(c->data->store->header(), 0, views), c->data->tf, js)
+                    .image);
+      }
+      f.image = acc.mean();
+    }
     const Rgb8 img = toRgb8(f.image);
     const std::size_t index = std::size_t(&c - &configs[0]);
     const std::string tag = fmt::format("{}_{:02}", c->data->name, index);

@@ -3,6 +3,7 @@
 // drop a visible brick, the brick cap.
 #include <volstream/render/lod_selection.h>
 
+#include <cmath>
 #include <set>
 
 #include <gtest/gtest.h>
@@ -106,6 +107,60 @@ TEST(LodSelector, RespectsTheBrickCap) {
   EXPECT_LE(sel.drawn, 20u);
   EXPECT_TRUE(sel.budgetLimited);
   expectCoversVisibleBricks(selector, sel, f.tf, f.view);
+}
+
+// DESIGN.md's rule: refine while the footprint exceeds the tolerance OR the
+// stored error exceeds the budget. At a tolerance that alone keeps the root,
+// a budget refines exactly the nodes whose error is above it: every drawn node
+// is within the budget or at level 0, a smaller budget draws more and finer
+// nodes, and a budget above every error (or a negative one) changes nothing.
+TEST(LodSelector, ErrorBudgetRefinesBricksWhoseStoredErrorExceedsItWhateverTheFootprint) {
+  Fixture f;
+  const LodSelector selector(*f.store);
+  const auto& layout = f.store->layout();
+  float maxError = 0;
+  for (std::uint64_t n = 0; n < layout.totalBricks(); ++n) {
+    const float e = f.store->info(n).maxError;
+    ASSERT_FALSE(std::isnan(e)) << "the builder measures every brick's error";
+    maxError = std::max(maxError, e);
+  }
+  ASSERT_GT(maxError, 0.0f);
+  SelectionSettings s;
+  s.lodTolerancePx = 1e6;  // the footprint alone keeps the root
+  s.errorBudget = -1;
+  EXPECT_EQ(selector.select(f.view, f.tf, s).drawn, 1u);
+  s.errorBudget = double(maxError) * 2;
+  EXPECT_EQ(selector.select(f.view, f.tf, s).drawn, 1u);
+  std::size_t previous = 1;
+  for (double fraction : {0.5, 0.25, 0.1, 0.0}) {
+    s.errorBudget = double(maxError) * fraction;
+    const Selection sel = selector.select(f.view, f.tf, s);
+    for (const auto& n : sel.nodes)
+      if (!n.empty) {
+        const float e = f.store->find(n.key)->maxError;
+        EXPECT_TRUE(n.key.level == 0 || double(e) <= s.errorBudget)
+            << n.key.toString() << " error " << e << " budget " << s.errorBudget;
+      }
+    EXPECT_GE(sel.drawn, previous) << "budget " << s.errorBudget;
+    previous = sel.drawn;
+    expectCoversVisibleBricks(selector, sel, f.tf, f.view);
+  }
+  EXPECT_GT(previous, 1u);
+}
+
+// The footprint rule still refines where the error is within the budget.
+TEST(LodSelector, FootprintRefinesEvenWithinTheErrorBudget) {
+  Fixture f;
+  const LodSelector selector(*f.store);
+  SelectionSettings s;
+  s.lodTolerancePx = 0;
+  s.errorBudget = 1e9;  // every error within it
+  const Selection sel = selector.select(f.view, f.tf, s);
+  for (const auto& n : sel.nodes) {
+    if (!n.empty) {
+      EXPECT_EQ(n.key.level, 0u) << n.key.toString();
+    }
+  }
 }
 
 TEST(LodSelector, SubtreeRangeContainsEveryDescendant) {

@@ -417,11 +417,15 @@ TEST(Renderer, AsynchronousLoadingConvergesWithoutHoles) {
   EXPECT_GT(f.stats.requested, 0u);
   EXPECT_LT(f.stats.completeness, 1.0);  // only the root could be there
   int frames = 1;
-  const auto start = std::chrono::steady_clock::now();
-  while (f.stats.completeness < 1.0 && std::chrono::steady_clock::now() - start < 20s) {
+  // Bounded by progress, not by speed: gives up only after 10 s in which no
+  // frame got more complete (a slow or sanitized machine still converges).
+  auto lastProgress = std::chrono::steady_clock::now();
+  while (f.stats.completeness < 1.0 && std::chrono::steady_clock::now() - lastProgress < 10s) {
     std::this_thread::sleep_for(2ms);
+    const double before = f.stats.completeness;
     f = renderer.render(camera, tf, s);
     ++frames;
+    if (f.stats.completeness > before) lastProgress = std::chrono::steady_clock::now();
     ASSERT_EQ(f.stats.holes, 0u);
     ASSERT_LE(f.stats.residentSlots, renderer.slotCount());
   }
@@ -476,7 +480,7 @@ TEST(Renderer, EmptySpaceSkippingAndEarlyTerminationKeepTheImageAndCutSamples) {
 }
 
 // A brick whose payload is corrupt is drawn from its parent, counted once, and
-// not retried; the frame has no hole.
+// not retried within its back-off (1 s, brick_fault_test.cpp); the frame has no hole.
 TEST(Renderer, CorruptBrickDrawsItsAncestorAndCountsAnError) {
   TestDir dir;
   auto store = buildPhantomStore(dir, "head", "phantom:shepp-logan:48x48x48:u8", 16);

@@ -8,6 +8,8 @@
 //   VS_NAN_VOXELS  1: the store may hold NaN (f32): NaN samples are skipped
 //   VS_GRADIENTS   1: gradients from the pre-computed atlas uGradients; 2: from
 //                  the G, B, A channels of an RGBA8 atlas (u8 stores: value in R)
+//   VS_PREINTEGRATION 1: DVR classifies each segment between consecutive samples
+//                  by the pre-integrated table of its level (uPreint, ch. 22)
 //
 // Traversal: `lookup` (an SSBO; measured no slower than an R32I 3D texture)
 // has one cell per level-0 brick holding the index of the selected node
@@ -31,6 +33,22 @@
 // level (tfTable: premultiplied colour and corrected opacity): no pow per
 // sample. Front-to-back compositing (eq. 5.1) with early ray termination
 // (ch. 50.3).
+//
+// Pre-integration (VS_PREINTEGRATION, ch. 22): a sample composites the
+// segment from the previous sample to it, looked up by (s_front, s_back) in
+// its level's table (one layer per level: the step is fixed per level, so a
+// table per step length is exact where a length axis would interpolate). A
+// run of samples starts (ray entry, after a leap, after a node the ray
+// crossed without a sample) with one extra fetch where its first segment
+// begins: h back, but not before the volume entry or the end of a leapt
+// (invisible) region; the last segment ends at the volume exit. Segments of another length d than the
+// table's h (entry, exit, a level change, jitter) are opacity-corrected by
+// d / h (ch. 20), exact for a constant scalar.
+//
+// Jitter (uJitter, ch. 20 "stochastic jittering"): the grid starts at t0 + j h
+// with j in [0, 1) hashed from the pixel and uJitterFrame instead of t0 + h/2;
+// the first sample stands for [t0, t0 + (j + 1/2) h] so the integrated length
+// stays t1 - t0. Samples stay inside [t0, t1] and on the grid that leaps keep.
 
 uniform vec2 uViewport;
 uniform vec3 uEye;
@@ -57,6 +75,11 @@ uniform bool uSkipSubBlocks;  // leap sub-blocks whose range is invisible
 uniform float uIso;           // iso mode: the iso value, normalised tf position
 uniform vec4 uIsoColour;      // iso mode: the surface colour (tf at the iso value)
 uniform vec4 uLighting;       // ambient, diffuse, specular, specular power
+uniform bool uJitter;         // hash the grid origin per pixel (else t0 + h/2)
+uniform uint uJitterFrame;    // the hash's frame index
+#if VS_PREINTEGRATION
+uniform float uPreintSize;  // entries per table axis
+#endif
 #if VS_MODE == 3
 uniform vec3 uPlanePoint;  // slice mode: the plane through it, normal uForward
 #endif
@@ -65,6 +88,11 @@ layout(binding = 0) uniform sampler3D uAtlas;
 layout(binding = 2) uniform sampler1D uTf;
 #if VS_GRADIENTS == 1
 layout(binding = 4) uniform sampler3D uGradients;  // pre-computed unit directions, world space
+#endif
+#if VS_PREINTEGRATION
+// Layer L: segments of level L's step; texel (f, b) = s_front f/(N-1), s_back
+// b/(N-1); premultiplied colour and opacity.
+layout(binding = 5) uniform sampler2DArray uPreint;
 #endif
 
 struct Node {
@@ -157,6 +185,20 @@ vec2 lighting(vec3 g, vec3 d) {
 // Per-ray state (invocation-private).
 vec4 gAcc;    // premultiplied colour and opacity so far
 uint gCount;  // samples taken
+#if VS_PREINTEGRATION && VS_MODE == 0
+float gSegS;  // normalised tf position where the next segment starts
+float gSegT;  // ... and its ray parameter (-1e30: no run, fetch one)
+float gSegFloor;  // the end of the last leapt (invisible) region: no run starts before
+#endif
+
+// A hash of the pixel and frame index to [0, 1) (PCG-style integer mixing).
+float jitterOffset(vec2 pixel) {
+  uint h = uint(pixel.x) * 1973u + uint(pixel.y) * 9277u + uJitterFrame * 26699u;
+  h = h * 747796405u + 2891336453u;
+  h = ((h >> ((h >> 28u) + 4u)) ^ h) * 277803737u;
+  h = (h >> 22u) ^ h;
+  return float(h >> 8u) * (1.0 / 16777216.0);
+}
 #if VS_MODE == 1
 float gMaxS;
 bool gSampled;
@@ -199,11 +241,35 @@ bool takeSample(vec3 qa, float tq, float fraction, int tfBase, vec3 texelWorld, 
   gPrevT = tq;
   return false;
 #else
+#if VS_PREINTEGRATION
+  // The segment [gSegT, tq] of length fraction * h (the caller's fraction is
+  // that length here), by its level's table.
+  // Within one table cell of the diagonal, the fine 1D table at the segment's
+  // mean value instead: the same integral to first order in s_back - s_front,
+  // and 4096 entries against the 2D table's bilinear cell (which blurs a
+  // transfer function's edge, the error that dominates at tiny steps).
+  const float sc = clamp(s, 0.0, 1.0);
+  vec4 c;
+  if (abs(sc - gSegS) * (uPreintSize - 1.0) < 1.0) {
+    const float sm = 0.5 * (sc + gSegS);
+    c = tfTable[tfBase + clamp(int(sm * float(uTfTableSize - 1) + 0.5), 0, uTfTableSize - 1)];
+  } else {
+    c = textureLod(uPreint,
+                   vec3((vec2(gSegS, sc) * (uPreintSize - 1.0) + 0.5) / uPreintSize,
+                        float(tfBase / uTfTableSize)),
+                   0.0);
+  }
+  gSegS = sc;
+  gSegT = tq;
+  if (abs(fraction - 1.0) > 1e-3 && c.a > 0.0)
+    c *= (1.0 - pow(max(1.0 - c.a, 0.0), fraction)) / c.a;
+#else
   // Nearest entry of the fine table (4096 entries: within 1/8190 of the
   // interpolated transfer function).
   const int i = clamp(int(s * float(uTfTableSize - 1) + 0.5), 0, uTfTableSize - 1);
   vec4 c = tfTable[tfBase + i];
-  if (fraction < 1.0 && c.a > 0.0) c *= (1.0 - pow(1.0 - c.a, fraction)) / c.a;
+  if (fraction != 1.0 && c.a > 0.0) c *= (1.0 - pow(1.0 - c.a, fraction)) / c.a;
+#endif
 #if VS_SHADING
   if (c.a > 0.0) {
 #if VS_GRADIENTS == 2
@@ -284,6 +350,15 @@ vec4 castRay(vec2 pixel) {
   float h = 0.0;  // the current step (0 until the first node)
   float ts = t0;  // the next grid sample
   float t = t0;   // where the current node segment starts
+  const float jitter = uJitter ? jitterOffset(pixel) : 0.5;  // grid origin, in steps
+  // Where the last node's sampling may stop: half a step past the exit (the
+  // cut-short interval's sample), a whole step with jitter (a ray shorter than
+  // its first offset still gets its one sample).
+  const float tail = uJitter ? 1.0 : 0.5;
+#if VS_PREINTEGRATION && VS_MODE == 0
+  gSegT = -1e30;
+  gSegFloor = t0;
+#endif
   // Nested loops (node -> sub-block -> samples). (One flat loop, an iteration
   // being one sample or one traversal step, measured 2.8x slower on llvmpipe:
   // every iteration paid for both branches.)
@@ -304,6 +379,9 @@ vec4 castRay(vec2 pixel) {
 #if VS_MODE == 2
       gPrevS = -1e30;
 #endif
+#if VS_PREINTEGRATION && VS_MODE == 0
+      gSegFloor = tNext;
+#endif
     } else {
       const Node node = nodes[index];
       tNext = min(exitT(o, d, invD, node.lo.xyz, node.hi.xyz), t1);
@@ -314,7 +392,7 @@ vec4 castRay(vec2 pixel) {
         // The grid starts at the volume entry (a ray whose whole path through
         // the volume is shorter than a step still gets its one, shortened,
         // sample: see tLimit).
-        ts = leap(t0 + 0.5 * hn, hn, t);
+        ts = leap(t0 + jitter * hn, hn, t);
       } else if (hn != h) {
         ts += 0.5 * (hn - h);
       }
@@ -324,10 +402,13 @@ vec4 castRay(vec2 pixel) {
 #if VS_MODE == 2
         gPrevS = -1e30;
 #endif
-      } else if (ts < (tNext >= t1 ? t1 + 0.5 * h : tNext)) {
+#if VS_PREINTEGRATION && VS_MODE == 0
+        gSegFloor = tNext;
+#endif
+      } else if (ts < (tNext >= t1 ? t1 + tail * h : tNext)) {
         // The last node also takes the sample whose interval the volume exit
         // cuts short (its midpoint lies past t1).
-        const float tLimit = tNext >= t1 ? t1 + 0.5 * h : tNext;
+        const float tLimit = tNext >= t1 ? t1 + tail * h : tNext;
         const int tfBase = int(node.level) * uTfTableSize;
         // The ray in normalised atlas coordinates of this node's slot.
         const vec3 scale = uLevel0Scale / levelScale;
@@ -363,6 +444,9 @@ vec4 castRay(vec2 pixel) {
 #if VS_MODE == 2
               gPrevS = -1e30;  // an invisible block lies wholly below the iso value
 #endif
+#if VS_PREINTEGRATION && VS_MODE == 0
+              gSegFloor = min(tEnd, t1);
+#endif
               continue;
             }
             tEnd = max(tEnd, ts + 0.5 * h);  // at least this sample
@@ -382,20 +466,49 @@ vec4 castRay(vec2 pixel) {
           // Samples before tFull stand for a whole step.
           const float tFull = min(tEnd, t1 - 0.5 * h);
           bool done = false;
+#if VS_PREINTEGRATION && VS_MODE == 0
+          if (ts < tEnd && !(gSegT > -1e29 && ts - gSegT <= 1.5 * h + uEpsilon)) {
+            // A run starts: the segment begins h back, not before the volume
+            // entry or the end of a leapt region (invisible). Its front value
+            // is fetched there, or at this node's entry when that lies in an
+            // earlier node the ray crossed without a sample (beyond the apron).
+            gSegT = max(ts - h, gSegFloor);
+            const float v = voxelAt(oa + da * max(gSegT, t));
+            gSegS = isnan(v) ? 0.0 : clamp(v * uTfMap.x + uTfMap.y, 0.0, 1.0);
+          }
           for (; ts < tFull; ts += h) {
-            if (takeSample(oa + da * ts, ts, 1.0, tfBase, texelWorld, oa, da, d)) {
+            if (takeSample(oa + da * ts, ts, (ts - gSegT) / h, tfBase, texelWorld, oa, da, d)) {
+              done = true;
+              break;
+            }
+          }
+          if (!done && ts < tEnd) {
+            // The last segment ends at the volume exit (just inside it).
+            const float tq = max(t1 - uEpsilon, gSegT);
+            if (tq > gSegT)
+              takeSample(oa + da * tq, tq, (tq - gSegT) / h, tfBase, texelWorld, oa, da, d);
+            ts += h;
+          }
+#else
+          for (; ts < tFull; ts += h) {
+            // With jitter the ray's first sample also stands for [t0, ts - h/2].
+            const float fraction = uJitter && ts - t0 < h ? (ts - t0) / h + 0.5 : 1.0;
+            if (takeSample(oa + da * ts, ts, fraction, tfBase, texelWorld, oa, da, d)) {
               done = true;
               break;
             }
           }
           if (!done && ts < tEnd) {
             // The last interval before the volume exit is cut short by it: its
-            // sample moves to the middle of what is left and counts for less.
-            const float fraction = (t1 - ts) / h + 0.5;
-            const float tq = ts + 0.5 * h * (fraction - 1.0);
-            takeSample(oa + da * tq, tq, fraction, tfBase, texelWorld, oa, da, d);
+            // sample moves to the middle of what is left and counts for less
+            // (with jitter, the ray's first sample's interval starts at t0).
+            const float start = uJitter && ts - t0 < h ? t0 : ts - 0.5 * h;
+            const float fraction = (t1 - start) / h;
+            const float tq = 0.5 * (start + t1);
+            if (fraction > 0.0) takeSample(oa + da * tq, tq, fraction, tfBase, texelWorld, oa, da, d);
             ts += h;
           }
+#endif
         }
       }
     }

@@ -35,7 +35,7 @@ struct RenderSettings {
   int width = 256, height = 256;
   RenderMode mode = RenderMode::kDvr;
   double lodTolerancePx = 1.0;  ///< see SelectionSettings
-  double errorBudget = 0.0;     ///< see SelectionSettings (negative: ignore stored errors)
+  double errorBudget = -1.0;    ///< see SelectionSettings (negative: ignore stored errors)
   /// Ray step as a fraction of the sampled brick's voxel size (level L: 2^L
   /// level-0 voxels of the smallest spacing); ch. 20 asks for at most 0.5.
   double stepFactor = 0.5;
@@ -52,6 +52,18 @@ struct RenderSettings {
   Lighting lighting{};
   /// Iso mode: the iso value in store units; NaN: resolveIsoValue's default.
   double isoValue = std::numeric_limits<double>::quiet_NaN();
+  /// DVR: pre-integrated classification (preintegration.h, ch. 22): each
+  /// segment between consecutive samples is classified by a 2D table over
+  /// (s_front, s_back), one per level drawn (its step length), built on the
+  /// CPU when the transfer function or step changes.
+  bool preintegration = false;
+  int preintegrationTableSize = 256;  ///< entries per table axis
+  /// Jittered ray starts (ch. 20): the first sample of each ray is offset by a
+  /// per-pixel hash of (pixel, jitterFrame) in [0, 1) steps, so under-sampling
+  /// shows as fine noise, not rings; averaging frames with different
+  /// jitterFrame converges to the integral (FrameAccumulator).
+  bool jitter = false;
+  std::uint32_t jitterFrame = 0;
 };
 
 /// What one frame did; every field is for this frame alone unless it says so.
@@ -92,6 +104,9 @@ struct FrameStats {
   std::uint32_t holes = 0;  ///< wanted nodes with no resident brick at any level (root unreadable)
   std::uint32_t requested = 0;  ///< bricks handed to the CPU cache's loaders (0 without one)
   double uploadMs = 0;          ///< of pageMs: time in texture uploads (PBO copies included)
+  /// Of classifyMs: pre-integration tables built this frame, and their time.
+  std::uint32_t preintegrationTablesBuilt = 0;
+  double preintegrationMs = 0;
   std::uint64_t rays = 0, samples = 0;  ///< rays that hit the volume, samples they took
   double samplesPerRay = 0;
   bool budgetLimited = false;  ///< the selection was capped by the GPU cache's capacity

@@ -40,4 +40,27 @@ ImageDiff compareImages(const Image& a, const Image& b);
 /// Fraction of pixels with alpha above `threshold` (coverage; "no holes" tests).
 double coverage(const Image& image, float threshold = 1e-3f);
 
+/// `image` (premultiplied) composited over a background of straight colour
+/// rgb and opacity a: out = image + (1 - image.a) * (rgb * a, a).
+Image compositeOver(const Image& image, const std::array<float, 4>& background);
+
+/// The per-channel mean of frames of one size (jittered frames of a still
+/// camera, ch. 20: the mean converges to the integral). Float images or RGBA8
+/// buffers; `add` of another size starts again.
+class FrameAccumulator {
+ public:
+  void add(const Image& image);
+  void add(const std::vector<std::uint8_t>& rgba8, int width, int height);
+  void reset();
+  int count() const { return count_; }
+  /// The mean so far (an empty image when nothing was added).
+  Image mean() const;
+  /// The mean as RGBA8, rounded to nearest.
+  std::vector<std::uint8_t> mean8() const;
+
+ private:
+  int width_ = 0, height_ = 0, count_ = 0;
+  std::vector<double> sum_;
+};
+
 }  // namespace volstream::render

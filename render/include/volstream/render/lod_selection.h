@@ -24,11 +24,14 @@ namespace volstream::render {
 
 struct SelectionSettings {
   /// Refine a node while one of its voxels projects to more than this many
-  /// pixels. 0 selects full resolution (level 0) everywhere visible.
+  /// pixels (or its error exceeds errorBudget). 0 selects full resolution
+  /// (level 0) everywhere visible.
   double lodTolerancePx = 1.0;
-  /// Refine a node only while its stored maxError (store units) exceeds this; a
-  /// NaN ("not measured") error always exceeds it; negative ignores errors.
-  double errorBudget = 0.0;
+  /// Also refine a node while its stored maxError (store units) exceeds this,
+  /// whatever its footprint (DESIGN.md: footprint > tolerance OR error >
+  /// budget). Negative (the default) ignores stored errors; a NaN ("not
+  /// measured") error never forces refinement.
+  double errorBudget = -1.0;
   /// Cull nodes invisible under the transfer function (and mark drawn nodes
   /// whose own range is invisible as empty, so rays skip them whole).
   bool emptySpaceCulling = true;

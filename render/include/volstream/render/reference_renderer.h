@@ -34,6 +34,11 @@ struct ReferenceSettings {
   /// Iso mode: the iso value (store units); NaN: resolveIsoValue's default.
   /// The crossing is found by bisection between the samples that bracket it.
   double isoValue = std::numeric_limits<double>::quiet_NaN();
+  /// DVR: pre-integrated classification (ch. 22) with exact segment integrals
+  /// (SegmentIntegrator, no table): samples at both ends of each step, the
+  /// segment between them integrated with the scalar linear along it; shading
+  /// at the segment's back end (as the GPU ray caster).
+  bool preintegration = false;
 };
 
 class ReferenceRenderer {
