@@ -10,6 +10,7 @@
 #include <fstream>
 #include <limits>
 #include <map>
+#include <thread>
 #include <vector>
 
 #include <fmt/format.h>
@@ -266,25 +267,70 @@ int runList(const ClientOptions& o) {
   return 0;
 }
 
+// Runs `step` and, when the connection is lost, reconnects with exponential
+// back-off (0.25 s doubling to 4 s) for up to --reconnect seconds from the
+// loss, prepares the session again and repeats `step`. Counts reconnections.
+template <typename Step>
+auto withReconnect(const ClientOptions& o, Prepared& p, int& reconnects, Step&& step) {
+  for (;;) {
+    try {
+      return step();
+    } catch (const ConnectionLost& lost) {
+      if (!(o.reconnectSeconds > 0)) throw;
+      const Clock::time_point giveUp =
+          Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                             std::chrono::duration<double>(o.reconnectSeconds));
+      std::fprintf(stderr, "volstream-client: %s; reconnecting (up to %g s)\n", lost.what(),
+                   o.reconnectSeconds);
+      auto wait = std::chrono::milliseconds(250);
+      for (;;) {
+        std::this_thread::sleep_for(wait);
+        try {
+          p = prepare(o, true);
+          break;
+        } catch (const ConnectionLost& again) {
+          if (Clock::now() + wait > giveUp) {
+            throw ConnectionLost(fmt::format("{} (gave up reconnecting after {:g} s)", again.what(),
+                                             o.reconnectSeconds));
+          }
+          wait = std::min(wait * 2, std::chrono::milliseconds(4000));
+        }
+      }
+      ++reconnects;
+      std::fprintf(stderr, "volstream-client: reconnected (%d)\n", reconnects);
+    }
+  }
+}
+
 int runOrbit(const ClientOptions& o) {
   Prepared p = prepare(o, true);
   FrameSaver saver(o.outDir);
   std::vector<ViewTiming> views;
   std::vector<double> first, converged;
+  int reconnects = 0;
   const Clock::time_point start = Clock::now();
   for (int i = 0; i < o.orbit; ++i) {
-    views.push_back(measureCamera(*p.session, orbitCamera(p.dataset, i, o.orbit)));
+    // A lost connection repeats this view on the new one.
+    views.push_back(withReconnect(o, p, reconnects, [&] {
+      return measureCamera(*p.session, orbitCamera(p.dataset, i, o.orbit));
+    }));
     const ViewTiming& t = views.back();
     saver.save(t);
     first.push_back(t.firstFrameMs);
     converged.push_back(t.convergedMs);
-    if (!o.json) fmt::print("{}\n", viewLine(std::size_t(i), std::size_t(o.orbit), t));
+    if (!o.json) {
+      fmt::print("{}\n", viewLine(std::size_t(i), std::size_t(o.orbit), t));
+      std::fflush(stdout);  // a line per view as it happens, also into a pipe
+    }
   }
   const double seconds = millisecondsBetween(start, Clock::now()) / 1000;
   saver.writeIndex(p.dataset);
   if (o.json) {
     JsonWriter j;
-    j.beginObject().field("dataset", p.dataset.name).field("views_count", o.orbit);
+    j.beginObject()
+        .field("dataset", p.dataset.name)
+        .field("views_count", o.orbit)
+        .field("reconnects", reconnects);
     j.field("first_frame_ms_p50", percentile(first, 50))
         .field("converged_ms_p50", percentile(converged, 50))
         .field("converged_ms_p99", percentile(converged, 99))
@@ -294,9 +340,10 @@ int runOrbit(const ClientOptions& o) {
     for (const ViewTiming& t : views) writeViewJson(j, t);
     fmt::print("{}\n", j.endArray().endObject().str());
   } else {
-    fmt::print("orbit of {} views of {} in {:.2f} s: converged p50 {} ms, p99 {} ms\n", o.orbit,
+    fmt::print("orbit of {} views of {} in {:.2f} s: converged p50 {} ms, p99 {} ms{}\n", o.orbit,
                p.dataset.name, seconds, ms(percentile(converged, 50)),
-               ms(percentile(converged, 99)));
+               ms(percentile(converged, 99)),
+               reconnects ? fmt::format(", {} reconnection(s)", reconnects) : std::string());
   }
   p.session->close();
   return 0;

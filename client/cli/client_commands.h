@@ -21,6 +21,9 @@ struct ClientOptions {
   std::string tfPreset;
   std::string mode;  ///< "dvr", "mip", "iso" or empty
   double timeoutSeconds = 30;
+  /// Orbit and list: after a lost connection, retry for up to this long
+  /// (exponential back-off) and go on where it broke off; 0: fail at once.
+  double reconnectSeconds = 30;
 };
 
 /// Runs the command; returns the process exit code. Throws ClientError (and

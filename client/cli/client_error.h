@@ -15,6 +15,14 @@ class ClientError : public std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
+/// The connection is gone (refused, reset, closed by the peer, or the server
+/// said `bye shutdown`): orbit and list reconnect after it when --reconnect
+/// allows.
+class ConnectionLost : public ClientError {
+ public:
+  using ClientError::ClientError;
+};
+
 /// The server answered with an `error` message (printed with its code) or
 /// said `bye`.
 class ServerError : public ClientError {

@@ -79,6 +79,12 @@ int main(int argc, char** argv) {
                  "seconds to wait for the connection, each reply and each final frame")
       ->capture_default_str()
       ->check(CLI::Range(0.1, 86400.0));
+  app.add_option("--reconnect", o.reconnectSeconds,
+                 "--orbit: after a lost connection (server restarted, network gone), retry for "
+                 "up to S seconds with back-off and repeat the broken-off view; 0: fail at once")
+      ->type_name("S")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 86400.0));
   orbit->excludes(bench);
 
   try {

@@ -33,7 +33,9 @@ void ViewerSession::handleServerMessage(const ServerMessage& message) {
     throw ServerError(e->code, text);
   }
   if (const auto* b = std::get_if<Bye>(&message.body)) {
-    throw ClientError("the server ended the session: bye " + b->reason);
+    const std::string what = "the server ended the session: bye " + b->reason;
+    if (b->reason == "shutdown") throw ConnectionLost(what);
+    throw ClientError(what);
   }
 }
 

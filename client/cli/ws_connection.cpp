@@ -101,13 +101,13 @@ struct WsConnection::Impl {
   [[noreturn]] void throwFailure() {
     if (failure == websocket::error::closed) {
       const auto& reason = ws.reason();
-      throw ClientError(
+      throw ConnectionLost(
           "the server closed the connection (code " + std::to_string(int(reason.code)) +
           (reason.reason.empty() ? std::string()
                                  : ", " + std::string(reason.reason.data(), reason.reason.size())) +
           ")");
     }
-    throw ClientError("connection " + failureWhat + " failed: " + failure.message());
+    throw ConnectionLost("connection " + failureWhat + " failed: " + failure.message());
   }
 };
 
@@ -134,7 +134,7 @@ WsConnection::WsConnection(const ServerAddress& address, Clock::time_point deadl
       endpoints, [&](beast::error_code e, const tcp::endpoint&) { ec = e, done = true; });
   if (!m.runUntil([&] { return done; }, deadline))
     throw ClientError("timed out connecting to " + where);
-  if (ec) throw ClientError("cannot connect to " + where + ": " + ec.message());
+  if (ec) throw ConnectionLost("cannot connect to " + where + ": " + ec.message());
 
   done = false;
   m.ws.set_option(websocket::stream_base::decorator([](websocket::request_type& req) {

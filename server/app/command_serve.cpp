@@ -34,8 +34,10 @@ struct ServeArgs {
   int encoders = 2;
   int ioThreads = 2;
   int maxSessions = 64;
+  int maxConnections = 256;
   int maxImageEdge = 2048;
   int framesInFlight = 2;
+  double maxQueuedKb = 1024;
   double handshakeTimeout = 5;
   double idleTimeout = 300;
   std::string eglPlatform = "auto";
@@ -49,10 +51,11 @@ std::chrono::milliseconds seconds(double s) {
 int runServe(const ServeArgs& args) {
   if (args.port < 0 || args.port > 65535 || !(args.gpuBudgetMb > 0) || args.cpuCacheMb < 0 ||
       !(args.uploadBudgetMb > 0) || args.loaders < 1 || args.encoders < 1 || args.ioThreads < 1 ||
-      args.maxSessions < 1 || !(args.handshakeTimeout > 0) || !(args.idleTimeout > 0))
+      args.maxSessions < 1 || args.maxConnections < 1 || !(args.handshakeTimeout > 0) ||
+      !(args.idleTimeout > 0) || !(args.maxQueuedKb >= 1))
     throw std::invalid_argument(
         "bad option: --port 0..65535, budgets > 0 (--cpu-cache >= 0), --loaders/--encoders/"
-        "--io-threads/--max-sessions >= 1, timeouts > 0");
+        "--io-threads/--max-sessions/--max-connections >= 1, --max-queued-kb >= 1, timeouts > 0");
   spdlog::set_level(args.verbose ? spdlog::level::info : spdlog::level::warn);
   server::ServerConfig config;
   for (const std::string& s : args.stores) config.datasets.push_back(server::parseDatasetSpec(s));
@@ -68,8 +71,10 @@ int runServe(const ServeArgs& args) {
   config.encoderThreads = args.encoders;
   config.ioThreads = args.ioThreads;
   config.maxSessions = args.maxSessions;
+  config.maxHttpConnections = args.maxConnections;
   config.maxImageEdge = args.maxImageEdge;
   config.maxFramesInFlight = args.framesInFlight;
+  config.maxQueuedTextBytes = std::size_t(args.maxQueuedKb * 1024.0);
   config.handshakeTimeout = seconds(args.handshakeTimeout);
   config.idleTimeout = seconds(args.idleTimeout);
   config.eglPlatform = args.eglPlatform;
@@ -117,10 +122,17 @@ Command addServeCommand(CLI::App& app) {
   cmd->add_option("--encoders", args->encoders, "Frame encoder threads (default 2)");
   cmd->add_option("--io-threads", args->ioThreads, "Network threads (default 2)");
   cmd->add_option("--max-sessions", args->maxSessions, "Concurrent viewers at most (default 64)");
+  cmd->add_option("--max-connections", args->maxConnections,
+                  "Open HTTP connections (page, health, handshakes) at most; more are closed "
+                  "at once (default 256)");
   cmd->add_option("--max-image-edge", args->maxImageEdge,
                   "Largest image width or height a viewer may ask for (default 2048, <= 4096)");
   cmd->add_option("--frames-in-flight", args->framesInFlight,
                   "Frames sent to a viewer and not yet acknowledged, at most (default 2)");
+  cmd->add_option("--max-queued-kb", args->maxQueuedKb,
+                  "KB of replies queued for one viewer before the server stops reading its "
+                  "messages until they drain (default 1024; frames are bounded by "
+                  "--frames-in-flight)");
   cmd->add_option("--handshake-timeout", args->handshakeTimeout,
                   "Seconds a new connection has to say hello (default 5)");
   cmd->add_option("--idle-timeout", args->idleTimeout,

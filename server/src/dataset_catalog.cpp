@@ -112,7 +112,8 @@ DatasetCatalog::DatasetCatalog(const std::vector<DatasetSpec>& specs,
       throw std::runtime_error(fmt::format("dataset name '{}' given twice", spec.name));
     Dataset d;
     d.name = spec.name;
-    d.store = brickstore::Store::open(spec.path, codecs);
+    d.store = spec.source ? brickstore::Store::open(spec.source, codecs)
+                          : brickstore::Store::open(spec.path, codecs);
     const auto& header = d.store->header();
     d.info.name = spec.name;
     d.info.dims = {header.dims.x, header.dims.y, header.dims.z};

@@ -98,7 +98,13 @@ http::response<http::string_body> handleHttpRequest(const http::request<http::em
 }
 
 HttpSession::HttpSession(tcp::socket&& socket, std::shared_ptr<ServerContext> context)
-    : stream_(std::move(socket)), context_(std::move(context)) {}
+    : stream_(std::move(socket)), context_(std::move(context)) {
+  ++context_->httpConnections;
+}
+
+HttpSession::~HttpSession() {
+  --context_->httpConnections;
+}
 
 void HttpSession::run() {
   net::dispatch(stream_.get_executor(), [self = shared_from_this()] { self->read(); });

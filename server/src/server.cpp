@@ -40,28 +40,40 @@ DatasetSpec parseDatasetSpec(const std::string& argument) {
 }
 
 struct Server::Impl {
-  std::shared_ptr<ServerContext> context = std::make_shared<ServerContext>();
   net::io_context io{};
-  tcp::acceptor acceptor{io};
-  net::signal_set signals{io, SIGINT, SIGTERM};
-  net::steady_timer forceStop{io};
+  // The acceptor, the signals and shutdown run on one strand: accept handlers
+  // (any I/O thread) never race with beginShutdown closing the acceptor.
+  net::strand<net::io_context::executor_type> control = net::make_strand(io);
+  tcp::acceptor acceptor{control};
+  net::signal_set signals{control, SIGINT, SIGTERM};
+  net::steady_timer forceStop{control};
   std::uint16_t boundPort = 0;
   std::string host;
+  // Declared after io: destroyed first, so the render service and the session
+  // channels it holds (their callbacks keep strands of io) go while io exists.
+  std::shared_ptr<ServerContext> context = std::make_shared<ServerContext>();
 
   void accept() {
-    acceptor.async_accept(net::make_strand(io),
-                          [this](boost::system::error_code ec, tcp::socket socket) {
-                            if (ec) {
-                              if (!acceptor.is_open() || context->stopping) return;
-                              spdlog::warn("accept: {}", ec.message());
-                            } else {
-                              std::make_shared<HttpSession>(std::move(socket), context)->run();
-                            }
-                            accept();
-                          });
+    acceptor.async_accept(
+        net::make_strand(io), [this](boost::system::error_code ec, tcp::socket socket) {
+          if (ec) {
+            if (!acceptor.is_open() || context->stopping) return;
+            spdlog::warn("accept: {}", ec.message());
+          } else if (context->httpConnections >= context->config.maxHttpConnections) {
+            // Refused before reading a byte: idle connections
+            // cannot exhaust descriptors.
+            spdlog::warn("refused a connection: {} are open (max-connections)",
+                         context->config.maxHttpConnections);
+            boost::system::error_code ignored;
+            socket.close(ignored);
+          } else {
+            std::make_shared<HttpSession>(std::move(socket), context)->run();
+          }
+          accept();
+        });
   }
 
-  // On the io_context: stop accepting, tell every session, and give them a
+  // On the control strand: stop accepting, tell every session, and give them a
   // moment to close before the io_context is stopped regardless.
   void beginShutdown() {
     if (context->stopping.exchange(true)) return;
@@ -95,7 +107,7 @@ struct Server::Impl {
       io.stop();
       return;
     }
-    auto poll = std::make_shared<net::steady_timer>(io, std::chrono::milliseconds(20));
+    auto poll = std::make_shared<net::steady_timer>(control, std::chrono::milliseconds(20));
     poll->async_wait([this, poll](boost::system::error_code) { waitForSessions(); });
   }
 };
@@ -168,7 +180,7 @@ void Server::run() {
 }
 
 void Server::stop() {
-  net::post(impl_->io, [this] { impl_->beginShutdown(); });
+  net::post(impl_->control, [this] { impl_->beginShutdown(); });
 }
 
 }  // namespace volstream::server

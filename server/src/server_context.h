@@ -30,6 +30,9 @@ struct ServerContext {
 
   std::atomic<bool> stopping{false};
   std::atomic<std::uint32_t> nextSessionId{1};
+  /// Connections not (yet) upgraded to a WebSocket, capped by
+  /// config.maxHttpConnections (counted by HttpSession's lifetime).
+  std::atomic<int> httpConnections{0};
   std::mutex sessionsMutex;
   std::unordered_map<std::uint32_t, std::weak_ptr<WebSocketSession>> sessions;
 };

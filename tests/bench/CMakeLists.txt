@@ -25,10 +25,17 @@ if(TARGET volstream::render)
                           Threads::Threads fmt::fmt spdlog::spdlog nlohmann_json::nlohmann_json
                           OpenImageIO::OpenImageIO PkgConfig::TURBOJPEG PNG::PNG)
     target_compile_definitions(stream_bench PRIVATE VS_WEB_ROOT="${PROJECT_SOURCE_DIR}/client/web")
+
+    # The server under sustained load (tests/support/soak.h, as the suite's soak test).
+    add_executable(soak_bench soak_bench.cpp)
+    target_link_libraries(soak_bench PRIVATE volstream::server volstream::brickstore
+                          volstream::protocol volstream::options Boost::headers Threads::Threads
+                          fmt::fmt)
+    target_compile_definitions(soak_bench PRIVATE VS_WEB_ROOT="${PROJECT_SOURCE_DIR}/client/web")
   endif()
 endif()
 
-foreach(bench import_bench build_bench codec_rd render_bench stream_bench)
+foreach(bench import_bench build_bench codec_rd render_bench stream_bench soak_bench)
   if(TARGET ${bench})
     target_include_directories(${bench} PRIVATE ${PROJECT_SOURCE_DIR}/tests/support)
   endif()

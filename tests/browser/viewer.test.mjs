@@ -178,7 +178,7 @@ test('frame header parsing follows PROTOCOL.md', async () => {
 
 // ------------------------------------------------------------------ the browser test
 
-test('web viewer against volstream serve', { timeout: 115000 }, async (t) => {
+test('web viewer against volstream serve', { timeout: 170000 }, async (t) => {
   // No silent skip: scripts/setup installs chromium, so its absence is a failure.
   assert.ok(fs.existsSync(CHROMIUM), `no chromium at ${CHROMIUM} (apt-get install chromium)`);
   assert.ok(fs.existsSync(VOLSTREAM), `no server binary at ${VOLSTREAM} (build first, or set VS_BUILD)`);
@@ -375,13 +375,7 @@ test('web viewer against volstream serve', { timeout: 115000 }, async (t) => {
       await page.waitForSelector('#reconnect:not([hidden])', { timeout: 10000 });
       const text = await page.locator('#rc-text').textContent();
       assert.match(text, /reconnect/i, `reconnect banner: ${text}`);
-      try {
-        server = await startServer(store, port);
-      } catch (e) {
-        t.diagnostic(`could not restart the server on port ${port}: ${e.message}`);
-        server = null;
-        return;
-      }
+      server = await startServer(store, port);
       const framesBefore = await page.evaluate(() => window.volstream.frames().view3d);
       await page.click('#rc-now').catch(() => {}); // no need to wait out the back-off
       await withTimeout(page.waitForFunction((n) => window.volstream.S.ready && window.volstream.frames().view3d > n, framesBefore, { timeout: 30000 }), 31000, 'frames after reconnecting');
@@ -392,6 +386,37 @@ test('web viewer against volstream serve', { timeout: 115000 }, async (t) => {
       const d = meanAbsDiff(shown, await thumb(page));
       t.diagnostic(`restart: mean |Δ| ${d.toFixed(2)}`);
       assert.ok(d < SAME, `the restored view looks the same after the restart (mean |Δ| ${d.toFixed(2)})`);
+    });
+
+    await t.test('server SIGKILLed while the view rotates: automatic reconnect, frames continue', async () => {
+      const port = new URL(server.url).port;
+      const box = await page.locator('#view3d').boundingBox();
+      const cx = box.x + box.width / 2, cy = box.y + box.height / 2;
+      // rotate continuously (a drag in small steps) while the server is killed
+      let rotating = true;
+      const drag = (async () => {
+        await page.mouse.move(cx - 60, cy);
+        await page.mouse.down();
+        for (let i = 0; rotating && i < 400; i++) {
+          await page.mouse.move(cx - 60 + (i % 120), cy + ((i * 7) % 20));
+          await page.waitForTimeout(25);
+        }
+        await page.mouse.up();
+      })();
+      const framesBeforeKill = await page.evaluate(() => window.volstream.frames().view3d);
+      await withTimeout(page.waitForFunction((n) => window.volstream.frames().view3d > n + 2, framesBeforeKill, { timeout: 20000 }), 21000, 'frames while rotating');
+      server.proc.kill('SIGKILL');
+      const [, signal] = await withTimeout(server.exited, 10000, 'the server to die on SIGKILL');
+      assert.equal(signal, 'SIGKILL');
+      await page.waitForSelector('#reconnect:not([hidden])', { timeout: 10000 });
+      server = await startServer(store, port);
+      const framesBefore = await page.evaluate(() => window.volstream.frames().view3d);
+      // no click: the back-off (1 s, then 2 s, ...) must bring it back by itself
+      await withTimeout(page.waitForFunction((n) => window.volstream.S.ready && window.volstream.frames().view3d > n, framesBefore, { timeout: 30000 }), 31000, 'frames after the automatic reconnect');
+      rotating = false;
+      await drag;
+      await waitFinal(page, 30000, 'final frame after the automatic reconnect');
+      assert.ok(await page.locator('#reconnect').isHidden(), 'the banner is gone');
     });
 
     assert.deepEqual(pageErrors, [], 'no uncaught errors in the page');

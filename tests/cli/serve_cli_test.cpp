@@ -7,10 +7,12 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <array>
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
+#include <memory>
 #include <string>
 #include <thread>
 #include <vector>
@@ -31,50 +33,60 @@ using volstream::testing::TestDir;
 using Output = volstream::testing::RunResult;
 using volstream::testing::runCommand;
 
-// A `volstream serve` child process whose stdout we read.
-class ServeProcess {
+// A child process (argv[0] is the program's path) whose stdout we read line
+// by line; SIGKILLed and reaped when it goes out of scope.
+class ChildProcess {
  public:
-  ServeProcess(const std::vector<std::string>& args) {
+  explicit ChildProcess(std::vector<std::string> argv) {
     int fds[2];
     if (::pipe(fds) != 0) throw std::runtime_error("pipe");
     posix_spawn_file_actions_t actions;
     posix_spawn_file_actions_init(&actions);
     posix_spawn_file_actions_adddup2(&actions, fds[1], STDOUT_FILENO);
     posix_spawn_file_actions_addclose(&actions, fds[0]);
-    std::vector<std::string> argv{VS_CLI_PATH, "serve"};
-    argv.insert(argv.end(), args.begin(), args.end());
     std::vector<char*> cargv;
     for (auto& a : argv) cargv.push_back(a.data());
     cargv.push_back(nullptr);
-    if (posix_spawn(&pid_, VS_CLI_PATH, &actions, nullptr, cargv.data(), environ) != 0)
-      throw std::runtime_error("spawn");
+    if (posix_spawn(&pid_, argv[0].c_str(), &actions, nullptr, cargv.data(), environ) != 0)
+      throw std::runtime_error("spawn " + argv[0]);
     posix_spawn_file_actions_destroy(&actions);
     ::close(fds[1]);
     out_ = ::fdopen(fds[0], "r");
   }
-  ~ServeProcess() {
+  ~ChildProcess() {
     if (pid_ > 0) {
       ::kill(pid_, SIGKILL);
       ::waitpid(pid_, nullptr, 0);
     }
     if (out_) std::fclose(out_);
   }
+  ChildProcess(const ChildProcess&) = delete;
+  ChildProcess& operator=(const ChildProcess&) = delete;
+
+  /// The next stdout line; empty at end of output.
   std::string readLine() {
     std::string line;
     int c;
     while ((c = std::fgetc(out_)) != EOF && c != '\n') line.push_back(char(c));
     return line;
   }
-  // Sends `signal` and waits for the exit status (-1: killed or no exit in time).
+  /// Sends `signal` and waits up to 10 s for the exit status (-1: killed by a
+  /// signal or no exit in time).
   int stop(int signal) {
     ::kill(pid_, signal);
-    for (int i = 0; i < 200; ++i) {
+    return wait(std::chrono::seconds(10));
+  }
+  /// Waits up to `limit` for the exit status (-1 as above).
+  int wait(std::chrono::milliseconds limit) {
+    const auto until = std::chrono::steady_clock::now() + limit;
+    while (pid_ > 0) {
       int st = 0;
       if (::waitpid(pid_, &st, WNOHANG) == pid_) {
         pid_ = -1;
         return WIFEXITED(st) ? WEXITSTATUS(st) : -1;
       }
-      std::this_thread::sleep_for(50ms);
+      if (std::chrono::steady_clock::now() > until) return -1;
+      std::this_thread::sleep_for(20ms);
     }
     return -1;
   }
@@ -82,6 +94,18 @@ class ServeProcess {
  private:
   pid_t pid_ = -1;
   FILE* out_ = nullptr;
+};
+
+// `volstream serve ARGS...`.
+struct ServeProcess : ChildProcess {
+  explicit ServeProcess(const std::vector<std::string>& args)
+      : ChildProcess(withProgram(VS_CLI_PATH, "serve", args)) {}
+  static std::vector<std::string> withProgram(std::string program, std::string command,
+                                              const std::vector<std::string>& args) {
+    std::vector<std::string> argv{std::move(program), std::move(command)};
+    argv.insert(argv.end(), args.begin(), args.end());
+    return argv;
+  }
 };
 
 std::string buildStore(const TestDir& dir) {
@@ -111,7 +135,9 @@ TEST(ServeCli, PrintsTheUrlFirstStreamsToTheClientAndExitsZeroOnSigterm) {
   for (int i = 0; i < 3; ++i) {
     const auto frame = std::filesystem::path(out) / ("frame_000" + std::to_string(i) + ".png");
     EXPECT_TRUE(std::filesystem::exists(frame)) << frame;
-    if (std::filesystem::exists(frame)) EXPECT_GT(std::filesystem::file_size(frame), 100u);
+    if (std::filesystem::exists(frame)) {
+      EXPECT_GT(std::filesystem::file_size(frame), 100u);
+    }
   }
   EXPECT_TRUE(std::filesystem::exists(std::filesystem::path(out) / "frames.json"));
 
@@ -131,6 +157,45 @@ TEST(ServeCli, PrintsTheUrlFirstStreamsToTheClientAndExitsZeroOnSigterm) {
   EXPECT_NE(unknown.err.find("unknown_dataset"), std::string::npos) << unknown.err;
 
   EXPECT_EQ(serve.stop(SIGTERM), 0);
+}
+
+// The port of "http://127.0.0.1:PORT/...".
+std::string portOf(const std::string& url) {
+  const auto colon = url.rfind(':');
+  return url.substr(colon + 1, url.find('/', colon) - colon - 1);
+}
+
+TEST(ServeCli, TheClientReconnectsToARestartedServerAndFinishesItsOrbit) {
+  TestDir dir;
+  const std::string store = buildStore(dir);
+  auto serve = std::make_unique<ServeProcess>(std::vector<std::string>{store, "--port", "0"});
+  const std::string url = serve->readLine();
+  ASSERT_EQ(url.rfind("http://127.0.0.1:", 0), 0u) << url;
+  const std::string port = portOf(url);
+
+  constexpr int kViews = 10;
+  ChildProcess client({VS_CLIENT_PATH, url, "--orbit", std::to_string(kViews), "--size", "48", "48",
+                       "--reconnect", "60", "--timeout", "60"});
+  // Two views done, then the server dies without a word (SIGKILL) mid-orbit.
+  for (int i = 0; i < 2; ++i) {
+    const std::string line = client.readLine();
+    ASSERT_EQ(line.rfind("view ", 0), 0u) << line;
+  }
+  EXPECT_EQ(serve->stop(SIGKILL), -1);
+  // A while down (the client retries into a refused port), then back on the same port.
+  std::this_thread::sleep_for(700ms);
+  serve = std::make_unique<ServeProcess>(std::vector<std::string>{store, "--port", port});
+  ASSERT_EQ(serve->readLine(), url);
+
+  std::vector<std::string> lines;
+  for (std::string line; !(line = client.readLine()).empty();) lines.push_back(line);
+  ASSERT_EQ(client.wait(60s), 0);
+  ASSERT_FALSE(lines.empty());
+  EXPECT_EQ(std::count_if(lines.begin(), lines.end(),
+                          [](const std::string& l) { return l.rfind("view ", 0) == 0; }),
+            kViews - 2);
+  EXPECT_NE(lines.back().find("1 reconnection(s)"), std::string::npos) << lines.back();
+  EXPECT_EQ(serve->stop(SIGTERM), 0);
 }
 
 TEST(ServeCli, PublicAddressWithoutTokenIsAOneLineError) {

@@ -1,6 +1,7 @@
 // The streaming server over a real loopback socket: a Server in this process
 // (port 0), WsTestClient connections, frames checked against the renderer.
 #include <algorithm>
+#include <array>
 #include <atomic>
 #include <chrono>
 #include <cmath>
@@ -13,15 +14,20 @@
 #include <gtest/gtest.h>
 #include <png.h>
 #include <boost/asio/connect.hpp>
+#include <boost/asio/write.hpp>
 #include <boost/beast/http.hpp>
 
 #include <volstream/brickstore/builder.h>
+#include <volstream/brickstore/byte_source.h>
 #include <volstream/brickstore/phantom.h>
+#include <volstream/brickstore/store.h>
 #include <volstream/protocol/messages.h>
 #include <volstream/render/renderer.h>
 #include <volstream/server/server.h>
 
 #include "bench_support.h"
+#include "fault_injection.h"
+#include "soak.h"
 #include "test_dir.h"
 #include "ws_test_client.h"
 
@@ -53,11 +59,11 @@ std::string buildPhantom(const TestDir& dir, const std::string& name, const std:
 // A server on a free loopback port, run on its own thread.
 class TestServer {
  public:
-  explicit TestServer(ServerConfig config) {
+  explicit TestServer(ServerConfig config, std::uint64_t gpuBudgetBytes = std::uint64_t{64} << 20) {
     if (config.webRoot.empty()) config.webRoot = VS_WEB_ROOT;
     config.port = 0;
     config.cpuCacheBytes = std::uint64_t{64} << 20;
-    config.gpuBudgetBytes = std::uint64_t{64} << 20;
+    config.gpuBudgetBytes = gpuBudgetBytes;
     server_ = std::make_unique<Server>(std::move(config));
     thread_ = std::thread([this] {
       server_->run();
@@ -242,6 +248,26 @@ TEST(Server, ServesTheWebViewerAndHealthOverHttp) {
   EXPECT_EQ(get("/../server/PROTOCOL.md").result_int(), 404);
   EXPECT_EQ(get("/%2e%2e/etc/passwd").result_int(), 404);
   EXPECT_EQ(get("/no-such-file.js").result_int(), 404);
+
+  // A head over 8 KiB or any body: 413, then the connection is closed.
+  auto raw = [&](const std::string& request) {
+    boost::asio::io_context io;
+    boost::beast::tcp_stream stream(io);
+    boost::asio::ip::tcp::resolver resolver(io);
+    stream.connect(resolver.resolve("127.0.0.1", std::to_string(server.port())));
+    stream.expires_after(10s);
+    boost::asio::write(stream, boost::asio::buffer(request));
+    boost::beast::flat_buffer buffer;
+    http::response<http::string_body> res;
+    http::read(stream, buffer, res);
+    boost::system::error_code ec;
+    http::read(stream, buffer, res, ec);  // then the server closes
+    EXPECT_TRUE(ec == http::error::end_of_stream || ec == boost::asio::error::connection_reset)
+        << ec.message();
+    return res.result_int();
+  };
+  EXPECT_EQ(raw("GET / HTTP/1.1\r\nHost: x\r\nX-Big: " + std::string(9000, 'a') + "\r\n\r\n"), 413);
+  EXPECT_EQ(raw("POST / HTTP/1.1\r\nHost: x\r\nContent-Length: 5\r\n\r\nhello"), 413);
 }
 
 // Final (lossless) frames of an orbit equal what the renderer draws for the
@@ -525,6 +551,117 @@ TEST(Server, TokenIsRequiredWhenConfigured) {
   EXPECT_EQ(opened.dataset.name, "phantom");
 }
 
+// The session and connection caps come from the config: the session over
+// max-sessions is told why and closed; a TCP connection over max-connections
+// is closed before a byte is read; upgraded sessions do not count as
+// connections, and both caps free up when clients leave.
+TEST(Server, SessionAndConnectionCapsComeFromTheConfig) {
+  TestDir dir;
+  ServerConfig config = phantomConfig(dir);
+  config.maxSessions = 2;
+  config.maxHttpConnections = 3;
+  TestServer server(std::move(config));
+  auto first = std::make_unique<Viewer>(server.port());
+  first->openFirst();
+  Viewer second(server.port());
+  second.openFirst();
+  {
+    Viewer third(server.port());
+    const auto refused = third.nextText(5s);
+    ASSERT_TRUE(refused);
+    EXPECT_EQ(errorCode(*refused), "not_ready");
+    const auto bye = third.nextText(5s);
+    ASSERT_TRUE(bye && std::holds_alternative<protocol::Bye>(bye->body));
+    EXPECT_EQ(std::get<protocol::Bye>(bye->body).reason, "too_many_sessions");
+  }
+
+  // Three idle TCP connections fill the HTTP cap (the two sessions are not
+  // counted); the fourth is closed at once.
+  boost::asio::io_context io;
+  const auto endpoint =
+      boost::asio::ip::tcp::endpoint(boost::asio::ip::address_v4::loopback(), server.port());
+  std::vector<std::unique_ptr<boost::asio::ip::tcp::socket>> idle;
+  for (int i = 0; i < 3; ++i) {
+    idle.push_back(std::make_unique<boost::asio::ip::tcp::socket>(io));
+    idle.back()->connect(endpoint);
+  }
+  // The server counts a connection once it accepted it: give it that moment.
+  std::this_thread::sleep_for(200ms);
+  boost::asio::ip::tcp::socket over(io);
+  over.connect(endpoint);
+  std::array<char, 16> byte{};
+  boost::system::error_code ec;
+  over.read_some(boost::asio::buffer(byte), ec);  // returns at once with EOF or reset
+  EXPECT_TRUE(ec == boost::asio::error::eof || ec == boost::asio::error::connection_reset)
+      << ec.message();
+
+  // The sessions still render; when one idle connection and one session go,
+  // both kinds of newcomer are admitted again.
+  second.send(protocol::ResizeMsg{protocol::ViewKind::k3d, 32, 32}, 10);
+  EXPECT_TRUE(second.waitFinal(10));
+  idle.pop_back();
+  first.reset();
+  std::this_thread::sleep_for(200ms);
+  Viewer again(server.port());
+  EXPECT_EQ(again.openFirst().dataset.name, "phantom");
+}
+
+// A store whose reads fail (EIO through the file-access seam) is reported and
+// drawn from what could be read, and the server keeps serving it and the other
+// dataset; once the reads work again the view heals.
+TEST(Server, AFailingStoreIsReportedAndTheServerKeepsServingItAndOthers) {
+  TestDir dir;
+  ServerConfig config;
+  config.datasets.push_back(
+      {"healthy", buildPhantom(dir, "healthy", "phantom:shepp-logan:48x48x48:u8")});
+  const std::string faultyPath = buildPhantom(dir, "faulty", "phantom:shepp-logan:48x48x48:u8");
+  auto faulty = std::make_shared<testing::FaultySource>(brickstore::openFileSource(faultyPath));
+  config.datasets.push_back({"faulty", faultyPath, faulty});
+  TestServer server(std::move(config));
+  // From now on every read of the faulty store fails: every brick payload.
+  faulty->failReads(0, faulty->size(), EIO);
+
+  auto openNamed = [](Viewer& v, const std::string& name) {
+    v.send(protocol::Hello{}, 1);
+    EXPECT_TRUE(v.nextText());
+    v.send(protocol::Open{name}, 2);
+    auto o = v.nextText();
+    EXPECT_TRUE(o && std::holds_alternative<protocol::Opened>(o->body)) << name;
+    v.send(protocol::ResizeMsg{protocol::ViewKind::k3d, 48, 48}, 3);
+  };
+  Viewer broken(server.port());
+  openNamed(broken, "faulty");
+  const auto degraded = broken.waitFinal(3);
+  ASSERT_TRUE(degraded) << "no final frame for the failing store";
+  EXPECT_FALSE(degraded->header.complete);
+  EXPECT_GT(faulty->injected(), 0u);
+
+  Viewer fine(server.port());
+  openNamed(fine, "healthy");
+  const auto good = fine.waitFinal(3);
+  ASSERT_TRUE(good);
+  EXPECT_TRUE(good->header.complete);
+
+  // The failing session still answers a new view, degraded.
+  broken.send(protocol::ResizeMsg{protocol::ViewKind::k3d, 56, 56}, 4);
+  const auto again = broken.waitFinal(4);
+  ASSERT_TRUE(again);
+  EXPECT_FALSE(again->header.complete);
+
+  // Healthy again: once the retry back-off (1 s, doubling per failed retry)
+  // has passed, a new view is complete. Bounded: 20 views, one a second.
+  faulty->clear();
+  bool healed = false;
+  for (std::uint32_t id = 5; id < 25 && !healed; ++id) {
+    std::this_thread::sleep_for(1s);
+    broken.send(protocol::ResizeMsg{protocol::ViewKind::k3d, int(40 + id % 2 * 8), 48}, id);
+    const auto f = broken.waitFinal(id);
+    ASSERT_TRUE(f);
+    healed = f->header.complete;
+  }
+  EXPECT_TRUE(healed) << "the view did not heal after the store's reads recovered";
+}
+
 TEST(Server, RefusesANonLoopbackAddressWithoutAToken) {
   TestDir dir;
   ServerConfig config = phantomConfig(dir);
@@ -597,75 +734,66 @@ TEST(Server, ShutdownTellsConnectedClientsAndReturns) {
 
 // 16 viewers change camera and transfer function at random for a while: no
 // crash, no deadlock, every viewer keeps getting frames, memory stays bounded.
-TEST(Server, SixteenConcurrentClientsWithRandomChanges) {
+// The suite's soak (tests/bench/soak_bench is the 10-minute, 64-client one):
+// 16 clients rotate and switch presets at random for VS_SERVER_SOAK_SECONDS
+// (default 60) against a store 8x the GPU budget. After a warm-up quarter the
+// live heap and the GPU cache stay flat, no client sees an error, every client
+// gets frames, and no client gets more than 3x another's.
+TEST(Server, SoakSixteenClientsAgainstAStoreEightTimesTheGpuBudget) {
   TestDir dir;
-  TestServer server(phantomConfig(dir));
+  ServerConfig config = phantomConfig(dir, "phantom:shepp-logan:128x128x128:u8");
+  const auto store = brickstore::Store::open(config.datasets.front().path);
+  std::uint64_t decodedBytes = 0;
+  for (std::uint32_t l = 0; l < store->header().levelCount; ++l)
+    decodedBytes += store->level(int(l)).storedBricks * store->brickShape().byteSize();
+  const std::uint64_t gpuBudget = decodedBytes / 8;
+  TestServer server(std::move(config), gpuBudget);
+
   const char* env = std::getenv("VS_SERVER_SOAK_SECONDS");
-  const double seconds = env ? std::atof(env) : 20.0;
-  constexpr int kClients = 16;
-  std::vector<int> frames(kClients, 0);
-  std::vector<std::string> failures(kClients);
-  // Resident set sampled every 100 ms while the clients run (VmRSS).
-  auto currentRss = [] {
-    std::ifstream status("/proc/self/status");
-    std::string line;
-    while (std::getline(status, line))
-      if (line.rfind("VmRSS:", 0) == 0) return std::stod(line.substr(6)) * 1024.0;
-    return 0.0;
-  };
-  const double rssBefore = currentRss();
-  std::atomic<bool> stop{false};
-  std::atomic<double> rssMax{rssBefore};
-  std::thread sampler([&] {
-    while (!stop) {
-      rssMax = std::max(rssMax.load(), currentRss());
-      std::this_thread::sleep_for(100ms);
-    }
-  });
-  std::vector<std::thread> threads;
-  for (int c = 0; c < kClients; ++c)
-    threads.emplace_back([&, c] {
-      try {
-        Viewer viewer(server.port());
-        const protocol::Opened opened = viewer.openFirst();
-        viewer.send(protocol::ResizeMsg{protocol::ViewKind::k3d, 64, 64}, 5);
-        std::mt19937 rng{std::uint32_t(c)};
-        std::uint32_t id = 10;
-        while (!stop) {
-          if (rng() % 8 == 0) {
-            protocol::TfMsg tf;
-            tf.preset = opened.presets[rng() % opened.presets.size()];
-            viewer.send(tf, ++id);
-          } else {
-            viewer.send(orbit(opened, int(rng() % 360), 360), ++id);
-          }
-          const auto until =
-              std::chrono::steady_clock::now() + std::chrono::milliseconds(rng() % 200);
-          while (std::chrono::steady_clock::now() < until)
-            if (auto m = viewer.ws().next(20ms); m && m->binary) viewer.onFrame(*m);
-        }
-        frames[std::size_t(c)] = viewer.frames;
-      } catch (const std::exception& e) {
-        failures[std::size_t(c)] = e.what();
-      }
-    });
-  std::this_thread::sleep_for(std::chrono::duration<double>(seconds));
-  stop = true;
-  for (auto& t : threads) t.join();
-  sampler.join();
-  const auto [lo, hi] = std::minmax_element(frames.begin(), frames.end());
-  for (int c = 0; c < kClients; ++c) {
-    EXPECT_EQ(failures[std::size_t(c)], "") << "client " << c;
-    EXPECT_GT(frames[std::size_t(c)], 0) << "client " << c << " got no frame";
-  }
-  // Bounded: 16 sessions' framebuffers and queues, not growing with time.
-  const double growthMb = (rssMax - rssBefore) / 1e6;
-  EXPECT_LT(growthMb, 400.0);
+  const double seconds = env ? std::atof(env) : 60.0;
+  testing::SoakOptions options;
+  options.port = server.port();
+  options.clients = 16;
+  options.duration = std::chrono::milliseconds(std::int64_t(seconds * 1000));
+  const testing::SoakResult r = testing::runSoak(options);
+
+  for (std::size_t c = 0; c < r.failures.size(); ++c)
+    EXPECT_EQ(r.failures[c], "") << "client " << c;
+  EXPECT_EQ(r.errors, 0u);
+  const auto [lo, hi] = std::minmax_element(r.framesPerClient.begin(), r.framesPerClient.end());
+  EXPECT_GT(*lo, 0) << "a client got no frame";
   EXPECT_LE(*hi, 3 * std::max(*lo, 1)) << "unfair: frames per client " << *lo << ".." << *hi;
+  ASSERT_GE(r.samples.size(), std::size_t(seconds * 0.5)) << "the sampler fell behind";
+
+  const double warmup = seconds / 4;
+  const double heapGrowth = r.growthAfter(warmup, [](const auto& s) { return s.heapBytes; });
+  const double rssGrowth = r.growthAfter(warmup, [](const auto& s) { return s.residentBytes; });
+  const double cpuGrowth =
+      r.growthAfter(warmup, [](const auto& s) { return double(s.stats.cpuResidentBytes); });
+  // The GPU cache: a fixed set of slots, in use after warm-up, never more than exist.
+  for (const auto& s : r.samples) {
+    EXPECT_LE(s.stats.resident, s.stats.slots);
+    EXPECT_LE(s.stats.atlasBytes, gpuBudget);
+    if (s.seconds >= warmup) {
+      EXPECT_EQ(s.stats.slots, r.samples.back().stats.slots);
+    }
+  }
+  EXPECT_GT(r.samples.back().stats.evictions, 0u) << "the store should not fit the GPU budget";
+  // Flat: 16 sessions' framebuffers, queues and caches are allocated in the
+  // warm-up; what follows may wobble by a few MB, never grow with time.
+  EXPECT_LT(heapGrowth, 24e6) << "live heap grew after warm-up";
+  EXPECT_LE(r.samples.back().stats.cpuResidentBytes, std::uint64_t{64} << 20);  // TestServer's
   std::printf(
-      "16 clients, %.0f s: frames per client min %d max %d, RSS %.0f MB before, %.0f MB "
-      "at most (+%.0f MB)\n",
-      seconds, *lo, *hi, rssBefore / 1e6, rssMax / 1e6, growthMb);
+      "soak: 16 clients, %.0f s, store %.1f MB decoded vs GPU budget %.1f MB: frames per client "
+      "%d..%d, first frame p50 %.0f ms p99 %.0f ms (%llu cameras), errors %llu; after %.0f s "
+      "warm-up: live heap +%.1f MB, RSS +%.1f MB, CPU cache +%.1f MB, GPU resident %llu/%llu "
+      "slots, %llu evictions\n",
+      seconds, double(decodedBytes) / 1e6, double(gpuBudget) / 1e6, *lo, *hi,
+      r.latencyPercentile(50), r.latencyPercentile(99), (unsigned long long)r.cameras,
+      (unsigned long long)r.errors, warmup, heapGrowth / 1e6, rssGrowth / 1e6, cpuGrowth / 1e6,
+      (unsigned long long)r.samples.back().stats.resident,
+      (unsigned long long)r.samples.back().stats.slots,
+      (unsigned long long)r.samples.back().stats.evictions);
 }
 
 }  // namespace

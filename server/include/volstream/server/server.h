@@ -11,12 +11,20 @@
 #include <string>
 #include <vector>
 
+namespace volstream::brickstore {
+class ByteSource;
+}
+
 namespace volstream::server {
 
 /// One store served under a name.
 struct DatasetSpec {
   std::string name;  ///< protocol::isValidDatasetName
   std::string path;  ///< the .vbs file
+  /// When set, the store is read from this source instead of opening `path`
+  /// (<volstream/brickstore/byte_source.h>: the file-access seam tests use to
+  /// inject faults; other byte sources plug in here).
+  std::shared_ptr<const brickstore::ByteSource> source;
 };
 
 /// Parses a serve argument: "name=path" or "path" (name = the file stem).
@@ -39,6 +47,9 @@ struct ServerConfig {
   int ioThreads = 2;
   int encoderThreads = 2;
   int maxSessions = 64;
+  /// Open connections not upgraded to a WebSocket (page and health requests,
+  /// handshakes in progress); more are closed at accept.
+  int maxHttpConnections = 256;
   int maxImageEdge = 2048;
   int maxFramesInFlight = 2;
   std::chrono::milliseconds handshakeTimeout{5000};
