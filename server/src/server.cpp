@@ -49,6 +49,9 @@ struct Server::Impl {
   net::steady_timer forceStop{control};
   std::uint16_t boundPort = 0;
   std::string host;
+  // Refused connections not yet logged (accept handlers: on `control`).
+  std::uint64_t refusedSinceLog = 0;
+  std::chrono::steady_clock::time_point lastRefusalLog{};
   // Declared after io: destroyed first, so the render service and the session
   // channels it holds (their callbacks keep strands of io) go while io exists.
   std::shared_ptr<ServerContext> context = std::make_shared<ServerContext>();
@@ -60,10 +63,16 @@ struct Server::Impl {
             if (!acceptor.is_open() || context->stopping) return;
             spdlog::warn("accept: {}", ec.message());
           } else if (context->httpConnections >= context->config.maxHttpConnections) {
-            // Refused before reading a byte: idle connections
-            // cannot exhaust descriptors.
-            spdlog::warn("refused a connection: {} are open (max-connections)",
-                         context->config.maxHttpConnections);
+            // Refused before reading a byte: idle connections cannot exhaust
+            // descriptors. Logged at most every 10 s, so a flood cannot fill the log.
+            ++refusedSinceLog;
+            const auto now = std::chrono::steady_clock::now();
+            if (now - lastRefusalLog >= std::chrono::seconds(10)) {
+              spdlog::warn("refused {} connection(s): {} are open (max-connections)",
+                           refusedSinceLog, context->config.maxHttpConnections);
+              refusedSinceLog = 0;
+              lastRefusalLog = now;
+            }
             boost::system::error_code ignored;
             socket.close(ignored);
           } else {
