@@ -221,7 +221,8 @@ std::vector<LevelInfo> parseLevelTable(std::span<const std::byte> b, const std::
 std::vector<std::byte> encodeCodecState(const CodecStateRecord& record) {
   std::vector<std::byte> b(kCodecStateHeaderSize + record.state.size());
   put<std::uint8_t>(b, 0, record.codecId);
-  std::memcpy(b.data() + kCodecStateHeaderSize, record.state.data(), record.state.size());
+  if (!record.state.empty())  // (memcpy from an empty vector's null data is undefined)
+    std::memcpy(b.data() + kCodecStateHeaderSize, record.state.data(), record.state.size());
   return b;
 }
 

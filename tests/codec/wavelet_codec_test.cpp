@@ -3,6 +3,7 @@
 // bounds, the PSNR target, the lossless mode, non-finite voxels, parameters,
 // and payloads built by hand from the spec. The codec-independent hostile
 // input checks run in codec_conformance_test.cpp.
+#include <algorithm>
 #include <bit>
 #include <cmath>
 #include <cstdint>
@@ -74,9 +75,9 @@ std::vector<Brick> testBricks(const BrickShape& s) {
       put(allNan.voxels, i, std::numeric_limits<float>::quiet_NaN());
     bricks.push_back(std::move(allNan));
     Brick huge{"huge_range", field(s, [](double x, double, double) { return x / 40; })};
-    put(huge.voxels, 0, 3.0e38f);
-    put(huge.voxels, 1, -1.0e30f);
-    put(huge.voxels, 2, 1.0e-30f);
+    const float extremes[] = {3.0e38f, -1.0e30f, 1.0e-30f};
+    for (std::size_t i = 0; i < std::min<std::size_t>(3, s.voxelCount()); ++i)
+      put(huge.voxels, i, extremes[i]);
     bricks.push_back(std::move(huge));
   }
   return bricks;

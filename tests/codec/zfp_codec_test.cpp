@@ -14,8 +14,8 @@
 
 #include <gtest/gtest.h>
 
-#include "codec_testing.h"
 #include <zfp.h>
+#include "codec_testing.h"
 
 #include <volstream/codec/codec.h>
 #include <volstream/codec/errc.h>
@@ -62,7 +62,7 @@ std::vector<std::pair<std::string, Bytes>> testBricks(const BrickShape& s) {
     bricks.emplace_back("nan_inf", std::move(mixed));
     Bytes huge = smooth(s);
     put(huge, 0, 3.0e38f);  // one block mixing huge and ordinary values
-    put(huge, 1, 1.0e-20f);
+    if (s.voxelCount() > 1) put(huge, 1, 1.0e-20f);
     bricks.emplace_back("huge_range", std::move(huge));
   }
   return bricks;

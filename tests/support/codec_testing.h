@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstring>
 #include <functional>
+#include <stdexcept>
 #include <vector>
 
 #include <volstream/codec/codec.h>
@@ -16,6 +17,7 @@ using Bytes = std::vector<std::byte>;
 
 template <typename T>
 void put(Bytes& b, std::size_t i, T v) {
+  if ((i + 1) * sizeof(T) > b.size()) throw std::out_of_range("put: voxel index past the brick");
   std::memcpy(b.data() + i * sizeof(T), &v, sizeof(T));
 }
 template <typename T>
