@@ -26,6 +26,8 @@ class Category final : public std::error_category {
         return "OpenGL error";
       case Errc::kImageMismatch:
         return "images differ in size";
+      case Errc::kOverLimit:
+        return "over a limit of the GL implementation or of memory";
     }
     return "unknown render error";
   }

@@ -6,6 +6,9 @@
 #include <chrono>
 #include <cmath>
 #include <cstring>
+#include <fstream>
+#include <optional>
+#include <string>
 
 #include <fmt/format.h>
 
@@ -46,6 +49,21 @@ namespace {
 
 double msSince(Clock::time_point start) {
   return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
+}
+
+// MemAvailable of /proc/meminfo in bytes; nullopt where it cannot be read.
+std::optional<std::uint64_t> availableHostMemory() {
+  std::ifstream meminfo("/proc/meminfo");
+  std::string key;
+  std::uint64_t kib = 0;
+  std::string unit;
+  while (meminfo >> key >> kib >> unit)
+    if (key == "MemAvailable:") return kib * 1024;
+  return std::nullopt;
+}
+
+std::string mib(std::uint64_t bytes) {
+  return fmt::format("{:.0f} MiB", double(bytes) / 1048576.0);
 }
 
 // GPU-side node record; the layout of `Node` in raycast.glsl (std430).
@@ -150,6 +168,7 @@ struct FrameRenderer::Impl {
   }
 
   ~Impl() {
+    cache.viewTargetBytes -= ownTargetBytes();
     if (entry.cpuCache) entry.cpuCache->cancelPrefetch(queue);
     discardInFlight();
     if (preintTexture) glDeleteTextures(1, &preintTexture);
@@ -184,6 +203,7 @@ struct FrameRenderer::Impl {
                       "([{}, {}])",
                       s.stepFactor, s.lodTolerancePx, s.ertThreshold, s.preintegrationTableSize,
                       PreintegrationTable::kMinSize, PreintegrationTable::kMaxSize));
+    checkImageFits(s.width, s.height);
     Setup f{start, s, CameraFrame(camera, s.width, s.height),
             bindToStore(tfIn, entry.store->header())};
     f.iso = s.mode == RenderMode::kIso;
@@ -195,6 +215,47 @@ struct FrameRenderer::Impl {
     // MIP samples everything; a slice shows the colour of transparent values too.
     f.skipSubBlocks = s.emptySpaceSkipping && s.mode != RenderMode::kMip && !f.slice;
     return f;
+  }
+
+  // An image the GL or memory cannot hold is refused before anything is
+  // allocated: its edges against the GL's limits, the colour target (RGBA32F)
+  // and pack buffer (RGBA8) against the GPU's memory less the brick atlases,
+  // the float read-back (image and flipped rows) against the host's
+  // available memory.
+  void checkImageFits(int width, int height) const {
+    const GlLimits& l = cache.context.limits();
+    for (const bool isWidth : {true, false}) {
+      const int edge = isWidth ? width : height;
+      const int limit = isWidth ? l.maxImageWidth() : l.maxImageHeight();
+      if (edge > limit)
+        throw Error(Errc::kOverLimit,
+                    fmt::format("image {}x{} is over this GL implementation's largest image {} "
+                                "of {} pixels ({})",
+                                width, height, isWidth ? "width" : "height", limit,
+                                l.imageLimitName(isWidth)));
+    }
+    if (width <= 0 || height <= 0) return;  // CameraFrame says why
+    const std::uint64_t pixels = std::uint64_t(width) * std::uint64_t(height);
+    std::uint64_t used = cache.viewTargetBytes - ownTargetBytes();
+    for (const auto& a : cache.atlases) used += a->bytes();
+    const std::uint64_t gpuBytes = pixels * (16 + 4);
+    if (l.gpuMemoryBytes > 0 && gpuBytes + used > l.gpuMemoryBytes)
+      throw Error(Errc::kOverLimit,
+                  fmt::format("image {}x{} needs {} of GPU memory beside the {} of brick "
+                              "atlases and other views, over the GPU's {} ({})",
+                              width, height, mib(gpuBytes), mib(used), mib(l.gpuMemoryBytes),
+                              l.gpuMemorySource));
+    const std::uint64_t hostBytes = pixels * 32;
+    if (const auto available = availableHostMemory(); available && hostBytes > *available)
+      throw Error(Errc::kOverLimit,
+                  fmt::format("image {}x{} needs {} of host memory to read back, over the {} "
+                              "available (MemAvailable in /proc/meminfo)",
+                              width, height, mib(hostBytes), mib(*available)));
+  }
+
+  // This view's part of cache.viewTargetBytes.
+  std::uint64_t ownTargetBytes() const {
+    return std::uint64_t(fboWidth) * std::uint64_t(fboHeight) * 16 + packBufferBytes;
   }
 
   // Select: which nodes the view needs. One slot stays free of the wanted
@@ -527,6 +588,8 @@ struct FrameRenderer::Impl {
 
   void ensureFramebuffer(int width, int height) {
     if (width == fboWidth && height == fboHeight) return;
+    cache.viewTargetBytes -= std::uint64_t(fboWidth) * std::uint64_t(fboHeight) * 16;
+    fboWidth = fboHeight = 0;
     if (colour) glDeleteTextures(1, &colour);
     glCreateTextures(GL_TEXTURE_2D, 1, &colour);
     glTextureStorage2D(colour, 1, GL_RGBA32F, width, height);
@@ -536,6 +599,7 @@ struct FrameRenderer::Impl {
                   fmt::format("{}x{} RGBA32F framebuffer incomplete", width, height));
     fboWidth = width;
     fboHeight = height;
+    cache.viewTargetBytes += std::uint64_t(width) * std::uint64_t(height) * 16;
   }
 
   // Cast: the ray caster variant's uniforms and one draw (or dispatch).
@@ -716,6 +780,7 @@ struct FrameRenderer::Impl {
       glDeleteBuffers(1, &packBuffer);
       glCreateBuffers(1, &packBuffer);
       glNamedBufferStorage(packBuffer, GLsizeiptr(bytes), nullptr, GL_MAP_READ_BIT);
+      cache.viewTargetBytes += bytes - packBufferBytes;
       packBufferBytes = bytes;
     }
     if (!cache.softwareGl) {

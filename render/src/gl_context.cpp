@@ -4,8 +4,10 @@
 #include <EGL/eglext.h>
 #include <GL/glcorearb.h>
 
+#include <algorithm>
 #include <cstdlib>
 #include <cstring>
+#include <fstream>
 #include <mutex>
 
 #include <fmt/format.h>
@@ -27,6 +29,76 @@ std::string_view toString(EglPlatform platform) {
   return "?";
 }
 
+int GlLimits::maxImageWidth() const {
+  return std::min({maxTextureSize, maxViewportWidth, maxFramebufferWidth});
+}
+int GlLimits::maxImageHeight() const {
+  return std::min({maxTextureSize, maxViewportHeight, maxFramebufferHeight});
+}
+std::string_view GlLimits::imageLimitName(bool width) const {
+  const int edge = width ? maxImageWidth() : maxImageHeight();
+  if (edge == maxTextureSize) return "GL_MAX_TEXTURE_SIZE";
+  if (edge == (width ? maxViewportWidth : maxViewportHeight)) return "GL_MAX_VIEWPORT_DIMS";
+  return width ? "GL_MAX_FRAMEBUFFER_WIDTH" : "GL_MAX_FRAMEBUFFER_HEIGHT";
+}
+
+namespace {
+
+bool hasExtension(std::string_view name) {
+  GLint count = 0;
+  glGetIntegerv(GL_NUM_EXTENSIONS, &count);
+  for (GLint i = 0; i < count; ++i) {
+    const auto* e = reinterpret_cast<const char*>(glGetStringi(GL_EXTENSIONS, GLuint(i)));
+    if (e && name == e) return true;
+  }
+  return false;
+}
+
+// MemTotal of /proc/meminfo in bytes (0 when unreadable).
+std::uint64_t hostMemoryBytes() {
+  std::ifstream meminfo("/proc/meminfo");
+  std::string key, unit;
+  std::uint64_t kib = 0;
+  while (meminfo >> key >> kib >> unit)
+    if (key == "MemTotal:") return kib * 1024;
+  return 0;
+}
+
+GlLimits queryLimits(bool softwareGl) {
+  GlLimits l;
+  glGetIntegerv(GL_MAX_TEXTURE_SIZE, &l.maxTextureSize);
+  glGetIntegerv(GL_MAX_3D_TEXTURE_SIZE, &l.max3dTextureSize);
+  GLint viewport[2] = {0, 0};
+  glGetIntegerv(GL_MAX_VIEWPORT_DIMS, viewport);
+  l.maxViewportWidth = viewport[0];
+  l.maxViewportHeight = viewport[1];
+  glGetIntegerv(GL_MAX_FRAMEBUFFER_WIDTH, &l.maxFramebufferWidth);
+  glGetIntegerv(GL_MAX_FRAMEBUFFER_HEIGHT, &l.maxFramebufferHeight);
+  // The extensions' enums (not in glcorearb.h); both report KiB.
+  constexpr GLenum kNvxTotalAvailableMemory = 0x9048;
+  constexpr GLenum kAtiTextureFreeMemory = 0x87FC;
+  if (softwareGl) {
+    // A software rasteriser's textures live in host memory (llvmpipe's
+    // GL_NVX_gpu_memory_info reports a fixed 16 MiB, not its memory).
+    l.gpuMemoryBytes = hostMemoryBytes();
+    l.gpuMemorySource = "host memory, software GL";
+  } else if (hasExtension("GL_NVX_gpu_memory_info")) {
+    GLint kib = 0;
+    glGetIntegerv(kNvxTotalAvailableMemory, &kib);
+    l.gpuMemoryBytes = std::uint64_t(std::max(kib, 0)) * 1024;
+    l.gpuMemorySource = "GL_NVX_gpu_memory_info";
+  } else if (hasExtension("GL_ATI_meminfo")) {
+    GLint info[4] = {0, 0, 0, 0};  // free, largest free block, aux free, aux largest
+    glGetIntegerv(kAtiTextureFreeMemory, info);
+    l.gpuMemoryBytes = std::uint64_t(std::max(info[0], 0)) * 1024;
+    l.gpuMemorySource = "GL_ATI_meminfo";
+  }
+  if (l.gpuMemoryBytes == 0) l.gpuMemorySource.clear();
+  return l;
+}
+
+}  // namespace
+
 std::optional<EglPlatform> parseEglPlatform(std::string_view s) {
   if (s == "auto") return EglPlatform::kAuto;
   if (s == "surfaceless") return EglPlatform::kSurfaceless;
@@ -38,6 +110,7 @@ struct GlContext::Impl {
   EGLDisplay display = EGL_NO_DISPLAY;
   EGLContext context = EGL_NO_CONTEXT;
   std::string renderer, version, platform;
+  GlLimits limits;
   bool debug = false;
   mutable std::mutex mutex;  // the debug callback may run on a driver thread
   std::vector<std::string> errors;
@@ -262,6 +335,8 @@ GlContext::GlContext(const GlContextOptions& options) : impl_(std::make_unique<I
     impl_->context = EGL_NO_CONTEXT;
     fail(fmt::format("the driver gave OpenGL {}.{} ({})", major, minor, impl_->renderer));
   }
+  impl_->limits = queryLimits(impl_->renderer.find("llvmpipe") != std::string::npos ||
+                              impl_->renderer.find("softpipe") != std::string::npos);
   impl_->debug = options.debug;
   if (options.debug) {
     glEnable(GL_DEBUG_OUTPUT);
@@ -297,6 +372,9 @@ const std::string& GlContext::version() const {
 }
 const std::string& GlContext::platformDescription() const {
   return impl_->platform;
+}
+const GlLimits& GlContext::limits() const {
+  return impl_->limits;
 }
 bool GlContext::debugEnabled() const {
   return impl_->debug;

@@ -4,6 +4,7 @@
 #include "gpu_brick_cache_impl.h"
 
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cstring>
 
@@ -80,6 +81,17 @@ GpuBrickCache::Impl::Impl(GlContext& ctx, const codec::CodecRegistry& c, const G
   softwareGl = glRenderer.find("llvmpipe") != std::string::npos ||
                glRenderer.find("softpipe") != std::string::npos;
   pboWanted = options.pboUploads.value_or(!softwareGl);
+  // Budgets the GPU cannot hold are refused before anything is allocated.
+  const GlLimits& limits = context.limits();
+  const auto checkBudget = [&](std::uint64_t bytes, std::string_view what) {
+    if (limits.gpuMemoryBytes > 0 && bytes > limits.gpuMemoryBytes)
+      throw Error(Errc::kOverLimit,
+                  fmt::format("{} of {:.0f} MiB is over the GPU's {:.0f} MiB ({})", what,
+                              double(bytes) / 1048576.0, double(limits.gpuMemoryBytes) / 1048576.0,
+                              limits.gpuMemorySource));
+  };
+  checkBudget(options.gpuBudgetBytes, "GPU budget");
+  checkBudget(options.uploadBytesPerFrame, "upload budget per frame");
   glCreateVertexArrays(1, &vao);
 }
 
@@ -169,14 +181,11 @@ void GpuBrickCache::Impl::resplitCpuBudget() {
         std::max<std::uint64_t>(share, entry->store->brickShape().byteSize()));
 }
 
-void GpuBrickCache::Impl::allocateAtlas(Atlas& atlas, std::uint64_t budget) {
-  const std::uint32_t edge = atlas.shape.edge;
-  const std::uint64_t wanted = budget / atlas.slotBytes;
-  VS_CHECK_GE(wanted, 1u);
-  GLint maxSize = 0;
-  glGetIntegerv(GL_MAX_3D_TEXTURE_SIZE, &maxSize);
-  const std::uint64_t perAxis = std::max<std::uint64_t>(1, std::uint64_t(maxSize) / edge);
-  // A near-cubic grid of whole slots whose product never exceeds the budget.
+namespace {
+
+// A near-cubic grid of whole slots, at most `perAxis` along each axis, whose
+// product never exceeds `wanted`.
+std::array<std::uint64_t, 3> slotGridFor(std::uint64_t wanted, std::uint64_t perAxis) {
   std::uint64_t nx = 1;
   while ((nx + 1) * (nx + 1) * (nx + 1) <= wanted) ++nx;
   nx = std::min(nx, perAxis);
@@ -184,12 +193,71 @@ void GpuBrickCache::Impl::allocateAtlas(Atlas& atlas, std::uint64_t budget) {
   while (nx * (ny + 1) * (ny + 1) <= wanted) ++ny;
   ny = std::min(ny, perAxis);
   const std::uint64_t nz = std::min(perAxis, std::max<std::uint64_t>(1, wanted / (nx * ny)));
+  return {nx, ny, nz};
+}
+
+// Whether the GL can hold a 3D texture of this size and format (the proxy
+// target: asks the implementation without allocating or raising an error).
+bool glCanHold3d(const detail::TexelFormat& texel, std::uint64_t w, std::uint64_t h,
+                 std::uint64_t d) {
+  glTexImage3D(GL_PROXY_TEXTURE_3D, 0, GLint(texel.internal), GLsizei(w), GLsizei(h), GLsizei(d), 0,
+               texel.format, texel.type, nullptr);
+  GLint width = 0;
+  glGetTexLevelParameteriv(GL_PROXY_TEXTURE_3D, 0, GL_TEXTURE_WIDTH, &width);
+  return width != 0;
+}
+
+}  // namespace
+
+void GpuBrickCache::Impl::allocateAtlas(Atlas& atlas, std::uint64_t budget) {
+  const std::uint32_t edge = atlas.shape.edge;
+  const std::uint64_t budgetSlots = budget / atlas.slotBytes;
+  VS_CHECK_GE(budgetSlots, 1u);
+  const std::uint64_t perAxis =
+      std::max<std::uint64_t>(1, std::uint64_t(context.limits().max3dTextureSize) / edge);
+  // The budget's grid, halved while the GL cannot hold it (the proxy says
+  // so, or the allocation runs out of memory) down to one slot.
+  const bool gradients = options.precomputedGradients && !atlas.packedGradients;
+  const detail::TexelFormat gradientTexel{GL_RGBA8_SNORM, GL_RGBA, GL_BYTE, 1.0, 4, 4};
+  const auto allocate = [&](GLuint& texture, const detail::TexelFormat& texel,
+                            const std::array<std::uint64_t, 3>& g) {
+    if (!glCanHold3d(texel, g[0] * edge, g[1] * edge, g[2] * edge)) return false;
+    while (glGetError() != GL_NO_ERROR) {
+    }
+    glCreateTextures(GL_TEXTURE_3D, 1, &texture);
+    glTextureStorage3D(texture, 1, texel.internal, GLsizei(g[0] * edge), GLsizei(g[1] * edge),
+                       GLsizei(g[2] * edge));
+    if (glGetError() != GL_OUT_OF_MEMORY) return true;
+    glDeleteTextures(1, &texture);
+    texture = 0;
+    return false;
+  };
+  const std::array<std::uint64_t, 3> budgetGrid = slotGridFor(budgetSlots, perAxis);
+  std::array<std::uint64_t, 3> grid = budgetGrid;
+  while (true) {
+    if (allocate(atlas.texture, atlas.texel, grid)) {
+      if (!gradients || allocate(atlas.gradients, gradientTexel, grid)) break;
+      releaseAtlas(atlas);
+    }
+    const std::uint64_t slots = grid[0] * grid[1] * grid[2];
+    if (slots == 1)
+      throw Error(Errc::kOverLimit,
+                  fmt::format("the GL cannot allocate even a one-slot brick atlas of {}",
+                              describeShape(atlas.shape)));
+    grid = slotGridFor(slots / 2, perAxis);
+  }
+  const auto [nx, ny, nz] = grid;
+  const std::uint64_t budgetGridSlots = budgetGrid[0] * budgetGrid[1] * budgetGrid[2];
+  if (nx * ny * nz < budgetGridSlots)
+    spdlog::warn(
+        "GPU brick atlas: the GL cannot hold {} slots ({:.1f} MiB) of {}; using {} slots "
+        "({:.1f} MiB)",
+        budgetGridSlots, double(budgetGridSlots * atlas.slotBytes) / 1048576.0,
+        describeShape(atlas.shape), nx * ny * nz,
+        double(nx * ny * nz * atlas.slotBytes) / 1048576.0);
   atlas.slotGrid = {std::uint32_t(nx), std::uint32_t(ny), std::uint32_t(nz)};
   atlas.pageTable = PageTable(std::uint32_t(nx * ny * nz));
   atlas.epoch = nextEpoch++;
-  glCreateTextures(GL_TEXTURE_3D, 1, &atlas.texture);
-  glTextureStorage3D(atlas.texture, 1, atlas.texel.internal, GLsizei(nx * edge), GLsizei(ny * edge),
-                     GLsizei(nz * edge));
   auto linearClamped = [](GLuint texture) {
     glTextureParameteri(texture, GL_TEXTURE_MIN_FILTER, GL_LINEAR);
     glTextureParameteri(texture, GL_TEXTURE_MAG_FILTER, GL_LINEAR);
@@ -197,12 +265,7 @@ void GpuBrickCache::Impl::allocateAtlas(Atlas& atlas, std::uint64_t budget) {
       glTextureParameteri(texture, wrap, GL_CLAMP_TO_EDGE);
   };
   linearClamped(atlas.texture);
-  if (options.precomputedGradients && !atlas.packedGradients) {
-    glCreateTextures(GL_TEXTURE_3D, 1, &atlas.gradients);
-    glTextureStorage3D(atlas.gradients, 1, GL_RGBA8_SNORM, GLsizei(nx * edge), GLsizei(ny * edge),
-                       GLsizei(nz * edge));
-    linearClamped(atlas.gradients);
-  }
+  if (gradients) linearClamped(atlas.gradients);
   const std::uint32_t slots = atlas.pageTable.slotCount();
   atlas.slotRanges.assign(std::size_t(slots) * atlas.subBlocks.count(), {0.0f, -1.0f});
   atlas.slotUpload.assign(slots, 0);

@@ -145,6 +145,9 @@ struct GpuBrickCache::Impl {
   PageTableCounters retired;  // counters of atlases dropped by re-partitions
   std::uint64_t nextEpoch = 1, uploadSerial = 0;
   std::uint64_t nextQueue = 1;  // prefetch queue numbers handed to views
+  // GPU bytes of every view's colour target and pack buffer (FrameRenderer),
+  // counted against the GPU's memory with the atlases when a view grows.
+  std::uint64_t viewTargetBytes = 0;
 
   std::map<int, GLuint> programs;  // shader variants, by variantKey
   GLuint vao = 0;

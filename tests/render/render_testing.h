@@ -12,6 +12,8 @@
 #include <volstream/brickstore/store.h>
 #include <volstream/codec/codec.h>
 #include <volstream/render/gl_context.h>
+#include <volstream/render/reference_renderer.h>
+#include <volstream/render/renderer.h>
 
 #include "test_dir.h"
 
@@ -49,5 +51,18 @@ inline std::shared_ptr<const brickstore::Store> buildPhantomStore(
   brickstore::buildStore(*source, path, options, codecs());
   return brickstore::Store::open(path);
 }
+
+/// A phantom store (built into its own directory) with the GPU renderer and
+/// the CPU reference over it: the setup most render tests start from.
+struct PhantomScene {
+  PhantomScene(const std::string& spec, std::uint32_t brickSize)
+      : store(buildPhantomStore(dir, "scene", spec, brickSize)),
+        renderer(glContext(), store, codecs()),
+        reference(*store, codecs()) {}
+  volstream::testing::TestDir dir;
+  std::shared_ptr<const brickstore::Store> store;
+  Renderer renderer;
+  const ReferenceRenderer reference;
+};
 
 }  // namespace volstream::render::testing

@@ -24,6 +24,7 @@ using testing::buildPhantomStore;
 using testing::codecs;
 using testing::expectNoGlErrors;
 using testing::glContext;
+using testing::PhantomScene;
 using volstream::testing::TestDir;
 using namespace std::chrono_literals;
 
@@ -56,10 +57,8 @@ Frame renderConverged(Renderer& r, const Camera& c, const TransferFunction& tf,
 }
 
 TEST(Renderer, MatchesReferenceAtFullResolution) {
-  TestDir dir;
-  auto store = buildPhantomStore(dir, "shepp", "phantom:shepp-logan:48x48x48:u8", 16);
-  Renderer renderer(glContext(), store, codecs());
-  const ReferenceRenderer reference(*store, codecs());
+  PhantomScene scene("phantom:shepp-logan:48x48x48:u8", 16);
+  auto& [dir, store, renderer, reference] = scene;
   const TransferFunction tf = sheppTf();
   const Camera camera = obliqueCamera(*store);
   const Frame gpu = renderConverged(renderer, camera, tf, fullResolution());
@@ -83,10 +82,8 @@ TEST(Renderer, MatchesReferenceAtFullResolution) {
 }
 
 TEST(Renderer, MatchesReferenceForOrthographicAndInsideCameras) {
-  TestDir dir;
-  auto store = buildPhantomStore(dir, "ml", "phantom:marschner-lobb:40x40x40:u16", 16);
-  Renderer renderer(glContext(), store, codecs());
-  const ReferenceRenderer reference(*store, codecs());
+  PhantomScene scene("phantom:marschner-lobb:40x40x40:u16", 16);
+  auto& [dir, store, renderer, reference] = scene;
   const TransferFunction tf = *TransferFunctionPresets::builtin().find("grayscale");
   Camera ortho;
   ortho.projection = Projection::kOrthographic;
@@ -130,10 +127,8 @@ TEST(Renderer, MatchesReferenceForEveryVoxelType) {
 }
 
 TEST(Renderer, MipMatchesReference) {
-  TestDir dir;
-  auto store = buildPhantomStore(dir, "ml", "phantom:marschner-lobb:40x40x40:u8", 8);
-  Renderer renderer(glContext(), store, codecs());
-  const ReferenceRenderer reference(*store, codecs());
+  PhantomScene scene("phantom:marschner-lobb:40x40x40:u8", 8);
+  auto& [dir, store, renderer, reference] = scene;
   const TransferFunction tf =
       TransferFunction::fromPoints({{0, {0, 0, 0, 0}}, {1, {1, 0.8, 0.6, 1}}});
   const Camera camera = obliqueCamera(*store);
@@ -268,10 +263,8 @@ TEST(Renderer, ComputeAndFragmentCastersAgree) {
 // Coarser levels cost accuracy: against the reference the error never shrinks
 // as the tolerance grows, and fewer bricks are drawn.
 TEST(Renderer, ErrorGrowsWithLodTolerance) {
-  TestDir dir;
-  auto store = buildPhantomStore(dir, "ml", "phantom:marschner-lobb:64x64x64:u8", 8);
-  Renderer renderer(glContext(), store, codecs());
-  const ReferenceRenderer reference(*store, codecs());
+  PhantomScene scene("phantom:marschner-lobb:64x64x64:u8", 8);
+  auto& [dir, store, renderer, reference] = scene;
   const TransferFunction tf = *TransferFunctionPresets::builtin().find("grayscale");
   const Camera camera = obliqueCamera(*store);
   constexpr int kSmall = 64;
@@ -556,6 +549,76 @@ TEST(Renderer, RejectsImpossibleCamerasAndBudgets) {
   } catch (const Error& e) {
     EXPECT_EQ(e.errc(), Errc::kInvalidArgument);
   }
+  expectNoGlErrors();
+}
+
+// Sizes and budgets the GL or memory cannot hold are refused with a message
+// naming the limit, before anything reaches the driver (no GL error).
+TEST(Renderer, RefusesImagesAndBudgetsTheGlCannotHoldBeforeAllocating) {
+  PhantomScene scene("phantom:shepp-logan:16x16x16:u8", 8);
+  auto& [dir, store, renderer, reference] = scene;
+  const GlLimits& limits = glContext().limits();
+  ASSERT_GT(limits.maxImageWidth(), 0);
+  const auto expectOverLimit = [](auto&& call, const std::string& named) {
+    try {
+      call();
+      ADD_FAILURE() << "accepted; expected a refusal naming " << named;
+    } catch (const Error& e) {
+      EXPECT_EQ(e.errc(), Errc::kOverLimit) << e.what();
+      EXPECT_NE(std::string(e.what()).find(named), std::string::npos) << e.what();
+    }
+  };
+  const TransferFunction tf = sheppTf();
+  RenderSettings huge = fullResolution();
+  huge.width = 20000;
+  huge.height = 64;
+  expectOverLimit([&] { renderer.render(obliqueCamera(*store), tf, huge); },
+                  std::string(limits.imageLimitName(true)));
+  huge.width = 64;
+  huge.height = limits.maxImageHeight() + 1;
+  expectOverLimit([&] { renderer.frameRenderer().submit(obliqueCamera(*store), tf, huge); },
+                  "height");
+  // The GPU's memory (the host's for llvmpipe) bounds both budgets.
+  ASSERT_GT(limits.gpuMemoryBytes, 0u) << "the GL reports no memory size";
+  RendererOptions overBudget;
+  overBudget.gpuBudgetBytes = limits.gpuMemoryBytes + (1u << 20);
+  expectOverLimit([&] { Renderer r(glContext(), store, codecs(), overBudget); },
+                  limits.gpuMemorySource);
+  RendererOptions overUpload;
+  overUpload.uploadBytesPerFrame = limits.gpuMemoryBytes * 2;
+  expectOverLimit([&] { Renderer r(glContext(), store, codecs(), overUpload); }, "upload budget");
+  // The renderer still draws after the refusals.
+  const Frame f = renderer.render(obliqueCamera(*store), tf, fullResolution());
+  EXPECT_GT(coverage(f.image), 0.05);
+  expectNoGlErrors();
+}
+
+// A budget larger than one texture the GL can hold (llvmpipe: under 2 GiB)
+// falls back to a smaller atlas, found through the proxy texture (no GL
+// error), and renders the same image.
+TEST(Renderer, AnAtlasTheGlCannotHoldFallsBackToASmallerOne) {
+  // Large bricks: few slots, so the page table and sub-block tables stay small.
+  PhantomScene scene("phantom:shepp-logan:64x64x64:u8", 32);
+  auto& [dir, store, renderer, reference] = scene;
+  RendererOptions big;
+  big.gpuBudgetBytes = std::uint64_t(5) << 29;  // 2.5 GiB
+  Renderer r(glContext(), store, codecs(), big);
+  const std::uint64_t slotBytes = renderer.atlasBytes() / renderer.slotCount();
+  const bool software = glContext().renderer().find("llvmpipe") != std::string::npos;
+  if (software) {
+    EXPECT_LT(r.atlasBytes(), std::uint64_t(2) << 30) << "llvmpipe holds 3D textures under 2 GiB";
+    EXPECT_GE(r.atlasBytes(), big.gpuBudgetBytes / 4) << "halved at most twice";
+  }
+  EXPECT_LE(r.atlasBytes(), big.gpuBudgetBytes);
+  EXPECT_EQ(r.atlasBytes(), std::uint64_t(r.slotCount()) * slotBytes);
+  const TransferFunction tf = sheppTf();
+  const Camera camera = obliqueCamera(*store);
+  const Frame a = r.render(camera, tf, fullResolution());
+  const Frame b = renderer.render(camera, tf, fullResolution());
+  EXPECT_GE(a.stats.completeness, 1.0);
+  // The same bricks drawn; only the texel coordinates' rounding differs with
+  // the atlas size (llvmpipe filters with 8 fractional bits: measured 1e-3).
+  EXPECT_LT(compareImages(a.image, b.image).maxError, 4e-3);
   expectNoGlErrors();
 }
 

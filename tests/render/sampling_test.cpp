@@ -25,6 +25,7 @@ using testing::buildPhantomStore;
 using testing::codecs;
 using testing::expectNoGlErrors;
 using testing::glContext;
+using testing::PhantomScene;
 using volstream::testing::MemorySource;
 using volstream::testing::TestDir;
 
@@ -94,10 +95,8 @@ TransferFunction sheppTf() {
 // worse than post-classification there, and better at half a voxel. (The
 // issue's target on a CT volume is measured in render_bench.)
 TEST(Preintegration, GpuMatchesThePreintegratedReferenceAndIsNoLessAccurate) {
-  TestDir dir;
-  auto store = buildPhantomStore(dir, "shepp", "phantom:shepp-logan:48x48x48:u8", 16);
-  Renderer renderer(glContext(), store, codecs());
-  const ReferenceRenderer reference(*store, codecs());
+  PhantomScene scene("phantom:shepp-logan:48x48x48:u8", 16);
+  auto& [dir, store, renderer, reference] = scene;
   const TransferFunction tf = sheppTf();
   const Camera camera = orbitCamera(worldBox(store->header()), 1, 8, 40, 25);
   ReferenceSettings rs{kSize, kSize};
@@ -189,10 +188,8 @@ TEST(Preintegration, ConstantVolumeEqualsPostClassificationWithAndWithoutJitter)
 // finite everywhere, and the pre-integrated GPU frame within stated bounds of
 // the reference.
 TEST(Preintegration, StepOpaqueAndTinyStepTransferFunctionsStayFiniteAndAccurate) {
-  TestDir dir;
-  auto store = buildPhantomStore(dir, "shepp", "phantom:shepp-logan:32x32x32:u8", 16);
-  Renderer renderer(glContext(), store, codecs());
-  const ReferenceRenderer reference(*store, codecs());
+  PhantomScene scene("phantom:shepp-logan:32x32x32:u8", 16);
+  auto& [dir, store, renderer, reference] = scene;
   const Camera camera = orbitCamera(worldBox(store->header()), 3, 8, 40, 15);
   const TransferFunction step = fixedTf(
       {{0.0, {0, 0, 0, 0}}, {0.3, {0, 0, 0, 0}}, {0.3, {1, 0.7, 0.3, 0.6}}, {1, {1, 1, 1, 0.6}}});
@@ -268,10 +265,8 @@ TEST(Preintegration, ThinSheetAndSingleVoxelDoNotVanish) {
 // same jittered image); the mean of N jittered frames converges towards the
 // reference, beyond one jittered frame.
 TEST(Jitter, StaysInsideTheVolumeAndLeapsAndAccumulatedFramesConverge) {
-  TestDir dir;
-  auto store = buildPhantomStore(dir, "shepp", "phantom:shepp-logan:48x48x48:u8", 16);
-  Renderer renderer(glContext(), store, codecs());
-  const ReferenceRenderer reference(*store, codecs());
+  PhantomScene scene("phantom:shepp-logan:48x48x48:u8", 16);
+  auto& [dir, store, renderer, reference] = scene;
   const TransferFunction tf = sheppTf();
   const Camera camera = orbitCamera(worldBox(store->header()), 1, 8, 40, 25);
   ReferenceSettings rs{kSize, kSize};

@@ -20,6 +20,7 @@ enum class Errc : int {
   kInvalidArgument = 7,      ///< an option the caller gave is out of range
   kGlError = 8,              ///< the GL reported an error (debug output or glGetError)
   kImageMismatch = 9,        ///< two images compared have different sizes
+  kOverLimit = 10,           ///< a size or budget the GL implementation or memory cannot hold
 };
 
 /// The category behind Errc; name() is "volstream.render".

@@ -4,6 +4,7 @@
 #pragma once
 
 #include <cstddef>
+#include <cstdint>
 #include <memory>
 #include <optional>
 #include <string>
@@ -35,6 +36,29 @@ struct GlContextOptions {
   bool debug = false;
 };
 
+/// What the GL implementation can hold, queried once when the context is
+/// made. Requests above these are refused before anything is allocated.
+struct GlLimits {
+  int maxTextureSize = 0;    ///< GL_MAX_TEXTURE_SIZE: the edge of a 2D texture
+  int max3dTextureSize = 0;  ///< GL_MAX_3D_TEXTURE_SIZE
+  int maxViewportWidth = 0, maxViewportHeight = 0;        ///< GL_MAX_VIEWPORT_DIMS
+  int maxFramebufferWidth = 0, maxFramebufferHeight = 0;  ///< GL_MAX_FRAMEBUFFER_WIDTH/HEIGHT
+  /// The GPU's memory where the driver reports it (GL_NVX_gpu_memory_info's
+  /// total available memory, else GL_ATI_meminfo's free texture memory when
+  /// the context was made); for a software rasteriser (llvmpipe, softpipe)
+  /// the host's total memory; else 0.
+  std::uint64_t gpuMemoryBytes = 0;
+  /// The extension gpuMemoryBytes came from; empty when unknown.
+  std::string gpuMemorySource;
+
+  /// The widest image the renderer can draw (its colour target is a 2D
+  /// texture attached to a framebuffer and drawn through the viewport), and
+  /// the name of the limit that binds (for messages).
+  int maxImageWidth() const;
+  int maxImageHeight() const;
+  std::string_view imageLimitName(bool width) const;
+};
+
 /// Owns an EGL display and an OpenGL 4.5 core context, current on the thread
 /// that created it (a GL context belongs to one render thread). Not copyable.
 class GlContext {
@@ -57,6 +81,8 @@ class GlContext {
   const std::string& version() const;
   /// How the display was obtained: "surfaceless" or "device 0".
   const std::string& platformDescription() const;
+  /// The implementation's limits (queried at creation).
+  const GlLimits& limits() const;
   bool debugEnabled() const;
   /// Error-type debug messages collected since the last takeDebugErrors().
   std::vector<std::string> takeDebugErrors();

@@ -73,17 +73,20 @@ struct RendererOptions {
 class Renderer {
  public:
   /// Allocates the atlas and compiles the shaders. Throws Error(kInvalidArgument)
-  /// for a budget below one brick, Error(kShaderCompile) with the shader's name
-  /// and the driver log.
+  /// for a budget below one brick, Error(kOverLimit) for a GPU or upload budget
+  /// over the GPU's memory (GlLimits::gpuMemoryBytes), Error(kShaderCompile)
+  /// with the shader's name and the driver log. An atlas the GL cannot hold in
+  /// one texture is halved until it can (a warning is logged).
   Renderer(GlContext& context, std::shared_ptr<const brickstore::Store> store,
            const codec::CodecRegistry& codecs, const RendererOptions& options = {});
   ~Renderer();
   Renderer(const Renderer&) = delete;
   Renderer& operator=(const Renderer&) = delete;
 
-  /// Renders one frame. Throws Error(kBadCamera) for an invalid camera and
-  /// Error(kInvalidArgument) for bad settings; a brick that fails to load is not
-  /// an exception (FrameStats::loadErrors; its ancestor is drawn instead).
+  /// Renders one frame. Throws Error(kBadCamera) for an invalid camera,
+  /// Error(kInvalidArgument) for bad settings and Error(kOverLimit) for an image
+  /// over the GL's limits or the memory left (before allocating anything); a brick that fails to
+  /// load is not an exception (FrameStats::loadErrors; its ancestor is drawn instead).
   Frame render(const Camera& camera, const TransferFunction& tf, const RenderSettings& settings);
 
   const PageTable& pageTable() const;
