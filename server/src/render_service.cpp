@@ -32,16 +32,6 @@ namespace {
 // draws one, the render thread selects and pages the next (another view).
 constexpr std::size_t kPipelineDepth = 2;
 
-// Once a view is complete and still, this many frames in all are averaged for
-// its final frame (DESIGN.md "Serving model": a lossless, accumulated
-// frame): the converged one and kStillFrames - 1 with jittered ray starts
-// (RenderSettings::jitter, frame indices 1, 2, ...), each sent as a refinement
-// frame of the mean so far. 1: the final frame is the converged one. (1 for
-// now: Server.OrbitFramesMatchTheRendererWithinOneLevel expects the final
-// frame to be one unjittered render; with 8 it must expect the mean of the
-// unjittered render and jitterFrame 1..7.)
-constexpr int kStillFrames = 1;
-
 // The orthographic camera of a slice view: looking at the plane through the
 // volume at `position` (0..1 along the view's axis), the plane filling the view.
 render::Camera sliceCamera(const render::Box3& box, ViewKind view, double position) {
@@ -103,7 +93,8 @@ struct RenderService::Impl {
     kIdle,        // the last frame of this state was final
     kRefine,      // incomplete: refine as bricks arrive
     kAwaitFinal,  // complete; the final frame waits for still_ms
-    kAccumulate,  // complete and still: jittered frames are averaged (kStillFrames)
+    kAccumulate,  // complete and still: quality.accumulate frames in all are averaged, the
+                  // converged one and jittered ones (jitterFrame 1, 2, ...)
   };
   struct ViewSlot {
     std::unique_ptr<render::FrameRenderer> renderer;
@@ -274,7 +265,7 @@ struct RenderService::Impl {
         }
         // (Jitter changes nothing in a slice view: one sample per pixel.)
         if (ViewKind(v) == ViewKind::k3d && ch.mode != render::RenderMode::kSlice &&
-            vs.accumulated.count() < kStillFrames) {
+            vs.accumulated.count() < ch.quality.accumulate) {
           vs.phase = Phase::kAccumulate;
           job.kind = FrameKind::kRefinement;
           job.accumulate = true;
@@ -356,7 +347,7 @@ struct RenderService::Impl {
     SessionChannel& channel = *job.session->channel;
     if (job.kind == FrameKind::kFinal) {
       vs.phase = Phase::kIdle;
-      encode(job, vs, vs.lastComplete, vs.lastWidth, vs.lastHeight, vs.lastStats);
+      encode(job, vs.lastComplete, vs.lastWidth, vs.lastHeight, vs.lastStats);
       return;
     }
     try {
@@ -429,7 +420,7 @@ struct RenderService::Impl {
       vs.lastWasInteraction = false;
       vs.lastComplete = pixels;
       vs.lastStats = stats;
-      if (vs.accumulated.count() >= kStillFrames || vs.accumulated.count() == 0) {
+      if (vs.accumulated.count() >= job.quality.accumulate || vs.accumulated.count() == 0) {
         // The mean is done (or the state could not accumulate): it is the
         // final frame, the view being still.
         job.kind = FrameKind::kFinal;
@@ -450,7 +441,7 @@ struct RenderService::Impl {
         const auto due = job.changedAt + std::chrono::milliseconds(job.quality.stillMs);
         const bool accumulates = ViewKind(job.view) == ViewKind::k3d &&
                                  job.settings.mode != render::RenderMode::kSlice &&
-                                 vs.accumulated.count() < kStillFrames;
+                                 vs.accumulated.count() < job.quality.accumulate;
         if (Clock::now() >= due && !accumulates) {
           // Still already: the final frame is this one, losslessly.
           job.kind = FrameKind::kFinal;
@@ -463,12 +454,12 @@ struct RenderService::Impl {
         vs.phase = Phase::kRefine;
       }
     }
-    encode(job, vs, pixels, frame->width, frame->height, stats);
+    encode(job, pixels, frame->width, frame->height, stats);
     updateCounters();
   }
 
-  void encode(const Job& job, ViewSlot& vs, std::shared_ptr<const std::vector<std::uint8_t>> pixels,
-              int width, int height, const render::FrameStats& stats) {
+  void encode(const Job& job, std::shared_ptr<const std::vector<std::uint8_t>> pixels, int width,
+              int height, const render::FrameStats& stats) {
     protocol::FrameHeader h;
     h.requestId = job.requestId;
     h.width = std::uint16_t(width);

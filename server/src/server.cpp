@@ -24,12 +24,18 @@ using tcp = net::ip::tcp;
 
 DatasetSpec parseDatasetSpec(const std::string& argument) {
   DatasetSpec spec;
-  if (const auto eq = argument.find('='); eq != std::string::npos) {
+  // NAME=PATH, unless the '=' is inside a URL (a presigned URL's query).
+  const auto eq = argument.find('=');
+  const auto scheme = argument.find("://");
+  if (eq != std::string::npos && (scheme == std::string::npos || eq < scheme)) {
     spec.name = argument.substr(0, eq);
     spec.path = argument.substr(eq + 1);
   } else {
     spec.path = argument;
-    spec.name = std::filesystem::path(argument).stem().string();
+    // The file name's stem; of a URL, its path's (without query or fragment).
+    const std::string path =
+        scheme == std::string::npos ? argument : argument.substr(0, argument.find_first_of("?#"));
+    spec.name = std::filesystem::path(path).stem().string();
   }
   if (!protocol::isValidDatasetName(spec.name))
     throw std::invalid_argument(fmt::format(

@@ -36,6 +36,7 @@ struct Quality {
   int stillMs = 170;
   bool lossless = true;
   int interactionBudgetMs = 40;
+  int accumulate = 8;
 };
 
 /// One view's wanted state.

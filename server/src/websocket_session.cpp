@@ -334,6 +334,7 @@ void WebSocketSession::dispatch(const protocol::ClientMessage& message) {
                    if (m.stillMs) q.stillMs = *m.stillMs;
                    if (m.lossless) q.lossless = *m.lossless;
                    if (m.interactionBudgetMs) q.interactionBudgetMs = *m.interactionBudgetMs;
+                   if (m.accumulate) q.accumulate = *m.accumulate;
                    channel_->touchAllLocked(requestId, now);
                    wake = true;
                  },

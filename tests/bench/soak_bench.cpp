@@ -119,7 +119,7 @@ int main(int argc, char** argv) {
     decodedBytes += store->level(int(l)).storedBricks * store->brickShape().byteSize();
 
   server::ServerConfig config;
-  config.datasets.push_back({"soak", path});
+  config.datasets.push_back({"soak", path, {}});
   config.port = 0;
   config.webRoot = VS_WEB_ROOT;
   config.maxSessions = std::max(64, a.clients + 1);

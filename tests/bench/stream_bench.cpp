@@ -927,7 +927,7 @@ static int run(int argc, char** argv) {
     if (!def) throw std::runtime_error("--datasets: unknown '" + name + "' (ch2better, phantom)");
     ensureStore(*def);
     volstream::server::ServerConfig config;
-    config.datasets.push_back({def->name, def->store});
+    config.datasets.push_back({def->name, def->store, {}});
     config.defaultTf = def->preset;
     BenchServer server(std::move(config));
     fmt::print(stderr, "stream_bench: {}: server on port {} (TF {})\n", name, server.port(),

@@ -83,7 +83,7 @@ std::vector<ClientMessage> sampleClientMessages() {
   all.push_back({8, ModeMsg{Mode::kIso, 0.3, true}});
   all.push_back({9, ModeMsg{Mode::kMip, std::nullopt, std::nullopt}});
   all.push_back({10, QualityMsg{}});
-  all.push_back({11, QualityMsg{0.5, 1.0, 0.99, 90, 50, 0.25, 8, 0, false, 25}});
+  all.push_back({11, QualityMsg{0.5, 1.0, 0.99, 90, 50, 0.25, 8, 0, false, 25, 4}});
   all.push_back({12, ResizeMsg{ViewKind::k3d, 1920, 1080}});
   all.push_back({13, ResizeMsg{ViewKind::kSagittal, 16, 4096}});
   all.push_back({14, SliceMsg{ViewKind::kCoronal, false, 0.125}});
@@ -406,6 +406,9 @@ TEST(ProtocolParser, RejectsEveryQualityFieldOutOfRange) {
       {R"("still_ms":-1)", "still_ms"},
       {R"("still_ms":10001)", "still_ms"},
       {R"("interaction_budget_ms":-5)", "interaction_budget_ms"},
+      {R"("accumulate":0)", "accumulate"},
+      {R"("accumulate":65)", "accumulate"},
+      {R"("accumulate":2.5)", "accumulate"},
       {R"("lod_tolerance":1e999)", "lod_tolerance"},
   };
   for (const QualityCase& c : cases) {
@@ -413,7 +416,7 @@ TEST(ProtocolParser, RejectsEveryQualityFieldOutOfRange) {
                         c.field);
   }
   EXPECT_NO_THROW(parseClientMessage(
-      R"({"type":"quality","lod_tolerance":0,"step":0.05,"ert":1,"jpeg_quality":1,"interaction_quality":100,"interaction_scale":0.125,"interaction_lod":1,"still_ms":10000,"lossless":true})"));
+      R"({"type":"quality","lod_tolerance":0,"step":0.05,"ert":1,"jpeg_quality":1,"interaction_quality":100,"interaction_scale":0.125,"interaction_lod":1,"still_ms":10000,"lossless":true,"accumulate":64})"));
   EXPECT_EQ(std::get<QualityMsg>(parseClientMessage(R"({"type":"quality"})").body), QualityMsg{});
 }
 

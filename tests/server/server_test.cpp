@@ -213,7 +213,7 @@ std::vector<std::uint8_t> decodePng(const std::vector<std::uint8_t>& bytes, int&
 ServerConfig phantomConfig(const TestDir& dir,
                            const std::string& spec = "phantom:shepp-logan:48x48x48:u8") {
   ServerConfig config;
-  config.datasets.push_back({"phantom", buildPhantom(dir, "phantom", spec)});
+  config.datasets.push_back({"phantom", buildPhantom(dir, "phantom", spec), {}});
   return config;
 }
 
@@ -272,7 +272,7 @@ TEST(Server, ServesTheWebViewerAndHealthOverHttp) {
 
 // Final (lossless) frames of an orbit equal what the renderer draws for the
 // same cameras and settings, within the 8-bit read-back rounding.
-TEST(Server, OrbitFramesMatchTheRendererWithinOneLevel) {
+TEST(Server, OrbitFinalFramesAreTheMeanOfTheRenderersJitteredFrames) {
   TestDir dir;
   ServerConfig config = phantomConfig(dir);
   const std::string storePath = config.datasets[0].path;
@@ -287,11 +287,20 @@ TEST(Server, OrbitFramesMatchTheRendererWithinOneLevel) {
   const render::TransferFunction tf = *render::TransferFunctionPresets::builtin().find(opened.tf);
   render::RenderSettings settings;
   settings.width = settings.height = 96;
+  constexpr std::uint32_t kAccumulate = 8;  // PROTOCOL.md quality.accumulate's default
 
   constexpr int kViews = 4;
   for (int i = 0; i < kViews; ++i) {
     const std::uint32_t id = 100 + std::uint32_t(i);
     const protocol::CameraMsg camera = orbit(opened, i, kViews);
+    // The last view asks for no accumulation: its final frame is the converged one.
+    const bool last = i == kViews - 1;
+    const std::uint32_t frames = last ? 1 : kAccumulate;
+    if (last) {
+      protocol::QualityMsg quality;
+      quality.accumulate = 1;
+      viewer.send(quality, id - 1);
+    }
     viewer.send(camera, id);
     const auto frame = viewer.waitFinal(id);
     ASSERT_TRUE(frame) << "no final frame for view " << i;
@@ -303,12 +312,22 @@ TEST(Server, OrbitFramesMatchTheRendererWithinOneLevel) {
     ASSERT_EQ(w, 96);
     ASSERT_EQ(h, 96);
 
-    render::Frame expected;
-    for (int pass = 0; pass < 32; ++pass) {
-      expected = renderer.render(toCamera(camera), tf, settings);
-      if (expected.stats.completeness >= 1.0) break;
+    // The final frame is the mean of the converged render and frames - 1
+    // jittered ones (PROTOCOL.md "Which frames the server sends").
+    render::FrameAccumulator mean;
+    for (std::uint32_t jitterFrame = 0; jitterFrame < frames; ++jitterFrame) {
+      render::RenderSettings s = settings;
+      s.jitter = jitterFrame > 0;
+      s.jitterFrame = jitterFrame;
+      render::Frame expected;
+      for (int pass = 0; pass < 32; ++pass) {
+        expected = renderer.render(toCamera(camera), tf, s);
+        if (expected.stats.completeness >= 1.0) break;
+      }
+      ASSERT_GE(expected.stats.completeness, 1.0);
+      mean.add(expected.image.toRgba8(), 96, 96);
     }
-    const auto rgba = expected.image.toRgba8();
+    const auto rgba = mean.mean8();
     int maxDiff = 0;
     double sq = 0;
     for (std::size_t p = 0; p < std::size_t(w) * h; ++p)
@@ -510,7 +529,7 @@ TEST(Server, SwitchingDatasetsKeepsFramesComing) {
   TestDir dir;
   ServerConfig config = phantomConfig(dir);
   config.datasets.push_back(
-      {"second", buildPhantom(dir, "second", "phantom:marschner-lobb:40x40x40:u8")});
+      {"second", buildPhantom(dir, "second", "phantom:marschner-lobb:40x40x40:u8"), {}});
   TestServer server(std::move(config));
   Viewer viewer(server.port());
   const protocol::Opened first = viewer.openFirst();
@@ -613,7 +632,7 @@ TEST(Server, AFailingStoreIsReportedAndTheServerKeepsServingItAndOthers) {
   TestDir dir;
   ServerConfig config;
   config.datasets.push_back(
-      {"healthy", buildPhantom(dir, "healthy", "phantom:shepp-logan:48x48x48:u8")});
+      {"healthy", buildPhantom(dir, "healthy", "phantom:shepp-logan:48x48x48:u8"), {}});
   const std::string faultyPath = buildPhantom(dir, "faulty", "phantom:shepp-logan:48x48x48:u8");
   auto faulty = std::make_shared<testing::FaultySource>(brickstore::openFileSource(faultyPath));
   config.datasets.push_back({"faulty", faultyPath, faulty});
@@ -794,6 +813,26 @@ TEST(Server, SoakSixteenClientsAgainstAStoreEightTimesTheGpuBudget) {
       (unsigned long long)r.samples.back().stats.resident,
       (unsigned long long)r.samples.back().stats.slots,
       (unsigned long long)r.samples.back().stats.evictions);
+}
+
+}  // namespace
+}  // namespace volstream::server
+
+namespace volstream::server {
+namespace {
+
+// `serve NAME=PATH` or `serve PATH` (the name is the file's stem); an '='
+// inside a URL (a presigned URL's query) is part of the URL.
+TEST(ServeArguments, DatasetSpecsSplitNameFromPathButNotInsideAUrl) {
+  EXPECT_EQ(parseDatasetSpec("brain=/data/ch2.vbs").name, "brain");
+  EXPECT_EQ(parseDatasetSpec("brain=/data/ch2.vbs").path, "/data/ch2.vbs");
+  EXPECT_EQ(parseDatasetSpec("/data/ch2.vbs").name, "ch2");
+  const std::string url = "https://bucket.example/stores/head.vbs?X-Amz-Signature=ab%3D&x=1#f";
+  EXPECT_EQ(parseDatasetSpec(url).path, url);
+  EXPECT_EQ(parseDatasetSpec(url).name, "head");
+  EXPECT_EQ(parseDatasetSpec("head=" + url).name, "head");
+  EXPECT_EQ(parseDatasetSpec("head=" + url).path, url);
+  EXPECT_THROW(parseDatasetSpec("bad name=/data/x.vbs"), std::invalid_argument);
 }
 
 }  // namespace

@@ -20,7 +20,7 @@ namespace volstream::server {
 /// One store served under a name.
 struct DatasetSpec {
   std::string name;  ///< protocol::isValidDatasetName
-  std::string path;  ///< the .vbs file
+  std::string path;  ///< the .vbs file, or an http(s):// URL of one
   /// When set, the store is read from this source instead of opening `path`
   /// (<volstream/brickstore/byte_source.h>: the file-access seam tests use to
   /// inject faults; other byte sources plug in here).

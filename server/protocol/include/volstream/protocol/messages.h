@@ -152,6 +152,7 @@ struct QualityMsg {
   std::optional<int> stillMs;
   std::optional<bool> lossless;
   std::optional<int> interactionBudgetMs;
+  std::optional<int> accumulate;
   bool operator==(const QualityMsg&) const = default;
 };
 struct ResizeMsg {
