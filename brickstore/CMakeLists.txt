@@ -5,6 +5,7 @@ add_library(volstream_brickstore
   src/builder.cpp
   src/errc.cpp
   src/file_io.cpp
+  src/http_source.cpp
   src/image_stack_importer.cpp
   src/importer_registry.cpp
   src/nifti_header.cpp
@@ -29,4 +30,4 @@ target_include_directories(volstream_brickstore PUBLIC
 target_link_libraries(volstream_brickstore
   PUBLIC volstream::codec
   PRIVATE volstream::options fmt::fmt ZLIB::ZLIB OpenVDB::openvdb OpenImageIO::OpenImageIO
-          PkgConfig::XXHASH Threads::Threads nlohmann_json::nlohmann_json)
+          PkgConfig::XXHASH Threads::Threads CURL::libcurl nlohmann_json::nlohmann_json)

@@ -37,6 +37,8 @@ vs_require(fmt libfmt-dev CONFIG)
 vs_require(spdlog libspdlog-dev CONFIG)
 vs_require(nlohmann_json nlohmann-json3-dev CONFIG)
 vs_require(zfp libzfp-dev CONFIG)
+# Stores read over HTTP(S) (brickstore/src/http_source.cpp).
+vs_require(CURL libcurl4-openssl-dev)
 
 if(VS_BUILD_SERVER)
   vs_require(Boost libboost-dev 1.74 CONFIG)

@@ -8,17 +8,33 @@ if(VS_FUZZ)
   return()
 endif()
 
+# Every test is its own ctest entry (one process each), except those matching
+# BATCH (a gtest filter): they run in two processes (ctest entries NAME.batch.0
+# and .1, gtest sharding), for parameterised suites of thousands of small cases
+# whose process start-up (ASan's especially) costs more than the cases.
 function(vs_add_test_binary name)
-  cmake_parse_arguments(ARG "" "LABEL" "SOURCES;LIBS" ${ARGN})
+  cmake_parse_arguments(ARG "" "LABEL;BATCH" "SOURCES;LIBS" ${ARGN})
   add_executable(${name} ${ARG_SOURCES})
   target_link_libraries(${name} PRIVATE ${ARG_LIBS} volstream::options GTest::gtest_main
                         GTest::gmock fmt::fmt)
   target_include_directories(${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/support)
-  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES LABELS ${ARG_LABEL})
+  if(ARG_BATCH)
+    gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 TEST_FILTER "-${ARG_BATCH}"
+                         PROPERTIES LABELS ${ARG_LABEL})
+    foreach(shard 0 1)
+      add_test(NAME ${name}.batch.${shard}
+               COMMAND ${name} --gtest_filter=${ARG_BATCH} --gtest_brief=1)
+      set_tests_properties(${name}.batch.${shard} PROPERTIES LABELS ${ARG_LABEL}
+                           ENVIRONMENT "GTEST_TOTAL_SHARDS=2;GTEST_SHARD_INDEX=${shard}")
+    endforeach()
+  else()
+    gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES LABELS ${ARG_LABEL})
+  endif()
 endfunction()
 
 if(VS_BUILD_TESTS)
-  vs_add_test_binary(codec_tests LABEL codec
+  # The conformance suite: every codec x type x shape x hostile input (~1850 cases).
+  vs_add_test_binary(codec_tests LABEL codec BATCH "AllBuiltins/*"
     SOURCES
       codec/codec_conformance_test.cpp
       codec/codec_registry_test.cpp
@@ -53,6 +69,12 @@ if(VS_BUILD_TESTS)
   # Private headers of brickstore (format parsers) are tested directly.
   target_include_directories(brickstore_tests PRIVATE ${PROJECT_SOURCE_DIR}/brickstore/src)
 
+  # Stores read over HTTP from a real nginx the tests start on loopback (issue
+  # 13); fails when nginx is not installed.
+  vs_add_test_binary(http_tests LABEL brickstore
+    SOURCES brickstore/http_source_test.cpp
+    LIBS volstream::brickstore)
+
   # The wire protocol (server/PROTOCOL.md): links only the protocol library, so it
   # builds without EGL or Boost.
   vs_add_test_binary(protocol_tests LABEL protocol
@@ -61,7 +83,8 @@ if(VS_BUILD_TESTS)
 
   if(VS_BUILD_SERVER)
     vs_add_test_binary(cli_tests LABEL cli
-      SOURCES cli/build_kill_test.cpp cli/cli_test.cpp cli/serve_cli_test.cpp
+      SOURCES cli/build_kill_test.cpp cli/cli_test.cpp cli/http_cli_test.cpp cli/nginx_proxy_test.cpp
+              cli/serve_cli_test.cpp
       LIBS nlohmann_json::nlohmann_json)
     add_dependencies(cli_tests volstream volstream-client)
     target_compile_definitions(cli_tests PRIVATE VS_CLI_PATH="$<TARGET_FILE:volstream>"
@@ -70,9 +93,9 @@ if(VS_BUILD_TESTS)
 
     # The streaming server over real loopback sockets (render thread on llvmpipe).
     vs_add_test_binary(server_tests LABEL server
-      SOURCES server/server_test.cpp
+      SOURCES server/server_test.cpp server/http_store_test.cpp
       LIBS volstream::server volstream::render volstream::brickstore volstream::protocol
-           Boost::headers PNG::PNG)
+           Boost::headers PNG::PNG spdlog::spdlog)
     target_compile_definitions(server_tests PRIVATE VS_WEB_ROOT="${PROJECT_SOURCE_DIR}/client/web")
 
     # GL tests run on whatever EGL gives (llvmpipe without a GPU).

@@ -41,9 +41,10 @@ struct CachedBrick {
 std::string BrickCacheCounters::toString() const {
   return fmt::format(
       "hits {} misses {} (shared {}) empty {} prefetched {} read {} B resident {} bricks / {} B "
-      "evictions {} errors {} over-budget {} cancelled {} pending {}",
+      "evictions {} errors {} over-budget {} cancelled {} pending {} coalesced {} in {} reads",
       hits, misses, sharedLoads, emptyHits, prefetchLoads, bytesRead, bricksResident, bytesResident,
-      evictions, loadErrors, overBudgetLoads, cancelledPrefetches, pendingPrefetches);
+      evictions, loadErrors, overBudgetLoads, cancelledPrefetches, pendingPrefetches,
+      coalescedBricks, coalescedReads);
 }
 
 PinnedBrick::PinnedBrick(PinnedBrick&& other) noexcept
@@ -76,7 +77,8 @@ BrickCache::BrickCache(std::shared_ptr<const Store> store, const codec::CodecReg
     : store_(std::move(store)),
       codecs_(codecs),
       budgetBytes_(budgetBytes),
-      brickBytes_(store_->brickShape().byteSize()) {
+      brickBytes_(store_->brickShape().byteSize()),
+      readHints_(store_->source().readHints()) {
   VS_CHECK(store_ != nullptr);
   VS_CHECK_GE(workerThreads, 0);
   emptyBrick_.resize(brickBytes_);
@@ -423,25 +425,159 @@ void BrickCache::workerLoop() {
       notifyIfIdleLocked();
       continue;
     }
-    std::shared_ptr<Entry> entry = startLoadLocked(request.key, /*pins=*/0);
-    markWantedLocked(*entry, queue);
+    std::vector<BatchedLoad> batch;
+    batch.push_back({startLoadLocked(request.key, /*pins=*/0), queue});
+    markWantedLocked(*batch[0].entry, queue);
+    if (readHints_.coalesceMaxBytes > 0) coalesceLocked(batch);
     lock.unlock();
-    const std::error_code ec = load(*entry);
+    std::vector<std::error_code> errors(batch.size());
+    if (batch.size() == 1)
+      errors[0] = load(*batch[0].entry);
+    else
+      loadBatch(batch, errors);
     lock.lock();
-    if (!loadCallback_) {
-      finishLoadLocked(*entry, ec, /*prefetch=*/true);
-      continue;
-    }
-    // The cache is not idle until the callback has returned (waitIdle).
-    ++callbacksRunning_;
-    finishLoadLocked(*entry, ec, /*prefetch=*/true);
-    const auto callback = loadCallback_;  // a copy: it may be replaced while it runs
+    const bool callback = bool(loadCallback_);
+    // The cache is not idle until the callbacks have returned (waitIdle).
+    if (callback) ++callbacksRunning_;
+    for (std::size_t i = 0; i < batch.size(); ++i)
+      finishLoadLocked(*batch[i].entry, errors[i], /*prefetch=*/true);
+    if (!callback) continue;
+    const auto call = loadCallback_;  // a copy: it may be replaced while it runs
     lock.unlock();
-    callback(request.key, ec);
+    for (std::size_t i = 0; i < batch.size(); ++i) call(batch[i].entry->key, errors[i]);
     lock.lock();
     --callbacksRunning_;
     notifyIfIdleLocked();
   }
+}
+
+void BrickCache::coalesceLocked(std::vector<BatchedLoad>& batch) {
+  auto rank = [](float p) { return std::isnan(p) ? -std::numeric_limits<float>::infinity() : p; };
+  const BrickInfo& head = *store_->find(batch[0].entry->key);
+  const std::uint64_t maxBytes = readHints_.coalesceMaxBytes;
+  const std::uint64_t gap = readHints_.coalesceGapBytes;
+  // Candidates: pending requests for bricks not yet loaded whose payloads lie
+  // within reach of the head's (no span can reach further than maxBytes).
+  struct Candidate {
+    std::uint64_t offset, end;
+    std::uint64_t queue;
+    PrefetchRequest request;
+  };
+  std::vector<Candidate> candidates;
+  const std::uint64_t reachLo = head.payloadOffset > maxBytes ? head.payloadOffset - maxBytes : 0;
+  const std::uint64_t reachHi = head.payloadOffset + maxBytes;
+  for (const auto& [number, q] : queues_)
+    for (const PrefetchRequest& r : q.pending) {
+      const BrickInfo* info = store_->find(r.key);
+      if (!info || info->empty() || info->payloadOffset < reachLo ||
+          info->payloadOffset >= reachHi || entries_.count(r.key) || failures_.count(r.key))
+        continue;
+      candidates.push_back(
+          {info->payloadOffset, info->payloadOffset + info->payloadSize, number, r});
+    }
+  if (candidates.empty()) return;
+
+  // Budget: a candidate may join only if the room left holds it and every
+  // pending request that ranks as high or higher (counted whether or not it is
+  // resident already: a safe over-estimate), so that no brick the workers
+  // would load before it is later refused for want of room.
+  auto atOrAbove = [&](float priority) {
+    const float p = rank(priority);
+    std::uint64_t n = 0;
+    for (const auto& [number, q] : queues_) {
+      // pending is sorted by rank, ascending (back() is the highest).
+      const auto it =
+          std::partition_point(q.pending.begin(), q.pending.end(),
+                               [&](const PrefetchRequest& r) { return rank(r.priority) < p; });
+      n += std::uint64_t(q.pending.end() - it);
+    }
+    return n;
+  };
+  std::uint64_t need = 0;
+  for (Candidate& c : candidates) need = std::max(need, atOrAbove(c.request.priority));
+  const std::uint64_t freeBricks = counters_.bytesResident >= budgetBytes_
+                                       ? 0
+                                       : (budgetBytes_ - counters_.bytesResident) / brickBytes_;
+  std::uint64_t room = freeBricks;
+  // Bricks prefetch may evict count as room too; count no more than needed.
+  for (auto it = lru_.begin(); it != lru_.end() && room < need; ++it)
+    if (!wantedLocked(**it)) ++room;
+  std::erase_if(candidates,
+                [&](const Candidate& c) { return atOrAbove(c.request.priority) > room; });
+  if (candidates.empty()) return;
+
+  // Grow one span around the head, nearest payloads first on either side;
+  // payloads that overlap (a hostile index) end the span on that side.
+  std::sort(candidates.begin(), candidates.end(),
+            [](const Candidate& a, const Candidate& b) { return a.offset < b.offset; });
+  std::uint64_t first = head.payloadOffset, end = head.payloadOffset + head.payloadSize;
+  auto right = std::lower_bound(candidates.begin(), candidates.end(), end,
+                                [](const Candidate& c, std::uint64_t at) { return c.offset < at; });
+  auto left = std::make_reverse_iterator(right);
+  std::vector<const Candidate*> chosen;
+  for (bool grew = true; grew;) {
+    grew = false;
+    // A key requested twice (two queues, or twice in a list) is taken once.
+    auto taken = [&](const Candidate& c) {
+      return std::any_of(chosen.begin(), chosen.end(),
+                         [&](const Candidate* o) { return o->request.key == c.request.key; }) ||
+             c.request.key == batch[0].entry->key;
+    };
+    if (right != candidates.end() && right->offset >= end && right->offset - end <= gap &&
+        right->end - first <= maxBytes) {
+      if (!taken(*right)) chosen.push_back(&*right);
+      end = std::max(end, right->end);
+      ++right;
+      grew = true;
+    }
+    if (left != candidates.rend() && left->end <= first && first - left->end <= gap &&
+        end - left->offset <= maxBytes) {
+      if (!taken(*left)) chosen.push_back(&*left);
+      first = left->offset;
+      ++left;
+      grew = true;
+    }
+  }
+
+  for (const Candidate* c : chosen) {
+    if (makeRoomLocked(/*forPrefetch=*/true) != Room::kFits)
+      break;  // (defensive: room was counted)
+    // Take the request out of its queue: it is in flight now.
+    auto& pending = queues_.at(c->queue).pending;
+    const auto it = std::find_if(pending.begin(), pending.end(),
+                                 [&](const PrefetchRequest& r) { return r.key == c->request.key; });
+    VS_CHECK(it != pending.end());
+    pending.erase(it);
+    --pendingCount_;
+    batch.push_back({startLoadLocked(c->request.key, /*pins=*/0), c->queue});
+    markWantedLocked(*batch.back().entry, c->queue);
+  }
+  if (batch.size() > 1) {
+    ++counters_.coalescedReads;
+    counters_.coalescedBricks += batch.size() - 1;
+  }
+}
+
+void BrickCache::loadBatch(const std::vector<BatchedLoad>& batch,
+                           std::vector<std::error_code>& errors) const {
+  std::vector<BrickKey> keys;
+  std::vector<std::span<std::byte>> outs;
+  std::vector<std::size_t> which;  // batch index of keys[j]
+  for (std::size_t i = 0; i < batch.size(); ++i) {
+    Entry& entry = *batch[i].entry;
+    try {
+      entry.voxels = std::make_unique_for_overwrite<std::byte[]>(brickBytes_);
+    } catch (const std::bad_alloc&) {
+      errors[i] = std::make_error_code(std::errc::not_enough_memory);
+      continue;
+    }
+    keys.push_back(entry.key);
+    outs.emplace_back(entry.voxels.get(), brickBytes_);
+    which.push_back(i);
+  }
+  std::vector<std::error_code> results(keys.size());
+  store_->readBricks(keys, codecs_, outs, results);
+  for (std::size_t j = 0; j < keys.size(); ++j) errors[which[j]] = results[j];
 }
 
 }  // namespace volstream::brickstore

@@ -50,6 +50,14 @@ class Category final : public std::error_category {
         return "brick payload failed to decode";
       case Errc::kCancelled:
         return "cancelled";
+      case Errc::kNotFound:
+        return "not found (HTTP 404)";
+      case Errc::kAccessDenied:
+        return "access denied (HTTP 401/403)";
+      case Errc::kRangeRejected:
+        return "range not satisfiable (HTTP 416): the object is shorter than when opened";
+      case Errc::kSourceChanged:
+        return "the store changed since it was opened (size or ETag differs)";
     }
     return "unknown brickstore error";
   }
@@ -76,7 +84,10 @@ class ConditionCategory final : public std::error_category {
         if (cat == std::system_category() || cat == std::generic_category())
           return code.value() != 0;
         return cat == errorCategory() &&
-               (code.value() == int(Errc::kIo) || code.value() == int(Errc::kTruncated));
+               (code.value() == int(Errc::kIo) || code.value() == int(Errc::kTruncated) ||
+                code.value() == int(Errc::kNotFound) || code.value() == int(Errc::kAccessDenied) ||
+                code.value() == int(Errc::kRangeRejected) ||
+                code.value() == int(Errc::kSourceChanged));
       case Condition::kCorruptData:
         return cat == errorCategory() &&
                (code.value() == int(Errc::kChecksumMismatch) ||

@@ -4,10 +4,12 @@
 #include <cerrno>
 #include <cmath>
 #include <cstring>
+#include <limits>
 
 #include <fmt/format.h>
 
 #include <volstream/brickstore/errc.h>
+#include <volstream/brickstore/http_source.h>
 #include <volstream/codec/check.h>
 #include <volstream/codec/errc.h>
 
@@ -57,8 +59,9 @@ std::shared_ptr<const Store> Store::open(const std::string& path) {
 std::shared_ptr<const Store> Store::open(const std::string& path,
                                          const codec::CodecRegistry& codecs) {
   // One descriptor, opened once: what is validated is what later reads see,
-  // even if `path` is replaced (an atomic rebuild) meanwhile.
-  return open(openFileSource(path), codecs);
+  // even if `path` is replaced (an atomic rebuild) meanwhile. An http(s) URL is
+  // read through an HttpSource, pinned to the ETag it had at opening.
+  return open(openByteSource(path), codecs);
 }
 
 std::shared_ptr<const Store> Store::open(std::shared_ptr<const ByteSource> source,
@@ -152,8 +155,22 @@ std::shared_ptr<const Store> Store::open(std::shared_ptr<const ByteSource> sourc
   }
   if (!levelSection || !indexSection)
     throw Error(Errc::kCorruptStore, fmt::format("{}: level table or brick index missing", path));
+  // The sections lie together between the payloads and the directory (every
+  // builder writes them so): read them with one request, not one per section,
+  // which is one round trip for a remote store (issue 13). Gaps or overlaps a
+  // hostile file declares fall back to a read per section.
+  std::uint64_t sectionBytesTotal = 0;
+  for (const auto& sec : sections) sectionBytesTotal += sec.size;
+  std::vector<std::byte> allSections;
+  if (!sections.empty() && footer.sectionDirOffset - payloadEnd == sectionBytesTotal)
+    allSections = readRange(file, payloadEnd, sectionBytesTotal);
   auto loadSection = [&](const format::Section& sec, const char* what) {
-    auto bytes = readRange(file, sec.offset, sec.size);
+    auto bytes =
+        allSections.empty()
+            ? readRange(file, sec.offset, sec.size)
+            : std::vector<std::byte>(
+                  allSections.begin() + std::ptrdiff_t(sec.offset - payloadEnd),
+                  allSections.begin() + std::ptrdiff_t(sec.offset - payloadEnd + sec.size));
     if (!format::checksumMatches(bytes, sec.checksum))
       throw Error(Errc::kChecksumMismatch, fmt::format("{}: {} checksum mismatch", path, what));
     return bytes;
@@ -295,6 +312,56 @@ std::error_code Store::readBrick(const BrickKey& key, const codec::CodecRegistry
   // wrong with the payload; `ec == Condition::kDecodeFailed` still matches it.
   if (const std::error_code ec = dec->decode(shape, payload, out)) return fail(ec);
   return {};
+}
+
+void Store::readBricks(std::span<const BrickKey> keys, const codec::CodecRegistry& codecs,
+                       std::span<const std::span<std::byte>> outs,
+                       std::span<std::error_code> errors) const {
+  VS_CHECK_EQ(keys.size(), outs.size());
+  VS_CHECK_EQ(keys.size(), errors.size());
+  // The stored bricks take part in the shared read; the rest (empty, unknown)
+  // are readBrick's business and cost no I/O.
+  std::uint64_t first = std::numeric_limits<std::uint64_t>::max(), end = 0;
+  std::size_t stored = 0;
+  for (std::size_t i = 0; i < keys.size(); ++i) {
+    const BrickInfo* info = find(keys[i]);
+    if (!info || info->empty()) continue;
+    ++stored;
+    first = std::min(first, info->payloadOffset);
+    end = std::max(end, info->payloadOffset + info->payloadSize);
+  }
+  if (stored < 2 || end - first > kMaxReadSpanBytes) {
+    for (std::size_t i = 0; i < keys.size(); ++i) errors[i] = readBrick(keys[i], codecs, outs[i]);
+    return;
+  }
+  thread_local std::vector<std::byte> span;
+  span.resize(std::size_t(end - first));
+  std::uint64_t stoppedAt = end;
+  const std::error_code readError = readFully(*source_, first, span, &stoppedAt);
+  const codec::BrickShape shape = brickShape();
+  for (std::size_t i = 0; i < keys.size(); ++i) {
+    const BrickInfo* info = find(keys[i]);
+    if (!info || info->empty()) {
+      errors[i] = readBrick(keys[i], codecs, outs[i]);
+      continue;
+    }
+    VS_CHECK_EQ(outs[i].size(), shape.byteSize());
+    // Bytes before the point where the read stopped arrived whole; a brick
+    // reaching past it has the read's error, as its own read would have.
+    if (readError && info->payloadOffset + info->payloadSize > stoppedAt) {
+      errors[i] = readError;
+      continue;
+    }
+    const std::span<const std::byte> payload = std::span<const std::byte>(span).subspan(
+        std::size_t(info->payloadOffset - first), info->payloadSize);
+    if (!format::checksumMatches(payload, info->checksum)) {
+      errors[i] = Errc::kChecksumMismatch;
+      continue;
+    }
+    const codec::Codec* dec = decoder(info->codecId, codecs);
+    errors[i] =
+        dec ? dec->decode(shape, payload, outs[i]) : make_error_code(codec::Errc::kUnknownCodec);
+  }
 }
 
 const codec::Codec* Store::decoder(std::uint8_t codecId, const codec::CodecRegistry& codecs) const {

@@ -189,6 +189,13 @@ struct Prepared {
 Prepared prepare(const ClientOptions& o, bool open) {
   ServerAddress address = parseServerUrl(o.url);
   if (!o.token.empty()) address.token = o.token;
+  // The dataset in the WebSocket URL's query lets a reverse proxy route the
+  // session to the server that holds it (config/nginx/volstream.conf hashes
+  // on it); the server ignores it (PROTOCOL.md "Transport"). Valid names
+  // are [A-Za-z0-9._-], nothing to escape; an invalid one is left to `open`
+  // to reject with its bad_name error.
+  if (isValidDatasetName(o.dataset) && address.target.find('?') == std::string::npos)
+    address.target += "?dataset=" + o.dataset;
   Prepared p;
   const auto timeout = std::chrono::milliseconds(std::int64_t(o.timeoutSeconds * 1000));
   p.session = std::make_unique<ViewerSession>(address, timeout);

@@ -103,7 +103,11 @@ function connect() {
   clearReconnect();
   S.byeReason = null;
   setConn('connecting', 'connecting');
-  const url = `${location.protocol === 'https:' ? 'wss:' : 'ws:'}//${location.host}/ws`;
+  // The dataset to restore rides in the query: a reverse proxy may route the
+  // session by it (config/nginx/volstream.conf); the server ignores it.
+  const dataset = S.wanted.dataset;
+  const query = dataset ? `?dataset=${encodeURIComponent(dataset)}` : '';
+  const url = `${location.protocol === 'https:' ? 'wss:' : 'ws:'}//${location.host}/ws${query}`;
   let ws;
   try {
     ws = new WebSocket(url);

@@ -166,6 +166,25 @@ int runRender(const RenderArgs& args) {
   settings.preintegrationTableSize = args.preintegrationSize;
   settings.jitter = args.jitter == "on";
 
+  // PSNR and max pixel error of `image` against the CPU reference of the same
+  // view, appended to the printed line and the stats record.
+  auto compareWithReference = [&](const render::Image& image, const render::Camera& camera,
+                                  std::string& line, nlohmann::json& r) {
+    render::ReferenceSettings rs;
+    rs.width = settings.width;
+    rs.height = settings.height;
+    rs.mode = settings.mode;
+    rs.stepVoxels = args.referenceStep;
+    rs.shading = settings.shading;
+    rs.lighting = settings.lighting;
+    rs.isoValue = settings.isoValue;
+    const render::ImageDiff diff = render::compareImages(image, reference->render(camera, tf, rs));
+    line += fmt::format(", vs reference: PSNR {:.2f} dB, max pixel error {:.4f} ({:.1f}/255)",
+                        diff.psnr, diff.maxError, diff.maxError * 255.0);
+    r["psnr"] = number(diff.psnr);
+    r["max_pixel_error"] = diff.maxError;
+  };
+
   nlohmann::json records = nlohmann::json::array();
   for (std::size_t v = 0; v < cameras.size(); ++v) {
     // One frame per orbit view; a single view is refined until every wanted
@@ -193,22 +212,7 @@ int runRender(const RenderArgs& args) {
                           {"preintegration_ms", s.preintegrationMs},
                           {"requested", s.requested}};
       const bool last = orbit || s.completeness >= 1.0 || pass + 1 == passes;
-      if (reference && last) {
-        render::ReferenceSettings rs;
-        rs.width = settings.width;
-        rs.height = settings.height;
-        rs.mode = settings.mode;
-        rs.stepVoxels = args.referenceStep;
-        rs.shading = settings.shading;
-        rs.lighting = settings.lighting;
-        rs.isoValue = settings.isoValue;
-        const render::ImageDiff diff =
-            render::compareImages(frame.image, reference->render(cameras[v], tf, rs));
-        line += fmt::format(", vs reference: PSNR {:.2f} dB, max pixel error {:.4f} ({:.1f}/255)",
-                            diff.psnr, diff.maxError, diff.maxError * 255.0);
-        r["psnr"] = number(diff.psnr);
-        r["max_pixel_error"] = diff.maxError;
-      }
+      if (reference && last) compareWithReference(frame.image, cameras[v], line, r);
       fmt::print("{}\n", line);
       records.push_back(std::move(r));
       if (last) break;
@@ -230,22 +234,7 @@ int runRender(const RenderArgs& args) {
       std::string line =
           fmt::format("accumulated {} jittered frames: {:.1f} ms in all", args.accumulate, ms);
       nlohmann::json r = {{"view", v}, {"accumulated", args.accumulate}, {"ms", ms}};
-      if (reference) {
-        render::ReferenceSettings rs;
-        rs.width = settings.width;
-        rs.height = settings.height;
-        rs.mode = settings.mode;
-        rs.stepVoxels = args.referenceStep;
-        rs.shading = settings.shading;
-        rs.lighting = settings.lighting;
-        rs.isoValue = settings.isoValue;
-        const render::ImageDiff diff =
-            render::compareImages(frame.image, reference->render(cameras[v], tf, rs));
-        line += fmt::format(", vs reference: PSNR {:.2f} dB, max pixel error {:.4f} ({:.1f}/255)",
-                            diff.psnr, diff.maxError, diff.maxError * 255.0);
-        r["psnr"] = number(diff.psnr);
-        r["max_pixel_error"] = diff.maxError;
-      }
+      if (reference) compareWithReference(frame.image, cameras[v], line, r);
       fmt::print("{}\n", line);
       records.push_back(std::move(r));
     }
@@ -274,7 +263,7 @@ Command addRenderCommand(CLI::App& app) {
   auto args = std::make_shared<RenderArgs>();
   CLI::App* cmd = app.add_subcommand(
       "render", "Render a store on the GPU (headless EGL) to PNG/EXR: one frame or an orbit");
-  cmd->add_option("STORE", args->store, "Store file (.vbs)")->required();
+  cmd->add_option("STORE", args->store, "Store file (.vbs) or http(s):// URL")->required();
   cmd->add_option("--size", args->size, "Image width and height (default 512 512)")->expected(2);
   cmd->add_option("--camera", args->camera,
                   "Camera JSON file (eye, target, up, projection, fov_y_deg, ortho_height)");

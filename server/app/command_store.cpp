@@ -23,7 +23,9 @@ namespace {
 using brickstore::Store;
 
 // JSON has no NaN: "not measured" errors become null.
-nlohmann::json number(double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); }
+nlohmann::json number(double v) {
+  return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json();
+}
 
 struct InfoArgs {
   std::string store;
@@ -104,7 +106,8 @@ int runInfo(const InfoArgs& args) {
   fmt::print("bricks     {} total, {} stored, {} empty ({:.1f}%)\n", layout.totalBricks(), stored,
              empty, 100.0 * double(empty) / double(layout.totalBricks()));
   std::string mix;
-  for (const auto& [name, count] : codecMix) mix += fmt::format("{}{} {}", mix.empty() ? "" : ", ", name, count);
+  for (const auto& [name, count] : codecMix)
+    mix += fmt::format("{}{} {}", mix.empty() ? "" : ", ", name, count);
   fmt::print("codecs     {}\n", mix);
   fmt::print("\n{:>5} {:>16} {:>12} {:>8} {:>8} {:>12} {:>12} {:>12}\n", "level", "dims", "bricks",
              "stored", "empty%", "bytes", "max error", "rms error");
@@ -130,9 +133,10 @@ int runVerify(const VerifyArgs& args) {
   std::unique_ptr<ProgressBar> bar;
   if (!args.quiet)
     bar = std::make_unique<ProgressBar>("verify", store->layout().totalBricks(), "bricks", 1.0);
-  const auto report = brickstore::verifyStore(*store, codecs, [&](std::uint64_t done, std::uint64_t) {
-    if (bar) bar->update(done);
-  });
+  const auto report =
+      brickstore::verifyStore(*store, codecs, [&](std::uint64_t done, std::uint64_t) {
+        if (bar) bar->update(done);
+      });
   if (bar) bar->finish();
   if (report.firstFailure) {
     std::fprintf(stderr, "error: %s: %llu of %llu stored bricks failed; first: %s\n",
@@ -161,12 +165,12 @@ int runExtract(const ExtractArgs& args) {
                                         args.store, store->layout().levelCount() - 1));
   const auto& d = store->layout().levelDims(args.level);
   brickstore::VoxelBox box{{0, 0, 0}, {d.x, d.y, d.z}};
-  if (!args.box.empty()) box = {{args.box[0], args.box[1], args.box[2]}, {args.box[3], args.box[4], args.box[5]}};
+  if (!args.box.empty())
+    box = {{args.box[0], args.box[1], args.box[2]}, {args.box[3], args.box[4], args.box[5]}};
   brickstore::AtomicFileWriter out(args.output);
-  brickstore::readRegion(*store, codecs, args.level, box,
-                         [&](std::uint64_t, std::uint64_t, std::span<const std::byte> bytes) {
-                           out.write(bytes);
-                         });
+  brickstore::readRegion(
+      *store, codecs, args.level, box,
+      [&](std::uint64_t, std::uint64_t, std::span<const std::byte> bytes) { out.write(bytes); });
   out.commit();
   fmt::print("wrote {}: level {} box [{},{},{})..[{},{},{}) = {}x{}x{} {} ({})\n", args.output,
              args.level, box.lo[0], box.lo[1], box.lo[2], box.hi[0], box.hi[1], box.hi[2],
@@ -179,8 +183,9 @@ int runExtract(const ExtractArgs& args) {
 
 Command addInfoCommand(CLI::App& app) {
   auto args = std::make_shared<InfoArgs>();
-  CLI::App* cmd = app.add_subcommand("info", "Describe a brick store: levels, bricks, sizes, codecs, errors");
-  cmd->add_option("STORE", args->store, "Store file (.vbs)")->required();
+  CLI::App* cmd =
+      app.add_subcommand("info", "Describe a brick store: levels, bricks, sizes, codecs, errors");
+  cmd->add_option("STORE", args->store, "Store file (.vbs) or http(s):// URL")->required();
   cmd->add_flag("--json", args->json, "Print JSON");
   return {cmd, [args] { return runInfo(*args); }};
 }
@@ -189,7 +194,7 @@ Command addVerifyCommand(CLI::App& app) {
   auto args = std::make_shared<VerifyArgs>();
   CLI::App* cmd = app.add_subcommand(
       "verify", "Check every checksum and index entry of a store and decode every brick");
-  cmd->add_option("STORE", args->store, "Store file (.vbs)")->required();
+  cmd->add_option("STORE", args->store, "Store file (.vbs) or http(s):// URL")->required();
   cmd->add_flag("-q,--quiet", args->quiet, "No progress bar");
   return {cmd, [args] { return runVerify(*args); }};
 }
@@ -198,7 +203,7 @@ Command addExtractCommand(CLI::App& app) {
   auto args = std::make_shared<ExtractArgs>();
   CLI::App* cmd = app.add_subcommand(
       "extract", "Reassemble a region of one level from the bricks, as raw voxels (x fastest)");
-  cmd->add_option("STORE", args->store, "Store file (.vbs)")->required();
+  cmd->add_option("STORE", args->store, "Store file (.vbs) or http(s):// URL")->required();
   cmd->add_option("--level", args->level, "Level (0 = full resolution)");
   cmd->add_option("--box", args->box, "Half-open box X0 Y0 Z0 X1 Y1 Z1 in that level's voxels")
       ->expected(6);

@@ -26,6 +26,12 @@ if(TARGET volstream::render)
                           OpenImageIO::OpenImageIO PkgConfig::TURBOJPEG PNG::PNG)
     target_compile_definitions(stream_bench PRIVATE VS_WEB_ROOT="${PROJECT_SOURCE_DIR}/client/web")
 
+    # A store over HTTP from nginx through a delaying TCP forwarder (issue 13):
+    # open, first and complete frame, bricks/s, bytes at 0/20/80 ms RTT.
+    add_executable(http_bench http_bench.cpp)
+    target_link_libraries(http_bench PRIVATE volstream::render volstream::brickstore
+                          volstream::codec volstream::options Threads::Threads fmt::fmt)
+
     # The server under sustained load (tests/support/soak.h, as the suite's soak test).
     add_executable(soak_bench soak_bench.cpp)
     target_link_libraries(soak_bench PRIVATE volstream::server volstream::brickstore
@@ -35,7 +41,7 @@ if(TARGET volstream::render)
   endif()
 endif()
 
-foreach(bench import_bench build_bench codec_rd render_bench stream_bench soak_bench)
+foreach(bench import_bench build_bench codec_rd render_bench stream_bench soak_bench http_bench)
   if(TARGET ${bench})
     target_include_directories(${bench} PRIVATE ${PROJECT_SOURCE_DIR}/tests/support)
   endif()

@@ -165,6 +165,30 @@ bool eventually(Pred done) {
   return true;
 }
 
+// The store's file, counting reads, with the read hints a remote source gives
+// (coalescing) or none (a local file's).
+class HintedSource final : public ByteSource {
+ public:
+  HintedSource(const std::string& path, ReadHints hints)
+      : inner_(openFileSource(path)), hints_(hints) {}
+  const std::string& name() const override { return inner_->name(); }
+  std::uint64_t size() const override { return inner_->size(); }
+  std::string identity() const override { return inner_->identity(); }
+  IoResult readSome(std::uint64_t offset, std::span<std::byte> out) const override {
+    ++reads_;
+    return inner_->readSome(offset, out);
+  }
+  ReadHints readHints() const override { return hints_; }
+  std::uint64_t reads() const { return reads_; }
+
+ private:
+  std::shared_ptr<const ByteSource> inner_;
+  ReadHints hints_;
+  mutable std::atomic<std::uint64_t> reads_{0};
+};
+
+constexpr ReadHints kRemoteHints{64 * 1024, 1024 * 1024};
+
 void expectConsistent(const BrickCache& cache) {
   const BrickCacheCounters c = cache.counters();
   EXPECT_EQ(c.bytesResident, c.bricksResident * cache.brickBytes()) << c.toString();
@@ -397,6 +421,101 @@ TEST(BrickCache, PrefetchLoadsTheHighestPrioritiesThatFitTheBudget) {
     ASSERT_TRUE(brick.has_value());
     EXPECT_TRUE(ts.matches(*brick));
   }
+}
+
+TEST(BrickCache, CoalescesAdjacentPrefetchesIntoOneReadWhenTheSourceAsksForIt) {
+  TestStore ts;
+  std::vector<PrefetchRequest> requests;
+  for (const BrickKey& key : ts.stored) requests.push_back({key, 1.0f});
+  for (const bool remote : {false, true}) {
+    auto source = std::make_shared<HintedSource>(ts.path, remote ? kRemoteHints : ReadHints{});
+    auto store = Store::open(source, ts.codecs);
+    BrickCache cache(store, ts.codecs, 4096 * ts.brickBytes(), 2);
+    const std::uint64_t opened = source->reads();
+    cache.prefetch(requests);
+    cache.waitIdle();
+    const BrickCacheCounters c = cache.counters();
+    const std::uint64_t reads = source->reads() - opened;
+    EXPECT_EQ(c.prefetchLoads, ts.stored.size()) << c.toString();
+    EXPECT_EQ(c.loadErrors, 0u);
+    std::uint64_t payload = 0;
+    for (const BrickKey& key : ts.stored) {
+      payload += store->find(key)->payloadSize;
+      std::optional<PinnedBrick> brick = cache.tryAcquire(key);
+      ASSERT_TRUE(brick.has_value()) << key.toString();
+      EXPECT_TRUE(ts.matches(*brick)) << key.toString();
+    }
+    EXPECT_EQ(c.bytesRead, payload);
+    if (remote) {
+      // A few reads of up to 1 MiB instead of one per brick.
+      EXPECT_GT(c.coalescedReads, 0u) << c.toString();
+      EXPECT_LT(reads, ts.stored.size() / 4) << c.toString();
+      EXPECT_EQ(c.coalescedBricks + reads, ts.stored.size()) << c.toString();  // a head each
+    } else {
+      // A local file asks for nothing: a read per brick, as before.
+      EXPECT_EQ(reads, ts.stored.size());
+      EXPECT_EQ(c.coalescedReads, 0u);
+      EXPECT_EQ(c.coalescedBricks, 0u);
+    }
+    expectConsistent(cache);
+  }
+}
+
+TEST(BrickCache, CoalescingKeepsTheHighestPrioritiesThatFitTheBudget) {
+  // PrefetchLoadsTheHighestPrioritiesThatFitTheBudget with coalescing: a brick
+  // taken along with another's read never takes the room of a higher one.
+  TestStore ts;
+  ASSERT_GE(ts.stored.size(), 12u);
+  constexpr std::uint64_t kFits = 4;
+  auto source = std::make_shared<HintedSource>(ts.path, kRemoteHints);
+  auto store = Store::open(source, ts.codecs);
+  BrickCache cache(store, ts.codecs, kFits * ts.brickBytes(), 3);
+  std::vector<PrefetchRequest> requests;
+  for (std::size_t n = 0; n < 12; ++n)
+    requests.push_back({ts.stored[(n * 5) % 12], float((n * 5) % 12)});
+  cache.prefetch(requests);
+  cache.waitIdle();
+  for (std::size_t n = 0; n < 12; ++n)
+    EXPECT_EQ(cache.contains(ts.stored[n]), n >= 12 - kFits) << "brick " << n;
+  const BrickCacheCounters c = cache.counters();
+  EXPECT_EQ(c.prefetchLoads, kFits) << c.toString();
+  EXPECT_EQ(c.cancelledPrefetches, 12 - kFits);
+  EXPECT_EQ(c.evictions, 0u);
+  EXPECT_LE(c.bytesResident, kFits * ts.brickBytes());
+  for (std::size_t n = 12 - kFits; n < 12; ++n) {
+    std::optional<PinnedBrick> brick = cache.tryAcquire(ts.stored[n]);
+    ASSERT_TRUE(brick.has_value());
+    EXPECT_TRUE(ts.matches(*brick));
+  }
+}
+
+TEST(BrickCache, ACorruptBrickInACoalescedReadFailsAlone) {
+  TestStore ts;
+  const BrickKey bad = ts.stored[ts.stored.size() / 2];
+  std::vector<std::byte> bytes = testing::readBytes(ts.path);
+  const BrickInfo* info = ts.store->find(bad);
+  bytes[info->payloadOffset + info->payloadSize / 2] ^= std::byte{0x40};
+  const std::string copy = ts.dir.file("corrupt.vbs");
+  testing::writeBytes(copy, bytes);
+  auto source = std::make_shared<HintedSource>(copy, kRemoteHints);
+  auto store = Store::open(source, ts.codecs);
+  BrickCache cache(store, ts.codecs, 4096 * ts.brickBytes(), 1);
+  std::vector<PrefetchRequest> requests;
+  for (const BrickKey& key : ts.stored) requests.push_back({key, 1.0f});
+  cache.prefetch(requests);
+  cache.waitIdle();
+  const BrickCacheCounters c = cache.counters();
+  EXPECT_GT(c.coalescedReads, 0u) << c.toString();
+  EXPECT_EQ(c.loadErrors, 1u) << c.toString();
+  EXPECT_EQ(cache.lastFailure(bad), std::error_code(Errc::kChecksumMismatch));
+  for (const BrickKey& key : ts.stored) {
+    if (key == bad) continue;
+    std::optional<PinnedBrick> brick = cache.tryAcquire(key);
+    ASSERT_TRUE(brick.has_value()) << key.toString();
+    EXPECT_TRUE(ts.matches(*brick)) << key.toString();
+  }
+  EXPECT_FALSE(cache.contains(bad));
+  expectConsistent(cache);
 }
 
 TEST(BrickCache, PrefetchEvictsOnlyBricksOutsideItsCurrentList) {

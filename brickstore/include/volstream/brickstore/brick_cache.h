@@ -47,9 +47,13 @@ struct BrickCacheCounters {
   std::uint64_t cancelledPrefetches = 0;
   /// Prefetch requests waiting now, over all queues.
   std::uint64_t pendingPrefetches = 0;
+  /// Reads by prefetch workers that loaded several bricks at once (coalescing,
+  /// see BrickCache), and the bricks they loaded beyond the first of each.
+  std::uint64_t coalescedReads = 0;
+  std::uint64_t coalescedBricks = 0;
 
   /// "hits 10 misses 2 (shared 0) empty 3 prefetched 4 read 1234 B resident 5 bricks / 233280 B
-  /// evictions 1 errors 0 over-budget 0 cancelled 7 pending 0".
+  /// evictions 1 errors 0 over-budget 0 cancelled 7 pending 0 coalesced 0 in 0 reads".
   std::string toString() const;
 };
 
@@ -136,6 +140,18 @@ struct AcquireResult {
 /// request finds it resident or in flight). When a request finds the budget
 /// full of pinned and wanted bricks, every pending request of every queue is
 /// cancelled: all bricks are the same size and the rest rank no higher.
+///
+/// Coalescing: when the store's source asks for it (ByteSource::readHints(),
+/// an HTTP source does, a local file does not), a worker that takes a request
+/// also takes the pending requests, of any queue, whose payloads lie within
+/// coalesceGapBytes of the bricks taken so far, up to coalesceMaxBytes from
+/// the first payload byte to the last, and reads them all with one
+/// Store::readBricks (one request instead of one per brick; each brick is
+/// still checksummed and decoded alone, and fails alone). A request joins only
+/// when the budget still holds it and every pending request that ranks as high
+/// as it or higher, so coalescing never makes a higher-priority brick miss the
+/// budget; with the budget tight, loads go one by one as without it. Bricks
+/// taken along are in flight like any other (cancellation no longer drops them).
 ///
 /// Empty bricks (BrickInfo::empty()) are never read or cached: acquire() serves
 /// them from one background-filled brick the cache owns, outside the budget,
@@ -241,6 +257,16 @@ class BrickCache {
   std::error_code load(Entry& entry) const;
   void unpin(Entry* entry);
   void workerLoop();
+  // A load a worker started: the entry and the queue whose request it was.
+  struct BatchedLoad {
+    std::shared_ptr<Entry> entry;
+    std::uint64_t queue = 0;
+  };
+  // Coalescing: starts loads of the pending requests that lie close to
+  // batch[0]'s payload in the store, and appends them to `batch`.
+  void coalesceLocked(std::vector<BatchedLoad>& batch);
+  // Reads and decodes the bricks of `batch` with one read; errors[i] per brick.
+  void loadBatch(const std::vector<BatchedLoad>& batch, std::vector<std::error_code>& errors) const;
   // The queue whose next request has the highest priority; nullptr if none is pending.
   PrefetchQueue* nextQueueLocked(std::uint64_t& queue);
 
@@ -248,6 +274,7 @@ class BrickCache {
   const codec::CodecRegistry& codecs_;
   std::uint64_t budgetBytes_;  // guarded by mutex_
   const std::size_t brickBytes_;
+  const ReadHints readHints_;  // the store source's, fixed
   // The background-filled brick every empty key shares; immutable after construction.
   std::vector<std::byte> emptyBrick_;
 

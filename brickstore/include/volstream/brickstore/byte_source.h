@@ -21,6 +21,18 @@ struct IoResult {
   std::error_code error;
 };
 
+/// How reads of a source are best batched. The CPU brick cache reads bricks
+/// whose payloads lie close together in the store with one read when
+/// coalesceMaxBytes is non-zero (BrickCache, "Coalescing").
+struct ReadHints {
+  /// Payloads at most this many bytes apart may share one read; the bytes
+  /// between them are read and dropped.
+  std::uint64_t coalesceGapBytes = 0;
+  /// The most bytes one shared read may span; 0: no coalescing, every brick is
+  /// its own read (a local file: a pread costs no round trip).
+  std::uint64_t coalesceMaxBytes = 0;
+};
+
 /// Random-access, read-only bytes of one store, fixed while the source lives.
 /// Thread-safe: readSome may be called concurrently on one source (a Store shares
 /// its source between all reader threads). Never throws.
@@ -40,6 +52,10 @@ class ByteSource {
   /// Errors: the OS's errno as std::system_category (EIO, ...), or Errc::kIo
   /// for a transport failure of a remote source.
   virtual IoResult readSome(std::uint64_t offset, std::span<std::byte> out) const = 0;
+  /// How to batch reads of this source. The default, for sources where a read
+  /// costs no round trip: no coalescing. A remote source, where every read is a
+  /// request, asks for it (HttpSource: HttpOptions::coalesceGapBytes/MaxBytes).
+  virtual ReadHints readHints() const { return {}; }
 };
 
 /// Reads exactly out.size() bytes at `offset`, looping over short reads and

@@ -30,6 +30,10 @@ enum class Errc : int {
   kNoSuchBrick = 25,         ///< the key names no brick of the store
   kDecodeFailed = 26,        ///< the codec rejected a payload
   kCancelled = 27,           ///< the operation was cancelled
+  kNotFound = 28,            ///< a remote store answered 404: no such object
+  kAccessDenied = 29,        ///< a remote store answered 401 or 403
+  kRangeRejected = 30,       ///< a remote store answered 416 to a range inside the object
+  kSourceChanged = 31,       ///< the source's size or ETag changed since it was opened
 };
 
 /// The category behind Errc; name() is "volstream.brickstore".
@@ -43,7 +47,9 @@ inline std::error_code make_error_code(Errc e) noexcept {
 /// condition pair): `if (ec == Condition::kDecodeFailed)` matches every
 /// codec::Errc as well as Errc::kDecodeFailed. Values are never renumbered.
 enum class Condition : int {
-  kIoFailed = 1,  ///< the bytes could not be read: any errno, Errc::kIo, Errc::kTruncated
+  kIoFailed = 1,  ///< the bytes could not be read: any errno, Errc::kIo, Errc::kTruncated,
+                  ///< kNotFound, kAccessDenied, kRangeRejected, kSourceChanged, and
+                  ///< an HTTP source's transport and status errors
   kCorruptData =
       2,  ///< read, but wrong: kChecksumMismatch, kIndexOutOfRange, kCorruptStore, kBadMagic
   kDecodeFailed = 3,  ///< the codec rejected the payload: any codec::Errc, Errc::kDecodeFailed

@@ -87,7 +87,9 @@ class Store {
   /// Opens and validates `path` (magic, version, footer, section checksums, level
   /// table against the geometry, every index entry in range). Throws Error naming
   /// the file and the first problem: kBadMagic, kUnsupportedVersion, kTruncated,
-  /// kChecksumMismatch, kIndexOutOfRange, kCorruptStore, kIo.
+  /// kChecksumMismatch, kIndexOutOfRange, kCorruptStore, kIo. `path` may be an
+  /// http(s):// URL (openByteSource, http_source.h), which adds kNotFound,
+  /// kAccessDenied and kRangeRejected.
   ///
   /// A store whose bricks use a codec with trained state (vq) carries that
   /// state in a codec-state section; open() validates it and builds the
@@ -153,6 +155,24 @@ class Store {
   /// decoder knows the codec id); all of those match Condition::kDecodeFailed.
   std::error_code readBrick(const BrickKey& key, const codec::CodecRegistry& codecs,
                             std::span<std::byte> out, BrickReadError* error = nullptr) const;
+
+  /// The most bytes one readBricks call reads at once; a wider span is read
+  /// brick by brick.
+  static constexpr std::uint64_t kMaxReadSpanBytes = std::uint64_t{64} << 20;
+  /// Reads, verifies and decodes several bricks as readBrick does each, but
+  /// fetches the payloads of all stored ones with one read of the bytes from
+  /// the lowest payload offset to the highest payload end (the bytes between
+  /// payloads are read and dropped): one round trip instead of one per brick
+  /// on a remote source. The caller picks bricks that lie close together
+  /// (BrickCache does, by source().readHints()). keys[i], outs[i]
+  /// (brickShape().byteSize() bytes) and errors[i] belong together; errors[i]
+  /// gets {} or readBrick's error for that brick. Each payload is checksummed
+  /// and decoded on its own: a corrupt brick fails only itself; an I/O error
+  /// fails the bricks not wholly read before it stopped. Empty bricks are
+  /// filled, keys outside the octree get kNoSuchBrick. Thread-safe.
+  void readBricks(std::span<const BrickKey> keys, const codec::CodecRegistry& codecs,
+                  std::span<const std::span<std::byte>> outs,
+                  std::span<std::error_code> errors) const;
 
  private:
   Store() = default;
