@@ -34,8 +34,9 @@ brickstore::ImportOptions InputArgs::options() const {
   if (!type.empty()) {
     o.type = codec::parseVoxelType(type);
     if (!o.type)
-      throw Error(Errc::kInvalidArgument,
-                  fmt::format("--type: unknown voxel type '{}' (accepted: u8, u16, i16, f32)", type));
+      throw Error(
+          Errc::kInvalidArgument,
+          fmt::format("--type: unknown voxel type '{}' (accepted: u8, u16, i16, f32)", type));
   }
   o.endian = endian == "big" ? brickstore::Endian::kBig : brickstore::Endian::kLittle;
   if (!spacing.empty()) {
@@ -80,8 +81,7 @@ codec::CodecParams CodecArgs::params() const {
   return p;
 }
 
-ProgressBar::ProgressBar(std::string label, std::uint64_t total, std::string unit,
-                         double unitScale)
+ProgressBar::ProgressBar(std::string label, std::uint64_t total, std::string unit, double unitScale)
     : label_(std::move(label)),
       unit_(std::move(unit)),
       total_(total),
@@ -90,7 +90,9 @@ ProgressBar::ProgressBar(std::string label, std::uint64_t total, std::string uni
       start_(std::chrono::steady_clock::now()),
       lastDraw_(start_) {}
 
-ProgressBar::~ProgressBar() { finish(); }
+ProgressBar::~ProgressBar() {
+  finish();
+}
 
 void ProgressBar::update(std::uint64_t done) {
   done_ = done;

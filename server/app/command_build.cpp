@@ -61,13 +61,13 @@ int runBuild(const BuildArgs& args) {
       });
   if (bar) bar->finish();
   const double inMb = double(summary.inputBytes) / 1e6, outMb = double(summary.fileBytes) / 1e6;
-  fmt::print("built {}: {:.1f} MB -> {:.1f} MB (ratio {:.2f}:1), {} levels, {} bricks ({} stored, "
-             "{} empty = {:.1f}%), {:.1f} MB/s, {:.1f} s, peak RSS {:.0f} MB\n",
-             args.output, inMb, outMb, inMb / std::max(outMb, 1e-9), summary.levels,
-             summary.bricksTotal, summary.bricksStored, summary.bricksEmpty,
-             100.0 * double(summary.bricksEmpty) / double(summary.bricksTotal),
-             inMb / std::max(summary.seconds, 1e-9), summary.seconds,
-             double(peakRssBytes()) / 1e6);
+  fmt::print(
+      "built {}: {:.1f} MB -> {:.1f} MB (ratio {:.2f}:1), {} levels, {} bricks ({} stored, "
+      "{} empty = {:.1f}%), {:.1f} MB/s, {:.1f} s, peak RSS {:.0f} MB\n",
+      args.output, inMb, outMb, inMb / std::max(outMb, 1e-9), summary.levels, summary.bricksTotal,
+      summary.bricksStored, summary.bricksEmpty,
+      100.0 * double(summary.bricksEmpty) / double(summary.bricksTotal),
+      inMb / std::max(summary.seconds, 1e-9), summary.seconds, double(peakRssBytes()) / 1e6);
   return 0;
 }
 
@@ -81,9 +81,11 @@ Command addBuildCommand(CLI::App& app) {
   cmd->add_option("-o,--output", args->output, "Output store (.vbs)")->required();
   cmd->add_option("--brick", args->brick, "Brick interior edge B, a power of two (default 32)");
   cmd->add_option("--apron", args->apron, "Apron voxels per side (default 2)");
-  cmd->add_option("--codec", args->codec,
-                  "Brick codec: " + fmt::format("{}", fmt::join(codec::CodecRegistry::withBuiltins().ids(), ", ")) +
-                      " (default zstd)");
+  cmd->add_option(
+      "--codec", args->codec,
+      "Brick codec: " +
+          fmt::format("{}", fmt::join(codec::CodecRegistry::withBuiltins().ids(), ", ")) +
+          " (default zstd)");
   args->codecArgs.addTo(*cmd);
   cmd->add_option("--threads", args->threads, "Encoder threads (default: all cores)");
   cmd->add_option("--memory-limit", args->memoryLimitMb,

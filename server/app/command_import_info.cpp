@@ -21,7 +21,8 @@ std::string sparkline(const std::vector<std::uint64_t>& histogram) {
   double top = 0;
   for (auto c : histogram) top = std::max(top, std::log1p(double(c)));
   std::string out;
-  for (auto c : histogram) out += kBars[top > 0 ? int(std::round(8 * std::log1p(double(c)) / top)) : 0];
+  for (auto c : histogram)
+    out += kBars[top > 0 ? int(std::round(8 * std::log1p(double(c)) / top)) : 0];
   return out;
 }
 
@@ -39,8 +40,8 @@ int runImportInfo(const ImportInfoArgs& args) {
 
   std::unique_ptr<ProgressBar> bar;
   if (!args.quiet && !args.json)
-    bar = std::make_unique<ProgressBar>("scanning", d.totalBytes() *
-                                                        (d.type == codec::VoxelType::kF32 ? 2 : 1));
+    bar = std::make_unique<ProgressBar>(
+        "scanning", d.totalBytes() * (d.type == codec::VoxelType::kF32 ? 2 : 1));
   const double bytesPerVoxel = double(codec::bytesPerVoxel(d.type));
   const brickstore::VolumeStats s =
       brickstore::computeVolumeStats(*source, 64u << 20, [&](std::uint64_t done, std::uint64_t) {
@@ -62,7 +63,8 @@ int runImportInfo(const ImportInfoArgs& args) {
     j["finite_count"] = s.finiteCount;
     j["nan_count"] = s.nanCount;
     j["inf_count"] = s.infCount;
-    j["quantiles"] = {{"p01", s.quantile(0.01)}, {"p50", s.quantile(0.5)}, {"p99", s.quantile(0.99)}};
+    j["quantiles"] = {
+        {"p01", s.quantile(0.01)}, {"p50", s.quantile(0.5)}, {"p99", s.quantile(0.99)}};
     j["histogram"] = s.histogram;
     if (d.background) j["background"] = *d.background;
     std::printf("%s\n", j.dump(2).c_str());

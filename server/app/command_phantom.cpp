@@ -22,9 +22,8 @@ struct PhantomArgs {
 };
 
 int runPhantom(const PhantomArgs& args) {
-  const auto spec = brickstore::parsePhantomSpec(
-      fmt::format("phantom:{}:{}x{}x{}:{}", args.kind, args.dims[0], args.dims[1], args.dims[2],
-                  args.type));
+  const auto spec = brickstore::parsePhantomSpec(fmt::format(
+      "phantom:{}:{}x{}x{}:{}", args.kind, args.dims[0], args.dims[1], args.dims[2], args.type));
   auto source = brickstore::makePhantomSource(*spec);
   const brickstore::VolumeDesc& d = source->desc();
 
@@ -37,11 +36,11 @@ int runPhantom(const PhantomArgs& args) {
   });
   out.commit();
   if (bar) bar->finish();
-  fmt::print("wrote {}: {} {} ({}); read it back with: volstream import-info {} --dims {} {} {} "
-             "--type {}\n",
-             args.output, d.dims.toString(), codec::toString(d.type),
-             formatBytes(double(d.totalBytes())), args.output, d.dims.x, d.dims.y, d.dims.z,
-             codec::toString(d.type));
+  fmt::print(
+      "wrote {}: {} {} ({}); read it back with: volstream import-info {} --dims {} {} {} "
+      "--type {}\n",
+      args.output, d.dims.toString(), codec::toString(d.type), formatBytes(double(d.totalBytes())),
+      args.output, d.dims.x, d.dims.y, d.dims.z, codec::toString(d.type));
   return 0;
 }
 
@@ -49,7 +48,8 @@ int runPhantom(const PhantomArgs& args) {
 
 Command addPhantomCommand(CLI::App& app) {
   auto args = std::make_shared<PhantomArgs>();
-  CLI::App* cmd = app.add_subcommand("phantom", "Write a built-in phantom as raw voxels (x fastest)");
+  CLI::App* cmd =
+      app.add_subcommand("phantom", "Write a built-in phantom as raw voxels (x fastest)");
   cmd->add_option("--kind", args->kind, "shepp-logan | marschner-lobb | cloud")
       ->required()
       ->check(CLI::IsMember({"shepp-logan", "marschner-lobb", "cloud"}));

@@ -95,25 +95,24 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   std::vector<std::byte> voxels(shape.byteSize());
   for (std::size_t i = 0; i < voxels.size() && !payload.empty(); ++i)
     voxels[i] = payload[i % payload.size()];
-  if (codec.id() == "wavelet" && !codec.lossless()) {
+  // Round trips: encoding is deterministic and decodes; lossless codecs give
+  // the bytes back, the max_error-1 wavelet stays within 1 of every voxel.
+  const bool boundedWavelet = codec.id() == "wavelet" && !codec.lossless();
+  if (codec.lossless() || boundedWavelet) {
     const std::vector<std::byte> encoded = codec.encode(shape, voxels);
     if (codec.encode(shape, voxels) != encoded)
       propertyFailed("encode is not deterministic", codec, shape);
     std::vector<std::byte> decoded(shape.byteSize());
     if (codec.decode(shape, encoded, decoded))
       propertyFailed("decode of an encoded brick failed", codec, shape);
-    const volstream::codec::BrickError err = volstream::codec::measureError(shape, voxels, decoded);
-    if (!(err.maxAbsError <= 1.0) || err.nanMismatches || err.infMismatches)
-      propertyFailed("max_error 1 exceeded", codec, shape);
-  }
-  if (codec.lossless()) {
-    const std::vector<std::byte> encoded = codec.encode(shape, voxels);
-    if (codec.encode(shape, voxels) != encoded)
-      propertyFailed("encode is not deterministic", codec, shape);
-    std::vector<std::byte> decoded(shape.byteSize());
-    if (codec.decode(shape, encoded, decoded))
-      propertyFailed("decode of an encoded brick failed", codec, shape);
-    if (decoded != voxels) propertyFailed("lossless round trip changed bytes", codec, shape);
+    if (codec.lossless() && decoded != voxels)
+      propertyFailed("lossless round trip changed bytes", codec, shape);
+    if (boundedWavelet) {
+      const volstream::codec::BrickError err =
+          volstream::codec::measureError(shape, voxels, decoded);
+      if (!(err.maxAbsError <= 1.0) || err.nanMismatches || err.infMismatches)
+        propertyFailed("max_error 1 exceeded", codec, shape);
+    }
   }
   return 0;
 }
