@@ -6,9 +6,12 @@
 #include <chrono>
 #include <cmath>
 #include <csetjmp>
+#include <cstring>
 #include <fstream>
 #include <random>
 #include <thread>
+
+#include <sys/socket.h>
 
 #include <fmt/format.h>
 #include <gtest/gtest.h>
@@ -16,6 +19,7 @@
 #include <boost/asio/connect.hpp>
 #include <boost/asio/write.hpp>
 #include <boost/beast/http.hpp>
+#include <boost/beast/websocket.hpp>
 
 #include <volstream/brickstore/builder.h>
 #include <volstream/brickstore/byte_source.h>
@@ -623,6 +627,82 @@ TEST(Server, SessionAndConnectionCapsComeFromTheConfig) {
   std::this_thread::sleep_for(200ms);
   Viewer again(server.port());
   EXPECT_EQ(again.openFirst().dataset.name, "phantom");
+}
+
+// A client that sends requests and never reads the replies: once its queued
+// replies pass max-queued-kb the server stops reading it, so what it can push
+// is bounded by the sockets' kernel buffers (here at most 4 MiB + 32 MiB,
+// tcp_wmem/tcp_rmem) and the server's heap does not grow with it; without
+// the cap the server would read all 128 MiB and queue ten times that in
+// replies. Another session is served meanwhile.
+TEST(Server, AClientThatNeverReadsIsStoppedAtTheQueuedBytesCap) {
+  TestDir dir;
+  ServerConfig config = phantomConfig(dir);
+  config.maxQueuedTextBytes = 4096;
+  TestServer server(std::move(config));
+  Viewer warm(server.port());  // the render thread and first allocations settle
+  warm.openFirst();
+  warm.send(protocol::ResizeMsg{protocol::ViewKind::k3d, 32, 32}, 4);
+  ASSERT_TRUE(warm.waitFinal(4));
+  const double heapBefore = testing::liveHeapBytes();
+
+  boost::asio::io_context io;
+  boost::asio::ip::tcp::socket socket(io);
+  socket.open(boost::asio::ip::tcp::v4());
+  socket.set_option(boost::asio::socket_base::receive_buffer_size(4096));
+  socket.connect({boost::asio::ip::address_v4::loopback(), server.port()});
+  {
+    boost::beast::websocket::stream<boost::asio::ip::tcp::socket&> ws(socket);
+    ws.handshake("127.0.0.1", "/ws");
+  }
+  // Masked client text frames (RFC 6455 5.2), written raw and non-blocking.
+  auto frame = [](const std::string& text) {
+    std::string f{char(0x81), char(0x80 | text.size())};
+    const char mask[4] = {0x11, 0x22, 0x33, 0x44};
+    f.append(mask, 4);
+    for (std::size_t i = 0; i < text.size(); ++i) f += char(text[i] ^ mask[i % 4]);
+    return f;
+  };
+  const std::string hello = frame(protocol::encode(protocol::ClientMessage{1, protocol::Hello{}}));
+  const std::string list =
+      frame(protocol::encode(protocol::ClientMessage{2, protocol::ListDatasets{}}));
+  ASSERT_LT(list.size(), 126u + 6);
+  std::string burst;
+  while (burst.size() < (1u << 16)) burst += list;
+  constexpr std::uint64_t kPush = std::uint64_t(128) << 20;
+  std::uint64_t sent = 0;
+  std::string pending = hello;
+  std::size_t offset = 0;
+  auto lastProgress = std::chrono::steady_clock::now();
+  while (sent < kPush && std::chrono::steady_clock::now() - lastProgress < 2s) {
+    if (offset == pending.size()) {
+      pending = burst;
+      offset = 0;
+    }
+    const ssize_t n = ::send(socket.native_handle(), pending.data() + offset,
+                             pending.size() - offset, MSG_DONTWAIT | MSG_NOSIGNAL);
+    if (n > 0) {
+      offset += std::size_t(n);
+      sent += std::uint64_t(n);
+      lastProgress = std::chrono::steady_clock::now();
+    } else {
+      ASSERT_TRUE(errno == EAGAIN || errno == EWOULDBLOCK) << std::strerror(errno);
+      std::this_thread::sleep_for(5ms);
+    }
+  }
+  const double heapGrowth = testing::liveHeapBytes() - heapBefore;
+  std::printf(
+      "  a client that never reads pushed %.1f MiB before the server stopped reading; "
+      "server heap %+.1f MiB\n",
+      double(sent) / 1048576.0, heapGrowth / 1048576.0);
+  EXPECT_LT(sent, std::uint64_t(64) << 20) << "the server kept reading a client that never reads";
+  EXPECT_LT(heapGrowth, 8.0 * 1048576.0);  // measured +0.2 MiB (4.1 MiB pushed)
+
+  // Meanwhile another session opens and renders.
+  Viewer other(server.port());
+  other.openFirst();
+  other.send(protocol::ResizeMsg{protocol::ViewKind::k3d, 32, 32}, 10);
+  EXPECT_TRUE(other.waitFinal(10));
 }
 
 // A store whose reads fail (EIO through the file-access seam) is reported and
