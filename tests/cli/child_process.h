@@ -1,7 +1,6 @@
 // A child process for the CLI tests that run programs side by side (servers,
 // clients, a proxy): its stdout read line by line, stderr to a file or the
-// test's stderr, SIGKILLed and reaped when it goes out of scope. (The same
-// class as serve_cli_test.cpp's, shared for the tests that came after it.)
+// test's stderr, SIGKILLed and reaped when it goes out of scope.
 #pragma once
 
 #include <fcntl.h>

@@ -1,11 +1,7 @@
 // `volstream serve` and `volstream-client` as a user runs them: the URL on the
 // first stdout line, an orbit and a benchmark over a real socket, the one-line
 // error contract, and exit 0 on SIGTERM.
-#include <fcntl.h>
 #include <signal.h>
-#include <spawn.h>
-#include <sys/wait.h>
-#include <unistd.h>
 
 #include <algorithm>
 #include <array>
@@ -20,10 +16,9 @@
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
+#include "child_process.h"
 #include "cli_testing.h"
 #include "test_dir.h"
-
-extern "C" char** environ;
 
 namespace {
 
@@ -31,70 +26,8 @@ using namespace std::chrono_literals;
 using volstream::testing::TestDir;
 
 using Output = volstream::testing::RunResult;
+using volstream::testing::ChildProcess;
 using volstream::testing::runCommand;
-
-// A child process (argv[0] is the program's path) whose stdout we read line
-// by line; SIGKILLed and reaped when it goes out of scope.
-class ChildProcess {
- public:
-  explicit ChildProcess(std::vector<std::string> argv) {
-    int fds[2];
-    if (::pipe(fds) != 0) throw std::runtime_error("pipe");
-    posix_spawn_file_actions_t actions;
-    posix_spawn_file_actions_init(&actions);
-    posix_spawn_file_actions_adddup2(&actions, fds[1], STDOUT_FILENO);
-    posix_spawn_file_actions_addclose(&actions, fds[0]);
-    std::vector<char*> cargv;
-    for (auto& a : argv) cargv.push_back(a.data());
-    cargv.push_back(nullptr);
-    if (posix_spawn(&pid_, argv[0].c_str(), &actions, nullptr, cargv.data(), environ) != 0)
-      throw std::runtime_error("spawn " + argv[0]);
-    posix_spawn_file_actions_destroy(&actions);
-    ::close(fds[1]);
-    out_ = ::fdopen(fds[0], "r");
-  }
-  ~ChildProcess() {
-    if (pid_ > 0) {
-      ::kill(pid_, SIGKILL);
-      ::waitpid(pid_, nullptr, 0);
-    }
-    if (out_) std::fclose(out_);
-  }
-  ChildProcess(const ChildProcess&) = delete;
-  ChildProcess& operator=(const ChildProcess&) = delete;
-
-  /// The next stdout line; empty at end of output.
-  std::string readLine() {
-    std::string line;
-    int c;
-    while ((c = std::fgetc(out_)) != EOF && c != '\n') line.push_back(char(c));
-    return line;
-  }
-  /// Sends `signal` and waits up to 10 s for the exit status (-1: killed by a
-  /// signal or no exit in time).
-  int stop(int signal) {
-    ::kill(pid_, signal);
-    return wait(std::chrono::seconds(10));
-  }
-  /// Waits up to `limit` for the exit status (-1 as above).
-  int wait(std::chrono::milliseconds limit) {
-    const auto until = std::chrono::steady_clock::now() + limit;
-    while (pid_ > 0) {
-      int st = 0;
-      if (::waitpid(pid_, &st, WNOHANG) == pid_) {
-        pid_ = -1;
-        return WIFEXITED(st) ? WEXITSTATUS(st) : -1;
-      }
-      if (std::chrono::steady_clock::now() > until) return -1;
-      std::this_thread::sleep_for(20ms);
-    }
-    return -1;
-  }
-
- private:
-  pid_t pid_ = -1;
-  FILE* out_ = nullptr;
-};
 
 // `volstream serve ARGS...`.
 struct ServeProcess : ChildProcess {

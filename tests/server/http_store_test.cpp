@@ -3,8 +3,7 @@
 // frame as the local file; a brick corrupted on the HTTP server is reported
 // and drawn degraded while another dataset is served complete; nginx stopped
 // mid-render leaves the other dataset streaming. The server here is
-// server::Server in this process, as in server_test.cpp (whose helpers are
-// copied in their minimal form: that file belongs to the core server tests).
+// server::Server in this process, as in server_test.cpp (server_testing.h).
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -28,6 +27,7 @@
 #include <volstream/server/server.h>
 
 #include "nginx_server.h"
+#include "server_testing.h"
 #include "test_dir.h"
 #include "ws_test_client.h"
 
@@ -36,28 +36,11 @@ namespace {
 
 using namespace std::chrono_literals;
 using protocol::FrameKind;
+using testing::buildPhantom;
 using testing::NginxServer;
 using testing::TestDir;
-using testing::WsTestClient;
-
-const codec::CodecRegistry& codecs() {
-  static const codec::CodecRegistry registry = codec::CodecRegistry::withBuiltins();
-  return registry;
-}
-
-// Builds `spec` (bricks of 16, apron 2) into dir/NAME.vbs.
-std::string buildPhantom(const std::filesystem::path& dir, const std::string& name,
-                         const std::string& spec) {
-  auto source = brickstore::makePhantomSource(*brickstore::parsePhantomSpec(spec));
-  brickstore::BuildOptions options;
-  options.brickSize = 16;
-  options.apron = 2;
-  options.threads = 2;
-  std::filesystem::create_directories(dir);
-  const std::string path = (dir / (name + ".vbs")).string();
-  brickstore::buildStore(*source, path, options, codecs());
-  return path;
-}
+using testing::TestServer;
+using testing::Viewer;
 
 // Every warning and error the process logs through spdlog's default logger
 // while it lives (the server and renderer report unreadable bricks there).
@@ -105,28 +88,6 @@ class LogCapture {
   std::shared_ptr<Sink> sink_;
 };
 
-// A server on a free loopback port, run on its own thread.
-class TestServer {
- public:
-  explicit TestServer(ServerConfig config) {
-    config.webRoot = VS_WEB_ROOT;
-    config.port = 0;
-    config.cpuCacheBytes = std::uint64_t{64} << 20;
-    config.gpuBudgetBytes = std::uint64_t{64} << 20;
-    server_ = std::make_unique<Server>(std::move(config));
-    thread_ = std::thread([this] { server_->run(); });
-  }
-  ~TestServer() {
-    server_->stop();
-    thread_.join();
-  }
-  std::uint16_t port() const { return server_->port(); }
-
- private:
-  std::unique_ptr<Server> server_;
-  std::thread thread_;
-};
-
 // Quality: the final frame is the converged render (no jittered frames
 // averaged), so it is the same however the frames were timed.
 protocol::QualityMsg convergedFinal() {
@@ -135,77 +96,14 @@ protocol::QualityMsg convergedFinal() {
   return quality;
 }
 
-// A protocol-speaking client: hello, open NAME, then views and their final frames.
-class Viewer {
- public:
-  Viewer(std::uint16_t port, const std::string& dataset, const std::string& path = "/ws") {
-    if (!ws_.connect(port, path)) throw std::runtime_error("cannot connect");
-    send(protocol::Hello{}, 1);
-    if (!nextText()) throw std::runtime_error("no welcome");
-    send(protocol::Open{dataset}, 2);
-    const auto opened = nextText();
-    if (!opened || !std::holds_alternative<protocol::Opened>(opened->body))
-      throw std::runtime_error("cannot open " + dataset);
-    send(convergedFinal(), 3);
-  }
-  void send(protocol::ClientBody body, std::optional<std::uint32_t> id = {}) {
-    ws_.sendText(protocol::encode(protocol::ClientMessage{id, std::move(body)}));
-  }
-  std::optional<protocol::ServerMessage> nextText(std::chrono::milliseconds timeout = 10s) {
-    const auto deadline = std::chrono::steady_clock::now() + timeout;
-    for (;;) {
-      const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(
-          deadline - std::chrono::steady_clock::now());
-      if (left <= 0ms) return std::nullopt;
-      auto m = ws_.next(left);
-      if (!m) return std::nullopt;
-      if (m->binary) {
-        onFrame(*m);
-        continue;
-      }
-      return protocol::parseServerMessage(m->text);
-    }
-  }
-  struct ReceivedFrame {
-    protocol::FrameHeader header;
-    std::vector<std::uint8_t> payload;
-  };
-  /// Frames (each acknowledged) until the final frame answering `requestId`.
-  std::optional<ReceivedFrame> waitFinal(std::uint32_t requestId,
-                                         std::chrono::milliseconds timeout = 30s) {
-    const auto deadline = std::chrono::steady_clock::now() + timeout;
-    while (std::chrono::steady_clock::now() < deadline) {
-      auto m = ws_.next(100ms);
-      if (!m) {
-        if (ws_.closed()) return std::nullopt;
-        continue;
-      }
-      if (!m->binary) continue;
-      ReceivedFrame f = onFrame(*m);
-      if (f.header.kind == FrameKind::kFinal && f.header.requestId == requestId) return f;
-    }
-    return std::nullopt;
-  }
-  /// Sends a resize (a new view) with id `id` and waits for its final frame.
-  std::optional<ReceivedFrame> view(std::uint32_t id, int width, int height,
-                                    std::chrono::milliseconds timeout = 30s) {
-    send(protocol::ResizeMsg{protocol::ViewKind::k3d, width, height}, id);
-    return waitFinal(id, timeout);
-  }
-  int frames = 0;
-
- private:
-  ReceivedFrame onFrame(const WsTestClient::Message& m) {
-    std::size_t offset = 0;
-    ReceivedFrame f;
-    f.header = protocol::decodeFrame(m.bytes, &offset);
-    f.payload.assign(m.bytes.begin() + std::ptrdiff_t(offset), m.bytes.end());
-    ++frames;
-    send(protocol::Ack{f.header.frameId});
-    return f;
-  }
-  WsTestClient ws_;
-};
+// A viewer of `dataset` whose final frames are the converged render.
+std::unique_ptr<Viewer> openViewer(std::uint16_t port, const std::string& dataset,
+                                   const std::string& path = "/ws") {
+  auto viewer = std::make_unique<Viewer>(port, path);
+  viewer->openDataset(dataset);
+  viewer->send(convergedFinal(), 3);
+  return viewer;
+}
 
 // Flips one payload byte of every stored brick below the root level of the
 // store at `path` (so whatever finer level a view wants fails its checksum,
@@ -252,15 +150,15 @@ TEST(HttpStoreServer, AStoreServedByNginxGivesTheSameFinalFramesAsTheLocalFile) 
   config.datasets.push_back({"remote", nginx.url("head.vbs"), nullptr});
   TestServer server(std::move(config));
 
-  Viewer a(server.port(), "local");
+  const auto a = openViewer(server.port(), "local");
   // The server ignores query parameters of /ws it does not know (the
   // dataset routing hint of config/nginx/volstream.conf, PROTOCOL.md).
-  Viewer b(server.port(), "remote", "/ws?dataset=remote&unknown=1");
+  const auto b = openViewer(server.port(), "remote", "/ws?dataset=remote&unknown=1");
   nginx.clearAccessLog();
   for (std::uint32_t id = 10; id < 13; ++id) {
     const int w = 64 + int(id - 10) * 40, h = 72;
-    const auto fa = a.view(id, w, h);
-    const auto fb = b.view(id, w, h);
+    const auto fa = a->view(id, w, h);
+    const auto fb = b->view(id, w, h);
     ASSERT_TRUE(fa && fb) << "no final frame for view " << id;
     EXPECT_TRUE(fa->header.complete);
     EXPECT_TRUE(fb->header.complete);
@@ -292,20 +190,20 @@ TEST(HttpStoreServer, ABrickCorruptedOnTheHttpServerIsReportedAndTheViewDegrades
   config.datasets.push_back({"bad", nginx.url("bad.vbs"), nullptr});
   {
     TestServer server(std::move(config));
-    Viewer broken(server.port(), "bad");
-    Viewer fine(server.port(), "good");
-    const auto degraded = broken.view(10, 96, 96);
+    const auto broken = openViewer(server.port(), "bad");
+    const auto fine = openViewer(server.port(), "good");
+    const auto degraded = broken->view(10, 96, 96);
     ASSERT_TRUE(degraded) << "no final frame for the corrupted store";
     EXPECT_FALSE(degraded->header.complete);
     EXPECT_GT(degraded->header.bricksDrawn, 0u) << "nothing drawn: the root should stand in";
-    const auto complete = fine.view(10, 96, 96);
+    const auto complete = fine->view(10, 96, 96);
     ASSERT_TRUE(complete);
     EXPECT_TRUE(complete->header.complete);
     // Still answering views: degraded again, the other one complete again.
-    const auto again = broken.view(11, 80, 80);
+    const auto again = broken->view(11, 80, 80);
     ASSERT_TRUE(again);
     EXPECT_FALSE(again->header.complete);
-    const auto fineAgain = fine.view(11, 80, 80);
+    const auto fineAgain = fine->view(11, 80, 80);
     ASSERT_TRUE(fineAgain);
     EXPECT_TRUE(fineAgain->header.complete);
   }
@@ -341,41 +239,41 @@ TEST(HttpStoreServer, NginxStoppedWhileServingLeavesTheOtherDatasetsStreaming) {
   config.datasets.push_back({"local", local, nullptr});
   {
     TestServer server(std::move(config));
-    Viewer remote(server.port(), "seen");
-    Viewer fine(server.port(), "local");
-    const auto before = remote.view(10, 64, 64);
+    const auto remote = openViewer(server.port(), "seen");
+    const auto fine = openViewer(server.port(), "local");
+    const auto before = remote->view(10, 64, 64);
     ASSERT_TRUE(before);
     ASSERT_TRUE(before->header.complete);
     nginx.stop();
 
     // The store not read yet: every brick fails.
-    remote.send(protocol::Open{"unseen"}, 11);
-    remote.send(convergedFinal(), 12);
-    remote.send(protocol::ResizeMsg{protocol::ViewKind::k3d, 64, 64}, 13);
+    remote->send(protocol::Open{"unseen"}, 11);
+    remote->send(convergedFinal(), 12);
+    remote->send(protocol::ResizeMsg{protocol::ViewKind::k3d, 64, 64}, 13);
     for (std::uint32_t id = 20; id < 24; ++id) {
-      const auto f = fine.view(id, 48 + int(id % 2) * 16, 64, 15s);
+      const auto f = fine->view(id, 48 + int(id % 2) * 16, 64, 15s);
       ASSERT_TRUE(f) << "the local dataset stalled while nginx was down (view " << id << ")";
       EXPECT_TRUE(f->header.complete);
     }
-    const auto degraded = remote.waitFinal(13);
+    const auto degraded = remote->waitFinal(13);
     ASSERT_TRUE(degraded) << "no final frame for the unread store with nginx down";
     EXPECT_FALSE(degraded->header.complete);
 
     // The store already read is drawn from what the server holds.
-    remote.send(protocol::Open{"seen"}, 14);
-    remote.send(convergedFinal(), 15);
-    const auto cached = remote.view(16, 64, 64);
+    remote->send(protocol::Open{"seen"}, 14);
+    remote->send(convergedFinal(), 15);
+    const auto cached = remote->view(16, 64, 64);
     ASSERT_TRUE(cached);
     EXPECT_TRUE(cached->header.complete);
 
     // Back up: after the renderer's retry back-off a new view is complete.
     nginx.start();
-    remote.send(protocol::Open{"unseen"}, 17);
-    remote.send(convergedFinal(), 18);
+    remote->send(protocol::Open{"unseen"}, 17);
+    remote->send(convergedFinal(), 18);
     bool healed = false;
     for (std::uint32_t id = 30; id < 45 && !healed; ++id) {
       std::this_thread::sleep_for(500ms);
-      const auto f = remote.view(id, 56 + int(id % 2) * 8, 64);
+      const auto f = remote->view(id, 56 + int(id % 2) * 8, 64);
       ASSERT_TRUE(f);
       healed = f->header.complete;
     }

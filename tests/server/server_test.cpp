@@ -31,6 +31,7 @@
 
 #include "bench_support.h"
 #include "fault_injection.h"
+#include "server_testing.h"
 #include "soak.h"
 #include "test_dir.h"
 #include "ws_test_client.h"
@@ -41,139 +42,12 @@ namespace {
 using namespace std::chrono_literals;
 using protocol::Errc;
 using protocol::FrameKind;
+using testing::buildPhantom;
+using testing::codecs;
 using testing::TestDir;
+using testing::TestServer;
+using testing::Viewer;
 using testing::WsTestClient;
-
-const codec::CodecRegistry& codecs() {
-  static const codec::CodecRegistry registry = codec::CodecRegistry::withBuiltins();
-  return registry;
-}
-
-std::string buildPhantom(const TestDir& dir, const std::string& name, const std::string& spec) {
-  auto source = brickstore::makePhantomSource(*brickstore::parsePhantomSpec(spec));
-  brickstore::BuildOptions options;
-  options.brickSize = 16;
-  options.apron = 2;
-  options.threads = 2;
-  const std::string path = dir.file(name + ".vbs");
-  brickstore::buildStore(*source, path, options, codecs());
-  return path;
-}
-
-// A server on a free loopback port, run on its own thread.
-class TestServer {
- public:
-  explicit TestServer(ServerConfig config, std::uint64_t gpuBudgetBytes = std::uint64_t{64} << 20) {
-    if (config.webRoot.empty()) config.webRoot = VS_WEB_ROOT;
-    config.port = 0;
-    config.cpuCacheBytes = std::uint64_t{64} << 20;
-    config.gpuBudgetBytes = gpuBudgetBytes;
-    server_ = std::make_unique<Server>(std::move(config));
-    thread_ = std::thread([this] {
-      server_->run();
-      returned_ = true;
-    });
-  }
-  ~TestServer() { stopAndJoin(); }
-  std::uint16_t port() const { return server_->port(); }
-  bool stopAndJoin(std::chrono::seconds limit = 10s) {
-    if (!thread_.joinable()) return true;
-    server_->stop();
-    const auto deadline = std::chrono::steady_clock::now() + limit;
-    while (!returned_ && std::chrono::steady_clock::now() < deadline)
-      std::this_thread::sleep_for(10ms);
-    if (!returned_) return false;
-    thread_.join();
-    return true;
-  }
-
- private:
-  std::unique_ptr<Server> server_;
-  std::thread thread_;
-  std::atomic<bool> returned_{false};
-};
-
-// A protocol-speaking client over WsTestClient.
-class Viewer {
- public:
-  explicit Viewer(std::uint16_t port) {
-    if (!ws_.connect(port)) throw std::runtime_error("cannot connect");
-  }
-  WsTestClient& ws() { return ws_; }
-
-  void send(protocol::ClientBody body, std::optional<std::uint32_t> id = {}) {
-    ws_.sendText(protocol::encode(protocol::ClientMessage{id, std::move(body)}));
-  }
-  // The next text message (frames in between are acknowledged and counted).
-  std::optional<protocol::ServerMessage> nextText(std::chrono::milliseconds timeout = 10s) {
-    const auto deadline = std::chrono::steady_clock::now() + timeout;
-    while (true) {
-      const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(
-          deadline - std::chrono::steady_clock::now());
-      if (left <= 0ms) return std::nullopt;
-      auto m = ws_.next(left);
-      if (!m) return std::nullopt;
-      if (m->binary) {
-        onFrame(*m);
-        continue;
-      }
-      return protocol::parseServerMessage(m->text);
-    }
-  }
-  // Handshake and open: returns the opened message.
-  protocol::Opened openFirst(const std::string& token = "") {
-    protocol::Hello hello;
-    hello.token = token;
-    send(hello, 1);
-    auto w = nextText();
-    if (!w || !std::holds_alternative<protocol::Welcome>(w->body))
-      throw std::runtime_error("no welcome");
-    send(protocol::ListDatasets{}, 2);
-    auto d = nextText();
-    const auto& list = std::get<protocol::Datasets>(d->body);
-    send(protocol::Open{list.datasets.at(0).name}, 3);
-    auto o = nextText();
-    return std::get<protocol::Opened>(o->body);
-  }
-  struct ReceivedFrame {
-    protocol::FrameHeader header;
-    std::vector<std::uint8_t> payload;
-  };
-  // Frames until the final frame answering `requestId` (each acknowledged).
-  std::optional<ReceivedFrame> waitFinal(std::uint32_t requestId,
-                                         std::chrono::milliseconds timeout = 30s) {
-    const auto deadline = std::chrono::steady_clock::now() + timeout;
-    while (std::chrono::steady_clock::now() < deadline) {
-      auto m = ws_.next(100ms);
-      if (!m) {
-        if (ws_.closed()) return std::nullopt;
-        continue;
-      }
-      if (!m->binary) {
-        texts.push_back(m->text);
-        continue;
-      }
-      ReceivedFrame f = onFrame(*m);
-      if (f.header.kind == FrameKind::kFinal && f.header.requestId == requestId) return f;
-    }
-    return std::nullopt;
-  }
-  ReceivedFrame onFrame(const WsTestClient::Message& m, bool ack = true) {
-    std::size_t offset = 0;
-    ReceivedFrame f;
-    f.header = protocol::decodeFrame(m.bytes, &offset);
-    f.payload.assign(m.bytes.begin() + std::ptrdiff_t(offset), m.bytes.end());
-    ++frames;
-    if (ack) send(protocol::Ack{f.header.frameId});
-    return f;
-  }
-
-  std::vector<std::string> texts;
-  int frames = 0;
-
- private:
-  WsTestClient ws_;
-};
 
 protocol::CameraMsg orbit(const protocol::Opened& o, int i, int n) {
   const render::Box3 box{{0, 0, 0},
