@@ -222,7 +222,8 @@ void GpuBrickCache::Impl::allocateAtlas(Atlas& atlas, std::uint64_t budget) {
   const auto allocate = [&](GLuint& texture, const detail::TexelFormat& texel,
                             const std::array<std::uint64_t, 3>& g) {
     if (!glCanHold3d(texel, g[0] * edge, g[1] * edge, g[2] * edge)) return false;
-    while (glGetError() != GL_NO_ERROR) {
+    // Earlier errors cleared (bounded: a lost context reports one forever).
+    for (int i = 0; i < 16 && glGetError() != GL_NO_ERROR; ++i) {
     }
     glCreateTextures(GL_TEXTURE_3D, 1, &texture);
     glTextureStorage3D(texture, 1, texel.internal, GLsizei(g[0] * edge), GLsizei(g[1] * edge),
