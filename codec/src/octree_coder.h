@@ -195,6 +195,34 @@ inline int neighbourClass(const OctreeLayout::Node& nd, const std::uint8_t* nonz
   return c;
 }
 
+// The walk's open sets, shared by encodeOctree and decodeOctree (both keep the
+// same state, so they choose the same contexts): per nesting level the
+// parent set's width, whether a child has reached it, the class of the last
+// sibling coded, and the node index where the set ends.
+struct OctreeWalk {
+  struct Level {
+    int parentWidth = 0;
+    std::uint8_t reached = 0, sibling = 0;
+    std::uint32_t end = 0;
+  };
+  std::vector<Level> levels;
+  int depth = 0;
+
+  // The root level: the brick's width over all `count` nodes.
+  void start(int maxDepth, int top, std::size_t count) {
+    levels.assign(std::size_t(maxDepth) + 1, Level{});
+    depth = 0;
+    levels[0] = {top, 0, 0, std::uint32_t(count)};
+  }
+  Level& current() { return levels[std::size_t(depth)]; }
+  // A set of width `width` whose nodes end before node `next` opens.
+  void enter(int width, std::uint32_t next) { levels[std::size_t(++depth)] = {width, 0, 0, next}; }
+  // Closes every set that ends at node `i`.
+  void leaveEnded(std::size_t i) {
+    while (depth > 0 && i == levels[std::size_t(depth)].end) --depth;
+  }
+};
+
 /// Encodes `q` (plan.dims voxels, |q| < 2^kMaxOctreeWidth) into `out`; returns
 /// the brick's width (0: all zero, and then nothing is written).
 template <typename I>
@@ -222,23 +250,19 @@ int encodeOctree(const WaveletPlan& plan, const I* q, std::vector<std::uint8_t>&
 
   RangeEncoder enc(out);
   OctreeModels models;
-  std::vector<int> parentWidth(std::size_t(layout.depth) + 1);
-  std::vector<std::uint8_t> reached(std::size_t(layout.depth) + 1);
-  std::vector<std::uint32_t> end(std::size_t(layout.depth) + 1);
-  std::vector<std::uint8_t> sibling(std::size_t(layout.depth) + 1);
+  OctreeWalk walk;
+  walk.start(layout.depth, top, count);
   const std::size_t nx = plan.dims[0], nxy = std::size_t(plan.dims[0]) * plan.dims[1];
   std::vector<std::uint8_t> nonzero(nxy * plan.dims[2]);
-  int sp = 0;
-  parentWidth[0] = top;
-  end[0] = std::uint32_t(count);
   for (std::size_t i = 0; i < count;) {
     const auto& nd = nodes[i];
-    const int P = parentWidth[std::size_t(sp)];
+    OctreeWalk::Level& set = walk.current();
+    const int P = set.parentWidth;
     const int w = width[i];
     const int bandClass = layout.bandClass[nd.band];
     const int sib = (nd.flags & OctreeLayout::kLeaf) ? neighbourClass(nd, nonzero.data(), nx, nxy)
-                                                     : sibling[std::size_t(sp)];
-    if (!((nd.flags & OctreeLayout::kLast) && !reached[std::size_t(sp)])) {
+                                                     : set.sibling;
+    if (!((nd.flags & OctreeLayout::kLast) && !set.reached)) {
       // The width in unary from P: "w < P - k" for k = 0, 1, ... (SPECK's
       // significance tests of this set from plane P - 1 down).
       const int d = P - w;
@@ -248,8 +272,8 @@ int encodeOctree(const WaveletPlan& plan, const I* q, std::vector<std::uint8_t>&
         if (!more) break;
       }
     }
-    if (w == P) reached[std::size_t(sp)] = 1;
-    sibling[std::size_t(sp)] = w > 0 ? 2 : 1;
+    if (w == P) set.reached = 1;
+    set.sibling = w > 0 ? 2 : 1;
     if (w == 0) {
       i = nd.next;
     } else if (nd.flags & OctreeLayout::kLeaf) {
@@ -264,15 +288,11 @@ int encodeOctree(const WaveletPlan& plan, const I* q, std::vector<std::uint8_t>&
       nonzero[nd.voxel] = 1;
       ++i;
     } else {
-      ++sp;
-      parentWidth[std::size_t(sp)] = w;
-      reached[std::size_t(sp)] = 0;
-      sibling[std::size_t(sp)] = 0;
-      end[std::size_t(sp)] = nd.next;
+      walk.enter(w, nd.next);
       ++i;
       continue;
     }
-    while (sp > 0 && i == end[std::size_t(sp)]) --sp;
+    walk.leaveEnded(i);
   }
   enc.finish();
   return top;
@@ -292,36 +312,26 @@ bool decodeOctree(const WaveletPlan& plan, int top, const std::uint8_t* data, st
   const std::size_t count = nodes.size();
   OctreeModels models;
   // The nesting is bounded by the shape (every split halves an extent >= 2).
-  thread_local std::vector<int> parentWidth;
-  thread_local std::vector<std::uint8_t> reached;
-  thread_local std::vector<std::uint32_t> end;
-  thread_local std::vector<std::uint8_t> sibling;
+  thread_local OctreeWalk walk;
   thread_local std::vector<std::uint8_t> nonzero;
+  walk.start(layout.depth, top, count);
   const std::size_t nx = plan.dims[0], nxy = std::size_t(plan.dims[0]) * plan.dims[1];
   nonzero.assign(nxy * plan.dims[2], 0);
-  parentWidth.resize(std::size_t(layout.depth) + 1);
-  reached.resize(std::size_t(layout.depth) + 1);
-  end.resize(std::size_t(layout.depth) + 1);
-  sibling.resize(std::size_t(layout.depth) + 1);
-  int sp = 0;
-  sibling[0] = 0;
-  parentWidth[0] = top;
-  reached[0] = 0;
-  end[0] = std::uint32_t(count);
   for (std::size_t i = 0; i < count;) {
     const auto& nd = nodes[i];
-    const int P = parentWidth[std::size_t(sp)];
+    OctreeWalk::Level& set = walk.current();
+    const int P = set.parentWidth;
     const int bandClass = layout.bandClass[nd.band];
     int w = P;
     const int sib = (nd.flags & OctreeLayout::kLeaf) ? neighbourClass(nd, nonzero.data(), nx, nxy)
-                                                     : sibling[std::size_t(sp)];
-    if (!((nd.flags & OctreeLayout::kLast) && !reached[std::size_t(sp)])) {
+                                                     : set.sibling;
+    if (!((nd.flags & OctreeLayout::kLast) && !set.reached)) {
       int k = 0;
       while (k < P && dec.bit(models.width(nd.ctx, bandClass, k, P, sib))) ++k;
       w = P - k;
     }
-    if (w == P) reached[std::size_t(sp)] = 1;
-    sibling[std::size_t(sp)] = w > 0 ? 2 : 1;
+    if (w == P) set.reached = 1;
+    set.sibling = w > 0 ? 2 : 1;
     if (w == 0) {
       i = nd.next;
     } else if (nd.flags & OctreeLayout::kLeaf) {
@@ -335,15 +345,11 @@ bool decodeOctree(const WaveletPlan& plan, int top, const std::uint8_t* data, st
       emit(std::size_t(nd.band), std::size_t(nd.voxel), m, negative);
       ++i;
     } else {
-      ++sp;
-      parentWidth[std::size_t(sp)] = w;
-      reached[std::size_t(sp)] = 0;
-      sibling[std::size_t(sp)] = 0;
-      end[std::size_t(sp)] = nd.next;
+      walk.enter(w, nd.next);
       ++i;
       continue;
     }
-    while (sp > 0 && i == end[std::size_t(sp)]) --sp;
+    walk.leaveEnded(i);
   }
   return dec.finishedExactly();
 }
