@@ -330,9 +330,7 @@ TEST_F(HttpStore, AnObjectReplacedAfterOpeningIsReportedAndNeverMixed) {
       << err.toString();
   EXPECT_EQ(err.code, Condition::kIoFailed);
   // nginx refused the read because of If-Match: no byte of the new version moved.
-  const auto log = nginx_.accessLog();
-  ASSERT_FALSE(log.empty());
-  EXPECT_NE(log.back().find(" 412 "), std::string::npos) << log.back();
+  EXPECT_NE(nginx_.awaitLogLine(" 412 "), "") << "no 412 in the access log";
   // A fresh open sees the new version.
   const auto again = Store::open(nginx_.url("good.vbs"), codecs_);
   EXPECT_NE(again->source().identity(), before);
@@ -424,8 +422,7 @@ TEST_F(HttpStore, APrefetchOfAdjacentBricksIsCoalescedIntoFewerRequestsWithTheSa
     }
     // The payloads lie back to back, so the requests carry exactly their bytes.
     EXPECT_EQ(body, payload);
-    const auto ranges = loggedRanges(nginx_.accessLog());
-    EXPECT_EQ(nginx_.requestCount(std::size_t(sent)), sent);
+    const auto ranges = loggedRanges(nginx_.accessLog(std::size_t(sent)));
     EXPECT_EQ(ranges.size(), sent);
     if (maxBytes == 0) {
       EXPECT_EQ(sent, stored_.size());
@@ -501,7 +498,7 @@ TEST_F(HttpStore, ConcurrentReadsShareABoundedPoolOfKeepAliveConnections) {
   EXPECT_EQ(mismatches, 0);
   const std::uint64_t requests = source->stats().requests - before;
   EXPECT_GE(requests, std::uint64_t(kThreads) * stored_.size() - 8);  // tail hits aside
-  const auto log = nginx_.accessLog();
+  const auto log = nginx_.accessLog(std::size_t(requests) - 3);
   std::set<std::string> connections;
   for (const std::string& line : log) connections.insert(line.substr(line.rfind(' ') + 1));
   EXPECT_LE(connections.size(), 3u);  // at most maxConnections, each kept alive
@@ -546,7 +543,7 @@ TEST(HttpsStore, ReadsOverTlsAndHttp2AndRejectsAnUnknownCertificate) {
     ASSERT_EQ(a, b) << key.toString();
     ++stored;
   }
-  const auto log = nginx.accessLog();
+  const auto log = nginx.accessLog(stored + 1);
   ASSERT_GT(log.size(), stored);
   for (const std::string& line : log)
     EXPECT_NE(line.find(" HTTP/2.0 206 "), std::string::npos) << line;
@@ -561,7 +558,7 @@ TEST_F(HttpStore, S3SigningSignsEveryRequestWithTheEnvironmentsCredentials) {
   HttpOptions o = HttpOptions::fromEnvironment();
   o.tailBytes = 1024;
   expectSameBricks(*openRemote("good.vbs", o));  // a signed request per brick
-  const auto log = nginx_.accessLog();
+  const auto log = nginx_.accessLog(stored_.size() + 1);
   ASSERT_GT(log.size(), stored_.size());
   for (const std::string& line : log) {
     EXPECT_NE(line.find("AWS4-HMAC-SHA256 Credential=AKIDVOLSTREAMTEST/"), std::string::npos)

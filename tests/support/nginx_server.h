@@ -37,6 +37,7 @@
 #include <sstream>
 #include <stdexcept>
 #include <string>
+#include <string_view>
 #include <thread>
 #include <vector>
 
@@ -184,24 +185,38 @@ class NginxServer {
   /// The access log's lines, one per request nginx finished: `METHOD URI
   /// PROTOCOL STATUS "RANGE" BYTES "AUTHORIZATION" CONNECTION UPSTREAM "ARGS"`
   /// (UPSTREAM: the proxied-to addresses, "-" when not proxied).
-  std::vector<std::string> accessLog() const {
-    std::vector<std::string> lines;
-    std::ifstream f(dir_ / "access.log");
-    for (std::string line; std::getline(f, line);)
-      if (!line.empty()) lines.push_back(line);
+  /// The access log's lines. nginx logs a request just after its last byte is
+  /// sent, so a client can see its response before the line exists: this
+  /// waits up to `timeout` for at least `atLeast` lines.
+  std::vector<std::string> accessLog(
+      std::size_t atLeast = 0,
+      std::chrono::milliseconds timeout = std::chrono::milliseconds(2000)) const {
+    const auto until = std::chrono::steady_clock::now() + timeout;
+    std::vector<std::string> lines = readAccessLog();
+    while (lines.size() < atLeast && std::chrono::steady_clock::now() < until) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(5));
+      lines = readAccessLog();
+    }
     return lines;
   }
+  /// The last logged line containing `needle`, waiting up to `timeout` for
+  /// it; empty if none appears.
+  std::string awaitLogLine(std::string_view needle, std::chrono::milliseconds timeout =
+                                                        std::chrono::milliseconds(2000)) const {
+    const auto until = std::chrono::steady_clock::now() + timeout;
+    for (;;) {
+      const auto lines = readAccessLog();
+      for (auto it = lines.rbegin(); it != lines.rend(); ++it)
+        if (it->find(needle) != std::string::npos) return *it;
+      if (std::chrono::steady_clock::now() >= until) return {};
+      std::this_thread::sleep_for(std::chrono::milliseconds(5));
+    }
+  }
   /// Requests in the access log; waits up to `timeout` for at least `atLeast`
-  /// of them (nginx logs a request just after its last byte is sent).
+  /// of them.
   std::size_t requestCount(std::size_t atLeast = 0, std::chrono::milliseconds timeout =
                                                         std::chrono::milliseconds(1000)) const {
-    const auto until = std::chrono::steady_clock::now() + timeout;
-    std::size_t n = accessLog().size();
-    while (n < atLeast && std::chrono::steady_clock::now() < until) {
-      std::this_thread::sleep_for(std::chrono::milliseconds(5));
-      n = accessLog().size();
-    }
-    return n;
+    return accessLog(atLeast, timeout).size();
   }
   /// Empties the access log (nginx appends with O_APPEND, so truncating is safe).
   void clearAccessLog() const { std::ofstream(dir_ / "access.log", std::ios::trunc); }
@@ -215,6 +230,14 @@ class NginxServer {
   }
 
  private:
+  std::vector<std::string> readAccessLog() const {
+    std::vector<std::string> lines;
+    std::ifstream f(dir_ / "access.log");
+    for (std::string line; std::getline(f, line);)
+      if (!line.empty()) lines.push_back(line);
+    return lines;
+  }
+
   void writeConfig() const {
     const std::string d = dir_.string();
     std::ofstream c(dir_ / "nginx.conf", std::ios::trunc);
