@@ -1,9 +1,11 @@
 // Built-in phantoms. Each is an analytic function on [-1,1]^3 (phantomValue);
-// the source samples it at voxel centres, culling per row so that empty space
-// costs a memset and a 4096^3 phantom streams without ever being held.
+// the source samples it at voxel centres (Shepp-Logan: averages it over each
+// voxel, see kSheppSubsamples), culling per row so that empty space costs a
+// memset and a 4096^3 phantom streams without ever being held.
 #include <volstream/brickstore/phantom.h>
 
 #include <algorithm>
+#include <array>
 #include <charconv>
 #include <cmath>
 #include <cstring>
@@ -77,6 +79,41 @@ double sheppLogan(double x, double y, double z) {
   return std::clamp(v, 0.0, 1.0);
 }
 
+// A Shepp-Logan voxel is the mean of sheppLogan() over kSheppSubsamples^3
+// points spread evenly in the voxel, at offsets (2k + 1 - S) / (S n) from its
+// centre: the partial-volume effect a scanner records. Sampled at the centre
+// alone, each ellipsoid's surface is a staircase of voxel terraces that any
+// renderer shows as concentric rings around the ellipsoid's axis.
+constexpr int kSheppSubsamples = 4;
+
+// The fraction of a voxel's subsamples inside ellipsoid `p` (centre x, y, z;
+// subsample offsets up to h from it on each axis). Away from the surface every
+// subsample is on the same side as the centre, and the count is skipped: the
+// scaled radius sqrt(q) moves by at most |offset| / (smallest semi-axis).
+double fractionInside(const PreparedEllipsoid& p, double x, double y, double z,
+                      const std::array<double, 3>& h) {
+  const double dx = x - p.e.x0, dy = y - p.e.y0, dz = z - p.e.z0;
+  const double u = dx * p.cosPhi + dy * p.sinPhi;
+  const double v = -dx * p.sinPhi + dy * p.cosPhi;
+  const double r = std::sqrt(u * u * p.invA2 + v * v * p.invB2 + dz * dz * p.invC2);
+  const double reach =
+      std::sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]) / std::min({p.e.a, p.e.b, p.e.c}) * 1.001 +
+      1e-12;
+  if (r + reach < 1.0) return 1.0;
+  if (r - reach > 1.0) return 0.0;
+  constexpr int S = kSheppSubsamples;
+  int inside = 0;
+  for (int k = 0; k < S; ++k) {
+    const double sz = z + h[2] * double(2 * k + 1 - S) / double(S - 1);
+    for (int j = 0; j < S; ++j) {
+      const double sy = y + h[1] * double(2 * j + 1 - S) / double(S - 1);
+      for (int i = 0; i < S; ++i)
+        inside += insideEllipsoid(p, x + h[0] * double(2 * i + 1 - S) / double(S - 1), sy, sz);
+    }
+  }
+  return double(inside) / double(S * S * S);
+}
+
 // ---------------------------------------------------------------------------
 // Marschner & Lobb, "An evaluation of reconstruction filters for volume
 // rendering" (1994), eq. 1-2, f_M = 6, alpha = 0.25.
@@ -105,7 +142,9 @@ std::uint64_t mix64(std::uint64_t v) {  // splitmix64 finaliser
   return v ^ (v >> 31);
 }
 
-double unitHash(std::uint64_t v) { return double(mix64(v) >> 11) * (1.0 / 9007199254740992.0); }
+double unitHash(std::uint64_t v) {
+  return double(mix64(v) >> 11) * (1.0 / 9007199254740992.0);
+}
 
 struct Blob {
   double x, y, z, r;
@@ -125,7 +164,8 @@ const std::vector<Blob>& cloudBlobs() {
 }
 
 double latticeValue(std::int64_t i, std::int64_t j, std::int64_t k) {
-  return unitHash(std::uint64_t(i) * 0x8CB92BA72F3D8DD7ull ^ std::uint64_t(j) * 0xD6E8FEB86659FD93ull ^
+  return unitHash(std::uint64_t(i) * 0x8CB92BA72F3D8DD7ull ^
+                  std::uint64_t(j) * 0xD6E8FEB86659FD93ull ^
                   std::uint64_t(k) * 0xA0761D6478BD642Full);
 }
 
@@ -160,8 +200,8 @@ struct CloudNoiseCache {
 };
 
 double cloudBlobDensity(const Blob& b, double x, double y, double z, CloudNoiseCache& cache) {
-  const double d2 = ((x - b.x) * (x - b.x) + (y - b.y) * (y - b.y) + (z - b.z) * (z - b.z)) /
-                    (b.r * b.r);
+  const double d2 =
+      ((x - b.x) * (x - b.x) + (y - b.y) * (y - b.y) + (z - b.z) * (z - b.z)) / (b.r * b.r);
   if (d2 >= 1.0) return 0.0;
   const double falloff = (1.0 - d2) * (1.0 - d2);
   const double n = 0.5 * valueNoise(8 * x, 8 * y, 8 * z, cache.octave[0]) +
@@ -179,16 +219,16 @@ double cloud(double x, double y, double z) {
 
 // ---------------------------------------------------------------------------
 
-double voxelCentre(std::uint64_t i, std::uint64_t n) { return (2.0 * double(i) + 1.0) / double(n) - 1.0; }
+double voxelCentre(std::uint64_t i, std::uint64_t n) {
+  return (2.0 * double(i) + 1.0) / double(n) - 1.0;
+}
 
 // Index range [lo, hi) of voxel centres that may lie within [c - r, c + r]; one
 // voxel of slack on each side, so the pointwise test inside stays authoritative.
 std::pair<std::uint64_t, std::uint64_t> candidateRange(double c, double r, std::uint64_t n) {
   const double lo = ((c - r + 1.0) * double(n) - 1.0) / 2.0 - 1.0;
   const double hi = ((c + r + 1.0) * double(n) - 1.0) / 2.0 + 2.0;
-  const auto clampIndex = [n](double v) {
-    return std::uint64_t(std::clamp(v, 0.0, double(n)));
-  };
+  const auto clampIndex = [n](double v) { return std::uint64_t(std::clamp(v, 0.0, double(n))); };
   return {clampIndex(std::floor(lo)), clampIndex(std::ceil(hi))};
 }
 
@@ -220,8 +260,8 @@ class PhantomSource final : public VolumeSource {
       radial_.resize(spec.dims.x * spec.dims.y);
       for (std::uint64_t y = 0; y < spec.dims.y; ++y)
         for (std::uint64_t x = 0; x < spec.dims.x; ++x)
-          radial_[y * spec.dims.x + x] = marschnerLobbRadial(voxelCentre(x, spec.dims.x),
-                                                             voxelCentre(y, spec.dims.y));
+          radial_[y * spec.dims.x + x] =
+              marschnerLobbRadial(voxelCentre(x, spec.dims.x), voxelCentre(y, spec.dims.y));
     }
   }
 
@@ -253,21 +293,25 @@ class PhantomSource final : public VolumeSource {
     std::fill(row_.begin(), row_.end(), 0.0);
     switch (spec_.kind) {
       case PhantomKind::kSheppLogan: {
+        // Subsample offsets reach h = (S - 1) / (S n) from the centre per axis.
+        constexpr double spread = double(kSheppSubsamples - 1) / double(kSheppSubsamples);
+        const std::array<double, 3> h{spread / double(d.x), spread / double(d.y),
+                                      spread / double(d.z)};
         for (const PreparedEllipsoid& p : sheppEllipsoids()) {
           const Ellipsoid& e = p.e;
           const double reach = std::max(e.a, e.b);
-          if (std::abs(z - e.z0) > e.c || std::abs(y - e.y0) > reach) continue;
+          if (std::abs(z - e.z0) > e.c + h[2] || std::abs(y - e.y0) > reach + h[1]) continue;
           auto [lo, hi] = candidateRange(e.x0, reach, d.x);
           for (std::uint64_t x = lo; x < hi; ++x)
-            if (insideEllipsoid(p, voxelCentre(x, d.x), y, z)) row_[x] += e.rho;
+            row_[x] += e.rho * fractionInside(p, voxelCentre(x, d.x), y, z, h);
         }
         for (double& v : row_) v = std::clamp(v, 0.0, 1.0);
         break;
       }
       case PhantomKind::kMarschnerLobb:
         for (std::uint64_t x = 0; x < d.x; ++x) {
-          const double radial = radial_.empty() ? marschnerLobbRadial(voxelCentre(x, d.x), y)
-                                                : radial_[yi * d.x + x];
+          const double radial =
+              radial_.empty() ? marschnerLobbRadial(voxelCentre(x, d.x), y) : radial_[yi * d.x + x];
           row_[x] = marschnerLobbFromRadial(radial, z);
         }
         break;
@@ -294,9 +338,12 @@ class PhantomSource final : public VolumeSource {
 
 std::string_view toString(PhantomKind kind) {
   switch (kind) {
-    case PhantomKind::kSheppLogan: return "shepp-logan";
-    case PhantomKind::kMarschnerLobb: return "marschner-lobb";
-    case PhantomKind::kCloud: return "cloud";
+    case PhantomKind::kSheppLogan:
+      return "shepp-logan";
+    case PhantomKind::kMarschnerLobb:
+      return "marschner-lobb";
+    case PhantomKind::kCloud:
+      return "cloud";
   }
   return "?";
 }
@@ -324,7 +371,8 @@ std::optional<PhantomSpec> parsePhantomSpec(std::string_view spec) {
   };
   std::vector<std::string_view> parts;
   std::string_view rest = spec.substr(kPrefix.size());
-  for (std::size_t pos; (pos = rest.find(':')) != std::string_view::npos; rest.remove_prefix(pos + 1))
+  for (std::size_t pos; (pos = rest.find(':')) != std::string_view::npos;
+       rest.remove_prefix(pos + 1))
     parts.push_back(rest.substr(0, pos));
   parts.push_back(rest);
   if (parts.size() < 2 || parts.size() > 3) throw fail("wrong number of fields");
@@ -354,9 +402,12 @@ std::optional<PhantomSpec> parsePhantomSpec(std::string_view spec) {
 
 double phantomValue(PhantomKind kind, double x, double y, double z) {
   switch (kind) {
-    case PhantomKind::kSheppLogan: return sheppLogan(x, y, z);
-    case PhantomKind::kMarschnerLobb: return marschnerLobbFromRadial(marschnerLobbRadial(x, y), z);
-    case PhantomKind::kCloud: return cloud(x, y, z);
+    case PhantomKind::kSheppLogan:
+      return sheppLogan(x, y, z);
+    case PhantomKind::kMarschnerLobb:
+      return marschnerLobbFromRadial(marschnerLobbRadial(x, y), z);
+    case PhantomKind::kCloud:
+      return cloud(x, y, z);
   }
   return 0;
 }
@@ -381,6 +432,8 @@ class PhantomImporter final : public Importer {
 };
 }  // namespace
 
-std::unique_ptr<Importer> makePhantomImporter() { return std::make_unique<PhantomImporter>(); }
+std::unique_ptr<Importer> makePhantomImporter() {
+  return std::make_unique<PhantomImporter>();
+}
 
 }  // namespace volstream::brickstore

@@ -43,21 +43,44 @@ TEST(PhantomSpec, RejectsMalformedSpecsWithTheReason) {
   expectError("phantom:cloud:1000000000x8x8", Errc::kDimensionsTooLarge, "per axis");
 }
 
-TEST(Phantom, SourceSamplesTheAnalyticFunctionAtVoxelCentres) {
+// Marschner-Lobb and cloud at voxel centres; Shepp-Logan averaged over 4^3
+// points per voxel (phantom.h), recomputed here by brute force.
+TEST(Phantom, SourceSamplesTheAnalyticFunctionAtVoxelCentresOrAveragesItOverTheVoxel) {
+  const auto want = [](PhantomKind kind, Dims d, std::uint64_t x, std::uint64_t y,
+                       std::uint64_t z) {
+    const auto centre = [](std::uint64_t i, std::uint64_t n) { return (2.0 * i + 1) / n - 1; };
+    if (kind != PhantomKind::kSheppLogan)
+      return phantomValue(kind, centre(x, d.x), centre(y, d.y), centre(z, d.z));
+    double sum = 0;
+    for (int k = 0; k < 4; ++k)
+      for (int j = 0; j < 4; ++j)
+        for (int i = 0; i < 4; ++i)
+          sum += phantomValue(kind, centre(x, d.x) + (2 * i - 3) / (4.0 * d.x),
+                              centre(y, d.y) + (2 * j - 3) / (4.0 * d.y),
+                              centre(z, d.z) + (2 * k - 3) / (4.0 * d.z));
+    return sum / 64;
+  };
   for (PhantomKind kind :
        {PhantomKind::kSheppLogan, PhantomKind::kMarschnerLobb, PhantomKind::kCloud}) {
-    PhantomSpec spec{kind, {37, 29, 23}, VoxelType::kF32};
+    const Dims d{37, 29, 23};
+    PhantomSpec spec{kind, d, VoxelType::kF32};
     auto source = makePhantomSource(spec);
     auto bytes = testing::readWhole(*source);
     const float* v = reinterpret_cast<const float*>(bytes.data());
-    std::size_t i = 0;
-    for (std::uint64_t z = 0; z < 23; ++z)
-      for (std::uint64_t y = 0; y < 29; ++y)
-        for (std::uint64_t x = 0; x < 37; ++x, ++i) {
-          const double want = phantomValue(kind, (2.0 * x + 1) / 37 - 1, (2.0 * y + 1) / 29 - 1,
-                                           (2.0 * z + 1) / 23 - 1);
-          ASSERT_FLOAT_EQ(v[i], float(want)) << toString(kind) << " at " << x << "," << y << "," << z;
+    std::size_t i = 0, partial = 0;
+    for (std::uint64_t z = 0; z < d.z; ++z)
+      for (std::uint64_t y = 0; y < d.y; ++y)
+        for (std::uint64_t x = 0; x < d.x; ++x, ++i) {
+          const double w = want(kind, d, x, y, z);
+          ASSERT_NEAR(v[i], w, 1e-6) << toString(kind) << " at " << x << "," << y << "," << z;
+          if (kind == PhantomKind::kSheppLogan) {
+            const double c = phantomValue(kind, (2.0 * x + 1) / d.x - 1, (2.0 * y + 1) / d.y - 1,
+                                          (2.0 * z + 1) / d.z - 1);
+            partial += std::abs(w - c) > 1e-3;
+          }
         }
+    // The surfaces really are partial: many voxels differ from their centre.
+    if (kind == PhantomKind::kSheppLogan) EXPECT_GT(partial, 1000u);
   }
 }
 

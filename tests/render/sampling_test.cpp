@@ -89,10 +89,10 @@ TransferFunction sheppTf() {
 
 // GPU pre-integration against the reference with the same method (exact
 // segments between the same samples) and against the fine post-classified
-// reference. On this phantom (ellipsoids with sharp edges) the error at a
-// 1-voxel step is the data's under-sampling (the scalar between samples is
-// not linear), which pre-integration cannot remove: it is asserted not to be
-// worse than post-classification there, and better at half a voxel. (The
+// reference. On this phantom (ellipsoids with one-voxel partial-volume edges)
+// the error at a 1-voxel step is the data's under-sampling (the scalar between
+// samples is not linear), which pre-integration cannot remove: it is asserted
+// not to be worse than post-classification there, and better at half a voxel. (The
 // issue's target on a CT volume is measured in render_bench.)
 TEST(Preintegration, GpuMatchesThePreintegratedReferenceAndIsNoLessAccurate) {
   PhantomScene scene("phantom:shepp-logan:48x48x48:u8", 16);
@@ -129,9 +129,11 @@ TEST(Preintegration, GpuMatchesThePreintegratedReferenceAndIsNoLessAccurate) {
       dPost05.toString().c_str(), dRefPre.toString().c_str(), dRefPre05.toString().c_str(),
       sameMethod.toString().c_str());
   EXPECT_GT(pre1.stats.preintegrationTablesBuilt, 0u);
-  // Stated bounds (measured 2026-12-17: 69.8 dB; 36.3 / 36.1 dB; 45.5 / 46.9
-  // dB at half a voxel, where the exact CPU pre-integration scores the same
-  // as the GPU's: the method's, not the table's, difference on this phantom).
+  // Stated bounds (measured 2026-12-18: 68.4 dB; 42.9 / 41.6 dB; 53.9 / 51.0
+  // dB at half a voxel, where the exact CPU pre-integration scores 54.1 dB:
+  // the method's, not the table's, difference on this phantom. On the
+  // centre-sampled phantom used before, whose terraced surfaces the renderer
+  // under-samples, these were 69.8; 36.3 / 36.1; 45.5 / 46.9).
   EXPECT_GT(sameMethod.psnr, 60.0);
   EXPECT_GT(dPre1.psnr, dPost1.psnr - 0.5);
   EXPECT_GT(dPre05.psnr, dPost05.psnr - 2.5);
@@ -144,7 +146,7 @@ TEST(Preintegration, GpuMatchesThePreintegratedReferenceAndIsNoLessAccurate) {
   const ImageDiff dShaded = compareImages(shadedPre.image, reference.render(camera, tf, rsShaded));
   std::printf("  shaded, GPU pre vs CPU pre at 1.0: %s\n", dShaded.toString().c_str());
   EXPECT_FALSE(anyNan(shadedPre.image));
-  EXPECT_GT(dShaded.psnr, 50.0);  // measured 55.0 dB
+  EXPECT_GT(dShaded.psnr, 45.0);  // measured 48.3 dB (55.0 on the centre-sampled phantom)
   RenderSettings iso = settings(0.5, true);
   iso.mode = RenderMode::kIso;
   RenderSettings isoPost = iso;
@@ -201,15 +203,16 @@ TEST(Preintegration, StepOpaqueAndTinyStepTransferFunctionsStayFiniteAndAccurate
     double step;
     double minPsnr;
   };
-  // Stated bounds (measured: step 31.5, opaque 29.2, opaque 1/64 43.7, step
-  // 1/64 64.0 dB). At 1/64 voxel the opaque function's corrected opacity
+  // Stated bounds (measured 2026-12-18: step 34.1, opaque 35.5, opaque 1/64
+  // 45.7, step 1/64 58.8 dB; on the centre-sampled phantom used before: 31.5,
+  // 29.2, 43.7, 64.0). At 1/64 voxel the opaque function's corrected opacity
   // 1 - (1 - a)^(1/64) jumps from 0.07 to 1 as a goes from 0.99 to 1: the
   // 256^2 table's bilinear cell blurs that (post-classification's 4096-entry
   // table less so), so there pre-integration is only asserted finite and
   // within 40 dB.
   for (const Case& c : {Case{"step", step, 1.0, 30.0}, Case{"opaque", opaque, 1.0, 28.0},
                         Case{"opaque tiny steps", opaque, 1.0 / 64, 40.0},
-                        Case{"step tiny steps", step, 1.0 / 64, 60.0}}) {
+                        Case{"step tiny steps", step, 1.0 / 64, 55.0}}) {
     ReferenceSettings rs{kSize, kSize};
     rs.stepVoxels = std::min(c.step, 0.125);
     const Image truth = reference.render(camera, c.tf, rs);

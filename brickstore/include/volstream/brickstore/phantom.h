@@ -32,7 +32,11 @@ struct PhantomSpec {
 std::optional<PhantomSpec> parsePhantomSpec(std::string_view spec);
 
 /// The phantom's value at normalised position p in [-1,1]^3 (voxel centres map
-/// to (2i+1)/n - 1), in [0,1]. This is the analytic definition the source samples.
+/// to (2i+1)/n - 1), in [0,1]. This is the analytic definition the source
+/// samples: at voxel centres for Marschner-Lobb and cloud; for Shepp-Logan
+/// (piecewise constant) a voxel holds its mean over the 4x4x4 points at offsets
+/// (2k-3)/(4n), k = 0..3, from the centre on each axis (partial volume, as a
+/// scanner records it; centre samples alone terrace every ellipsoid surface).
 double phantomValue(PhantomKind kind, double x, double y, double z);
 
 /// A source generating the phantom; values in [0,1] are scaled to the type's
