@@ -8,6 +8,7 @@ add_library(volstream_codec
   src/vq_codec.cpp
   src/wavelet_codec.cpp
   src/wavelet_transform.cpp
+  src/worker_pool.cpp
   src/zfp_codec.cpp
   src/zstd_codec.cpp
   src/zstd_frame.cpp

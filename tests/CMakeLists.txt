@@ -43,6 +43,12 @@ if(VS_BUILD_TESTS)
       codec/zfp_codec_test.cpp
     LIBS volstream::codec zfp::zfp)
 
+  # The worker pool shared by the builder and trainers; its own binary so that
+  # scripts/test can run it under ThreadSanitizer cheaply.
+  vs_add_test_binary(worker_pool_tests LABEL codec
+    SOURCES codec/worker_pool_test.cpp
+    LIBS volstream::codec)
+
   # Codec bounds on real MRI data: needs brickstore's importers, so it is its own
   # binary (codec_tests link only what codec may use); skips without mricron-data.
   vs_add_test_binary(codec_realdata_tests LABEL codec

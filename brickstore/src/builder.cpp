@@ -42,6 +42,7 @@
 #include <volstream/brickstore/store.h>
 #include <volstream/brickstore/volume_stats.h>
 #include <volstream/codec/check.h>
+#include <volstream/codec/worker_pool.h>
 
 #include "file_io.h"
 #include "store_format.h"
@@ -51,6 +52,7 @@ namespace volstream::brickstore {
 namespace {
 
 using Clock = std::chrono::steady_clock;
+using codec::WorkerPool;
 
 template <typename T>
 bool isFiniteValue(T v) {
@@ -95,43 +97,6 @@ struct Slice {
 struct BrickResult {
   BrickInfo info;
   std::vector<std::byte> payload;
-};
-
-class WorkerPool {
- public:
-  explicit WorkerPool(int threads) : threads_(std::max(1, threads)) {}
-  /// Runs fn(index) for index in [0, count) on up to threads_ threads; rethrows
-  /// the first exception.
-  template <typename F>
-  void parallelFor(std::size_t count, F&& fn) {
-    if (threads_ == 1 || count <= 1) {
-      for (std::size_t i = 0; i < count; ++i) fn(i);
-      return;
-    }
-    std::atomic<std::size_t> next{0};
-    std::exception_ptr error;
-    std::mutex errorMutex;
-    auto work = [&] {
-      for (std::size_t i; (i = next.fetch_add(1)) < count;) {
-        try {
-          fn(i);
-        } catch (...) {
-          std::lock_guard lock(errorMutex);
-          if (!error) error = std::current_exception();
-          next = count;
-        }
-      }
-    };
-    std::vector<std::jthread> pool;
-    for (int t = 1; t < std::min<int>(threads_, int(count)); ++t) pool.emplace_back(work);
-    work();
-    pool.clear();
-    if (error) std::rethrow_exception(error);
-  }
-  int threads() const { return threads_; }
-
- private:
-  int threads_;
 };
 
 template <typename T>
@@ -654,6 +619,8 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
   }
   const int threads = options.threads > 0 ? options.threads
                                           : int(std::max(1u, std::thread::hardware_concurrency()));
+  // One pool for the whole build: training, the build pass and the error pass.
+  WorkerPool pool(threads);
   const std::uint64_t rowBytes = std::uint64_t(layout.bricksPerAxis(0)[0]) *
                                  layout.bricksPerAxis(0)[1] * layout.storedVoxels() *
                                  codec::bytesPerVoxel(desc.type);
@@ -706,13 +673,12 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
           },
           cancel);
     });
-    codec = codec->trained({desc.type, request->blockEdge, blocks, threads});
+    codec = codec->trained({desc.type, request->blockEdge, blocks, &pool});
     codecStates.push_back({entry->numericId, codec->state()});
   }
 
   detail::StoreWriter writer(outPath, layout,
                              options.fileSystem ? *options.fileSystem : localFileSystem());
-  WorkerPool pool(threads);
   BuildSummary summary;
   StoreHeader header;
   header.dims = desc.dims;

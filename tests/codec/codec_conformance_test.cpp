@@ -255,7 +255,8 @@ std::unique_ptr<Codec> trainedForSuite(const CodecConfig& config, const Codec& u
                             brick.begin() + std::ptrdiff_t((i + 1) * w));
             }
     }
-    const Bytes state = untrained.trained({type, request.blockEdge, blocks, 2})->state();
+    WorkerPool pool(2);
+    const Bytes state = untrained.trained({type, request.blockEdge, blocks, &pool})->state();
     it = states.emplace(key, state).first;
   }
   return registry.createFromState(registry.find(untrained.id())->numericId, it->second);

@@ -134,7 +134,8 @@ std::unique_ptr<Codec> trainedVq(VoxelType type, const std::vector<Bytes>& brick
                                  const CodecParams& params = {}, int threads = 2) {
   const auto untrained = CodecRegistry::withBuiltins().create("vq", params);
   const Bytes sample = blocksOf(bricks, type);
-  return untrained->trained({type, 4, sample, threads});
+  WorkerPool pool(threads);
+  return untrained->trained({type, 4, sample, &pool});
 }
 
 /// A mixed training set: smooth, head-like and step bricks.
@@ -346,7 +347,7 @@ TEST(VqCodec, LargeCodebooksUseSixteenBitIndicesAndSurviveTinySamples) {
   sample.resize(300 * 64);
   const auto codec = CodecRegistry::withBuiltins()
                          .create("vq", {{"codebook", "4096"}, {"zstd", "0"}})
-                         ->trained({VoxelType::kU8, 4, sample, 2});
+                         ->trained({VoxelType::kU8, 4, sample});
   EXPECT_EQ(codec->state().size(), 16u + 4u * (4096 * 8 + 4096 * 64));
   const Bytes voxels = fieldBrick(shape, [](double x, double y, double) { return (x + y) / 22; });
   const Bytes payload = codec->encode(shape, voxels);
@@ -580,13 +581,13 @@ TEST(VqState, RejectsTrainingSamplesOfAnotherBlockEdge) {
   const auto codec = CodecRegistry::withBuiltins().create("vq");
   const Bytes sample(8 * 8 * 8);
   try {
-    codec->trained({VoxelType::kU8, 8, sample, 1});
+    codec->trained({VoxelType::kU8, 8, sample});
     ADD_FAILURE() << "accepted 8^3 blocks";
   } catch (const CodecError& e) {
     EXPECT_EQ(e.code(), Errc::kBadParameter) << e.what();
   }
   try {
-    CodecRegistry::withBuiltins().create("zstd")->trained({VoxelType::kU8, 4, Bytes(64), 1});
+    CodecRegistry::withBuiltins().create("zstd")->trained({VoxelType::kU8, 4, Bytes(64)});
     ADD_FAILURE() << "zstd trained";
   } catch (const CodecError& e) {
     EXPECT_EQ(e.code(), Errc::kBadParameter) << e.what();

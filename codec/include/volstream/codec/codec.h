@@ -16,6 +16,7 @@
 #include <vector>
 
 #include <volstream/codec/voxel_type.h>
+#include <volstream/codec/worker_pool.h>
 
 namespace volstream::codec {
 
@@ -53,7 +54,9 @@ struct TrainingSample {
   VoxelType type = VoxelType::kU8;
   std::uint32_t blockEdge = 0;
   std::span<const std::byte> voxels;
-  int threads = 1;  ///< worker threads the trainer may use; results do not depend on it
+  /// Worker threads the trainer may use (null: the calling thread alone);
+  /// results do not depend on the pool's size.
+  WorkerPool* pool = nullptr;
 
   std::size_t blockBytes() const {
     return std::size_t(blockEdge) * blockEdge * blockEdge * bytesPerVoxel(type);
