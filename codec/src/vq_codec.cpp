@@ -17,6 +17,7 @@
 // |-----------|-----------------|---------|------------------------------------------|
 // | codebook  | 256, 1024, 4096 | 256     | entries per codebook (16-bit indices > 256) |
 // | zstd      | 0, 1            | 1       | zstd over the index arrays when it is smaller |
+// | iterations | 1 .. 100       | 6       | LBG iterations per codebook (fewer on convergence) |
 //
 // NaN and +-Inf voxels (f32) are stored exactly in a run list beside the
 // blocks; inside a block they are replaced by the mean of its finite voxels
@@ -57,7 +58,10 @@ constexpr std::uint8_t kStateVersion = 1;
 constexpr std::uint32_t kNarrowIndexLimit = 256;  // codebooks up to this size use 8-bit indices
 constexpr std::uint32_t kCodebookSizes[] = {256, 1024, 4096};
 constexpr std::size_t kMaxTrainingBlocks = 65536;
-constexpr int kMaxLbgIterations = 20;
+// LBG iterations by default. On ch2better (codebook 4096, 2 threads) 6
+// instead of 20 halve the training time (14 -> 7 s) for +0.005 RMS error at
+// level 0 (2.990 -> 2.995); scripts/vq-bench prints the rows for three volumes.
+constexpr int kDefaultLbgIterations = 6;
 constexpr double kLbgConvergence = 1e-4;  // stop when distortion improves by less (relative)
 constexpr int kPowerIterations = 8;
 constexpr std::size_t kAssignChunk = 2048;  // vectors per parallel work item
@@ -99,37 +103,92 @@ float toFloatClamped(double v) {
   return float(std::clamp(v, -kMax, kMax));
 }
 
+// ---------------------------------------------------------------------------
+// Nearest codeword. The result is the full search's: the entry with the least
+// squared distance summed in f32 in chunks of 8 (the order fixes the value),
+// ties to the lowest index. Entries are visited in order of their norm's
+// distance from the query's, outward from it: (|v| - |e|)^2 <= |v - e|^2
+// bounds every entry not yet visited, so the search stops once that bound
+// exceeds the best distance. The bound is taken with a relative margin of
+// 1e-4, far above the f32 rounding of a 64-term sum (< 5e-6), so no entry the
+// full search could choose is skipped. A candidate is dropped as soon as its
+// running distance exceeds the best one (partial-distance elimination).
+template <std::size_t Dim>
+class CodebookSearch {
+ public:
+  CodebookSearch() = default;
+  /// `book` (size entries of Dim floats) must outlive the search.
+  CodebookSearch(const float* book, std::uint32_t size) : book_(book), size_(size) {
+    norm_.resize(size);
+    order_.resize(size);
+    std::vector<double> norms(size);
+    for (std::uint32_t k = 0; k < size; ++k) {
+      double n2 = 0;
+      for (std::size_t c = 0; c < Dim; ++c) n2 += double(book[k * Dim + c]) * book[k * Dim + c];
+      norms[k] = std::sqrt(n2);
+      order_[k] = k;
+    }
+    std::sort(order_.begin(), order_.end(), [&](std::uint32_t a, std::uint32_t b) {
+      return norms[a] < norms[b] || (norms[a] == norms[b] && a < b);
+    });
+    for (std::uint32_t i = 0; i < size; ++i) norm_[i] = norms[order_[i]];
+  }
+
+  std::uint32_t nearest(const float* v, float* distance) const {
+    double n2 = 0;
+    for (std::size_t c = 0; c < Dim; ++c) n2 += double(v[c]) * v[c];
+    const double nv = std::sqrt(n2);
+    std::size_t hi = std::size_t(std::lower_bound(norm_.begin(), norm_.end(), nv) - norm_.begin());
+    std::size_t lo = hi;  // entries [lo, hi) visited; next below is lo - 1
+    float best = std::numeric_limits<float>::infinity();
+    std::uint32_t bestIndex = 0;
+    bool found = false;
+    while (lo > 0 || hi < size_) {
+      const double gapLo = lo > 0 ? nv - norm_[lo - 1] : std::numeric_limits<double>::infinity();
+      const double gapHi = hi < size_ ? norm_[hi] - nv : std::numeric_limits<double>::infinity();
+      const bool takeLo = gapLo <= gapHi;
+      const double gap = takeLo ? gapLo : gapHi;
+      if (found && gap * gap > double(best) * (1 + 1e-4)) break;  // the other side is farther
+      const std::uint32_t k = order_[takeLo ? --lo : hi++];
+      const float* e = book_ + std::size_t(k) * Dim;
+      float d = 0;
+      for (std::size_t c0 = 0; c0 < Dim && d <= best; c0 += 8)
+        for (std::size_t c = c0; c < c0 + 8; ++c) d += (v[c] - e[c]) * (v[c] - e[c]);
+      if (!found || d < best || (d == best && k < bestIndex)) {
+        best = d;
+        bestIndex = k;
+        found = true;
+      }
+    }
+    if (distance) *distance = best;
+    return bestIndex;
+  }
+
+ private:
+  const float* book_ = nullptr;
+  std::uint32_t size_ = 0;
+  std::vector<double> norm_;          // ascending
+  std::vector<std::uint32_t> order_;  // entry index of each norm_
+};
+
 /// The trained state: two codebooks, entry-major; entry 0 of each is the zero
 /// vector (fixed, never trained), so constant blocks are reproduced exactly.
+/// index() builds the searches once the codebooks are final.
 struct Codebooks {
   std::uint32_t size8 = 0, size64 = 0;
   std::vector<float> cb8;   // size8 * 8
   std::vector<float> cb64;  // size64 * 64
-};
+  CodebookSearch<kOctants> search8;
+  CodebookSearch<kBlockVoxels> search64;
 
-// ---------------------------------------------------------------------------
-// Nearest codeword (full search with partial-distance elimination: a candidate
-// is dropped as soon as its running distance reaches the best one). Ties go to
-// the lowest index, which keeps the search deterministic.
-
-template <std::size_t Dim>
-std::uint32_t nearest(const float* v, const float* cb, std::uint32_t size, float* distance) {
-  float best = 0;
-  for (std::size_t c = 0; c < Dim; ++c) best += (v[c] - cb[c]) * (v[c] - cb[c]);
-  std::uint32_t bestIndex = 0;
-  for (std::uint32_t k = 1; k < size && best > 0; ++k) {
-    const float* e = cb + std::size_t(k) * Dim;
-    float d = 0;
-    for (std::size_t c0 = 0; c0 < Dim && d < best; c0 += 8)
-      for (std::size_t c = c0; c < c0 + 8; ++c) d += (v[c] - e[c]) * (v[c] - e[c]);
-    if (d < best) {
-      best = d;
-      bestIndex = k;
-    }
+  Codebooks() = default;
+  Codebooks(const Codebooks&) = delete;  // the searches point into the vectors
+  Codebooks& operator=(const Codebooks&) = delete;
+  void index() {
+    search8 = CodebookSearch<kOctants>(cb8.data(), size8);
+    search64 = CodebookSearch<kBlockVoxels>(cb64.data(), size64);
   }
-  if (distance) *distance = best;
-  return bestIndex;
-}
+};
 
 // ---------------------------------------------------------------------------
 // Training (course notes ch. 48.3: "a modified LBG-Algorithm based on an
@@ -216,7 +275,7 @@ std::pair<Cell, Cell> splitCell(const std::vector<float>& vecs, const Cell& cell
 /// Trains a `size`-entry codebook for `vecs` (n vectors of Dim floats). Entry 0
 /// stays the zero vector. Deterministic for any pool size.
 template <std::size_t Dim>
-std::vector<float> trainCodebook(const std::vector<float>& vecs, std::uint32_t size,
+std::vector<float> trainCodebook(const std::vector<float>& vecs, std::uint32_t size, int iterations,
                                  WorkerPool& pool) {
   const std::size_t n = vecs.size() / Dim;
   std::vector<float> book(std::size_t(size) * Dim, 0.f);
@@ -250,10 +309,11 @@ std::vector<float> trainCodebook(const std::vector<float>& vecs, std::uint32_t s
   std::vector<double> cellDistortion(size);
   std::vector<std::uint32_t> farthest(size);
   double previous = std::numeric_limits<double>::infinity();
-  for (int it = 0; it < kMaxLbgIterations; ++it) {
+  for (int it = 0; it < iterations; ++it) {
+    const CodebookSearch<Dim> search(book.data(), size);
     pool.parallelChunks(n, kAssignChunk, [&](std::size_t begin, std::size_t end) {
       for (std::size_t i = begin; i < end; ++i)
-        assign[i] = nearest<Dim>(&vecs[i * Dim], book.data(), size, &dist[i]);
+        assign[i] = search.nearest(&vecs[i * Dim], &dist[i]);
     });
     std::fill(sums.begin(), sums.end(), 0.0);
     std::fill(counts.begin(), counts.end(), 0);
@@ -404,6 +464,7 @@ std::shared_ptr<const Codebooks> parseState(std::span<const std::byte> s) {
   for (std::size_t c = 0; c < kBlockVoxels; ++c)
     if (std::bit_cast<std::uint32_t>(b->cb64[c]) != 0)
       badState("64-vector entry 0 is not +0 zeros");
+  b->index();
   return b;
 }
 
@@ -458,8 +519,12 @@ bool integralInRange(float v) {
 
 class VqCodec final : public Codec {
  public:
-  VqCodec(std::uint32_t codebookSize, bool zstd, std::shared_ptr<const Codebooks> books)
-      : codebookSize_(codebookSize), zstd_(zstd), books_(std::move(books)) {}
+  VqCodec(std::uint32_t codebookSize, bool zstd, int iterations,
+          std::shared_ptr<const Codebooks> books)
+      : codebookSize_(codebookSize),
+        zstd_(zstd),
+        iterations_(iterations),
+        books_(std::move(books)) {}
 
   std::string_view id() const override { return "vq"; }
   bool lossless() const override { return false; }
@@ -499,22 +564,22 @@ class VqCodec final : public Codec {
     WorkerPool& pool = sample.pool ? *sample.pool : serial;
     auto books = std::make_shared<Codebooks>();
     books->size8 = books->size64 = codebookSize_;
-    books->cb8 = trainCodebook<kOctants>(vec8, codebookSize_, pool);
+    books->cb8 = trainCodebook<kOctants>(vec8, codebookSize_, iterations_, pool);
     // The 64-vectors are what remains after the quantised 8-vector, which is
     // exactly what the encoder will quantise with the second codebook.
     std::vector<float>& residual = centred;
+    const CodebookSearch<kOctants> search8(books->cb8.data(), books->size8);
     pool.parallelChunks(n, kAssignChunk, [&](std::size_t begin, std::size_t end) {
       for (std::size_t i = begin; i < end; ++i) {
         const float* e =
-            &books->cb8[std::size_t(nearest<kOctants>(&vec8[i * kOctants], books->cb8.data(),
-                                                      books->size8, nullptr)) *
-                        kOctants];
+            &books->cb8[std::size_t(search8.nearest(&vec8[i * kOctants], nullptr)) * kOctants];
         for (std::size_t k = 0; k < kBlockVoxels; ++k)
           residual[i * kBlockVoxels + k] -= e[kOctantOf[k]];
       }
     });
-    books->cb64 = trainCodebook<kBlockVoxels>(residual, codebookSize_, pool);
-    return std::make_unique<VqCodec>(codebookSize_, zstd_, std::move(books));
+    books->cb64 = trainCodebook<kBlockVoxels>(residual, codebookSize_, iterations_, pool);
+    books->index();
+    return std::make_unique<VqCodec>(codebookSize_, zstd_, iterations_, std::move(books));
   }
 
   std::vector<std::byte> encode(const BrickShape& shape,
@@ -597,14 +662,14 @@ class VqCodec final : public Codec {
       const double* x = &blockVoxels[n * kBlockVoxels];
       std::array<float, kOctants> d8{};
       octantVector(x, double(mean), d8.data());
-      const std::uint32_t i8 = nearest<kOctants>(d8.data(), b.cb8.data(), b.size8, nullptr);
+      const std::uint32_t i8 = b.search8.nearest(d8.data(), nullptr);
       const float* e8 = &b.cb8[std::size_t(i8) * kOctants];
       // Target of the second codebook: what the decoder's first two terms miss,
       // computed with the decoder's own f32 arithmetic.
       std::array<float, kBlockVoxels> r{};
       for (std::size_t v = 0; v < kBlockVoxels; ++v)
         r[v] = toFloatClamped(x[v] - double(mean + e8[kOctantOf[v]]));
-      const std::uint32_t i64 = nearest<kBlockVoxels>(r.data(), b.cb64.data(), b.size64, nullptr);
+      const std::uint32_t i64 = b.search64.nearest(r.data(), nullptr);
       writeUnsigned(body.data() + n * lay.meanWidth, lay.meanWidth, q);
       writeUnsigned(body.data() + lay.index8Offset + n * lay.index8Width, lay.index8Width, i8);
       writeUnsigned(body.data() + lay.index64Offset + n * lay.index64Width, lay.index64Width, i64);
@@ -764,6 +829,7 @@ class VqCodec final : public Codec {
 
   std::uint32_t codebookSize_;
   bool zstd_;
+  int iterations_;                          // LBG iterations per codebook when trained
   std::shared_ptr<const Codebooks> books_;  // null until trained
 };
 
@@ -774,21 +840,24 @@ CodecRegistry::Entry vqCodecEntry() {
       .id = "vq",
       .numericId = 4,
       .summary = "vector quantisation, Schneider & Westermann (lossy, trained codebooks)",
-      .parameters = "codebook: 256|1024|4096 (default 256); zstd: 0|1 (default 1)",
+      .parameters =
+          "codebook: 256|1024|4096 (default 256); zstd: 0|1 (default 1); iterations: "
+          "1..100 LBG iterations (default 6)",
       .factory = [](const CodecParams& params) -> std::unique_ptr<Codec> {
-        const ParamReader reader("vq", params, {"codebook", "zstd"});
+        const ParamReader reader("vq", params, {"codebook", "zstd", "iterations"});
         const auto size = std::uint32_t(reader.integer("codebook", 1, 1 << 20, 256));
         if (!validCodebookSize(size))
           throw CodecError(Errc::kBadParameter,
                            "vq: codebook must be one of 256, 1024, 4096, got '" +
                                params.find("codebook")->second + "'");
         const bool zstd = reader.integer("zstd", 0, 1, 1) != 0;
-        return std::make_unique<VqCodec>(size, zstd, nullptr);
+        const int iterations = int(reader.integer("iterations", 1, 100, kDefaultLbgIterations));
+        return std::make_unique<VqCodec>(size, zstd, iterations, nullptr);
       },
       .stateFactory = [](std::span<const std::byte> state) -> std::unique_ptr<Codec> {
         std::shared_ptr<const Codebooks> books = parseState(state);
         const std::uint32_t size = books->size64;
-        return std::make_unique<VqCodec>(size, true, std::move(books));
+        return std::make_unique<VqCodec>(size, true, kDefaultLbgIterations, std::move(books));
       },
   };
 }

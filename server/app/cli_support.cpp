@@ -120,9 +120,10 @@ void ProgressBar::draw(bool final) {
   const int filled = int(frac * kWidth);
   std::string bar(std::size_t(filled), '#');
   bar.append(std::size_t(kWidth - filled), '.');
-  const std::string line =
-      fmt::format("{} [{}] {:5.1f}%  {:.1f} {}/s  {} {:.0f}s", label_, bar, 100.0 * frac, rate,
-                  unit_, final ? "took" : "eta", final ? elapsed : eta);
+  const std::string line = final ? fmt::format("{} [{}] {:5.1f}%  {:.1f} {}/s  took {:.1f}s",
+                                               label_, bar, 100.0 * frac, rate, unit_, elapsed)
+                                 : fmt::format("{} [{}] {:5.1f}%  {:.1f} {}/s  eta {:.0f}s", label_,
+                                               bar, 100.0 * frac, rate, unit_, eta);
   std::fprintf(stderr, "\r%s\x1b[K%s", line.c_str(), final ? "\n" : "");
   std::fflush(stderr);
 }

@@ -177,8 +177,10 @@ TEST(VqCodec, UntrainedCodecRefusesToEncodeOrDecode) {
 
 TEST(VqCodec, RejectsBadParameters) {
   const auto registry = CodecRegistry::withBuiltins();
-  for (const CodecParams& p : {CodecParams{{"codebook", "512"}}, CodecParams{{"codebook", "0"}},
-                               CodecParams{{"zstd", "2"}}, CodecParams{{"levels", "3"}}}) {
+  for (const CodecParams& p :
+       {CodecParams{{"codebook", "512"}}, CodecParams{{"codebook", "0"}},
+        CodecParams{{"zstd", "2"}}, CodecParams{{"levels", "3"}}, CodecParams{{"iterations", "0"}},
+        CodecParams{{"iterations", "101"}}}) {
     try {
       registry.create("vq", p);
       ADD_FAILURE() << "accepted " << p.begin()->first << "=" << p.begin()->second;
@@ -201,6 +203,110 @@ TEST(VqCodec, TrainingIsDeterministicWhateverTheThreadCount) {
   EXPECT_TRUE(a->state() == b->state());
   const BrickShape shape{VoxelType::kU8, 36, 36, 36};
   EXPECT_TRUE(a->encode(shape, bricks[3]) == b->encode(shape, bricks[3]));
+}
+
+// The LBG iteration count is a trade of training time against error: more
+// iterations never leave the codebooks worse on the data they were trained on.
+TEST(VqCodec, MoreLbgIterationsNeverRaiseTheErrorOnTheTrainingData) {
+  const auto bricks = volumeBricks(VoxelType::kU8, 64, headLike);
+  const BrickShape shape{VoxelType::kU8, 36, 36, 36};
+  double previous = std::numeric_limits<double>::infinity();
+  for (const char* iterations : {"1", "6", "20"}) {
+    const auto codec = trainedVq(VoxelType::kU8, bricks, {{"iterations", iterations}});
+    double sumSq = 0;
+    for (const Bytes& brick : bricks) {
+      Bytes decoded(brick.size());
+      ASSERT_FALSE(codec->decode(shape, codec->encode(shape, brick), decoded));
+      for (std::size_t i = 0; i < brick.size(); ++i) {
+        const double d = double(std::to_integer<int>(decoded[i])) - std::to_integer<int>(brick[i]);
+        sumSq += d * d;
+      }
+    }
+    std::printf("  iterations %s: sum of squared errors %.0f\n", iterations, sumSq);
+    EXPECT_LE(sumSq, previous * 1.001) << iterations;
+    previous = sumSq;
+  }
+  // The default is 6 iterations.
+  EXPECT_TRUE(trainedVq(VoxelType::kU8, bricks)->state() ==
+              trainedVq(VoxelType::kU8, bricks, {{"iterations", "6"}})->state());
+}
+
+// The encoder's indices are the nearest codewords (FORMAT.md, "vq": squared
+// Euclidean distance), whatever its search visits or skips: each block's
+// chosen entries are checked against a brute-force search over the whole
+// codebook read back from the state, in double precision.
+TEST(VqCodec, EveryIndexIsTheNearestCodewordOfAFullSearch) {
+  const auto bricks = volumeBricks(VoxelType::kU8, 64, headLike);
+  const auto codec = trainedVq(VoxelType::kU8, bricks, {{"codebook", "1024"}, {"zstd", "0"}});
+  const Bytes state = codec->state();
+  const auto u32 = [](const std::byte* p) {
+    std::uint32_t v;
+    std::memcpy(&v, p, 4);
+    return v;
+  };
+  const std::uint32_t k8 = u32(state.data() + 8), k64 = u32(state.data() + 12);
+  ASSERT_EQ(k8, 1024u);
+  std::vector<float> c8(std::size_t(k8) * 8), c64(std::size_t(k64) * 64);
+  std::memcpy(c8.data(), state.data() + 16, 4 * c8.size());
+  std::memcpy(c64.data(), state.data() + 16 + 4 * c8.size(), 4 * c64.size());
+  // The least squared distance from `v` to any entry of `book`, and to entry `chosen`.
+  const auto distances = [](const std::vector<float>& book, std::size_t dim, const double* v,
+                            std::uint32_t chosen) {
+    double best = std::numeric_limits<double>::infinity(), mine = 0;
+    for (std::size_t k = 0; k < book.size() / dim; ++k) {
+      double d = 0;
+      for (std::size_t c = 0; c < dim; ++c)
+        d += (v[c] - book[k * dim + c]) * (v[c] - book[k * dim + c]);
+      best = std::min(best, d);
+      if (k == chosen) mine = d;
+    }
+    return std::pair(best, mine);
+  };
+  const BrickShape shape{VoxelType::kU8, 36, 36, 36};
+  std::size_t blocks = 0, exact = 0;
+  for (const std::size_t brickIndex : {std::size_t(0), std::size_t(5)}) {
+    const Bytes& brick = bricks[brickIndex];
+    const Bytes payload = codec->encode(shape, brick);
+    ASSERT_EQ(std::to_integer<int>(payload[0]) & 1, 0);  // body not zstd
+    float meanBase, meanStep;
+    std::memcpy(&meanBase, payload.data() + 16, 4);
+    std::memcpy(&meanStep, payload.data() + 20, 4);
+    const std::byte* body = payload.data() + 32;
+    // u8 means, u16 indices; each array starts at a multiple of 4.
+    const auto pad4 = [](std::size_t n) { return (n + 3) / 4 * 4; };
+    const std::size_t nb = 9 * 9 * 9, m8 = pad4(nb), m64 = m8 + pad4(2 * nb);
+    ASSERT_EQ(payload.size(), 32 + m64 + pad4(2 * nb));
+    for (std::size_t b = 0; b < nb; ++b, ++blocks) {
+      const std::size_t bx = b % 9, by = (b / 9) % 9, bz = b / 81;
+      double x[64];
+      for (std::size_t v = 0; v < 64; ++v) {
+        const std::size_t i = ((bz * 4 + v / 16) * 36 + by * 4 + (v / 4) % 4) * 36 + bx * 4 + v % 4;
+        x[v] = std::to_integer<int>(brick[i]);
+      }
+      const float m = meanBase + float(std::to_integer<int>(body[b])) * meanStep;
+      std::uint16_t i8, i64;
+      std::memcpy(&i8, body + m8 + 2 * b, 2);
+      std::memcpy(&i64, body + m64 + 2 * b, 2);
+      double d8[8] = {};
+      for (std::size_t v = 0; v < 64; ++v) {
+        const std::size_t o = ((v / 16) / 2) * 4 + (((v / 4) % 4) / 2) * 2 + (v % 4) / 2;
+        d8[o] += x[v] / 8;
+      }
+      for (double& d : d8) d -= m;
+      const auto [best8, mine8] = distances(c8, 8, d8, i8);
+      EXPECT_LE(mine8, best8 * (1 + 1e-5) + 1e-9) << "block " << b << " of brick " << brickIndex;
+      double r[64];
+      for (std::size_t v = 0; v < 64; ++v) {
+        const std::size_t o = ((v / 16) / 2) * 4 + (((v / 4) % 4) / 2) * 2 + (v % 4) / 2;
+        r[v] = x[v] - double(m + c8[std::size_t(i8) * 8 + o]);
+      }
+      const auto [best64, mine64] = distances(c64, 64, r, i64);
+      EXPECT_LE(mine64, best64 * (1 + 1e-5) + 1e-9) << "block " << b << " of brick " << brickIndex;
+      exact += mine8 == best8 && mine64 == best64;
+    }
+  }
+  std::printf("  %zu blocks, %zu with both indices exactly the double-precision nearest\n", blocks,
+              exact);
 }
 
 TEST(VqCodec, StateRoundTripsThroughTheRegistry) {
