@@ -818,11 +818,13 @@ function bindQuality(id, field, fmt, parse = Number) {
 bindQuality('q-lod', 'lod_tolerance', (v) => `${v} px`);
 bindQuality('q-step', 'step', (v) => String(v));
 bindQuality('q-jpeg', 'jpeg_quality', (v) => String(v), (s) => Math.round(Number(s)));
-$('q-lossless').addEventListener('change', (e) => {
-  S.quality.lossless = e.target.checked;
-  S.dirty.quality = true;
-  schedule();
-});
+for (const [id, field] of [['q-lossless', 'lossless'], ['q-preintegration', 'preintegration']]) {
+  $(id).addEventListener('change', (e) => {
+    S.quality[field] = e.target.checked;
+    S.dirty.quality = true;
+    schedule();
+  });
+}
 $('q-scale').addEventListener('change', (e) => {
   S.renderScale = Number(e.target.value) || 1;
   sendResize('3d', canvas3d);

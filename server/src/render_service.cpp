@@ -300,6 +300,7 @@ struct RenderService::Impl {
       s.stepFactor = ch.quality.step;
       s.ertThreshold = ch.quality.ert;
       s.shading = ch.shading;
+      s.preintegration = ch.quality.preintegration;
       s.isoValue = ch.iso;
       if (job.accumulate) {
         s.jitter = true;

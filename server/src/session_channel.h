@@ -37,6 +37,7 @@ struct Quality {
   bool lossless = true;
   int interactionBudgetMs = 40;
   int accumulate = 8;
+  bool preintegration = true;
 };
 
 /// One view's wanted state.

@@ -335,6 +335,7 @@ void WebSocketSession::dispatch(const protocol::ClientMessage& message) {
                    if (m.lossless) q.lossless = *m.lossless;
                    if (m.interactionBudgetMs) q.interactionBudgetMs = *m.interactionBudgetMs;
                    if (m.accumulate) q.accumulate = *m.accumulate;
+                   if (m.preintegration) q.preintegration = *m.preintegration;
                    channel_->touchAllLocked(requestId, now);
                    wake = true;
                  },

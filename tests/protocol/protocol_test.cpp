@@ -409,6 +409,7 @@ TEST(ProtocolParser, RejectsEveryQualityFieldOutOfRange) {
       {R"("accumulate":0)", "accumulate"},
       {R"("accumulate":65)", "accumulate"},
       {R"("accumulate":2.5)", "accumulate"},
+      {R"("preintegration":1)", "preintegration"},
       {R"("lod_tolerance":1e999)", "lod_tolerance"},
   };
   for (const QualityCase& c : cases) {
@@ -416,7 +417,7 @@ TEST(ProtocolParser, RejectsEveryQualityFieldOutOfRange) {
                         c.field);
   }
   EXPECT_NO_THROW(parseClientMessage(
-      R"({"type":"quality","lod_tolerance":0,"step":0.05,"ert":1,"jpeg_quality":1,"interaction_quality":100,"interaction_scale":0.125,"interaction_lod":1,"still_ms":10000,"lossless":true,"accumulate":64})"));
+      R"({"type":"quality","lod_tolerance":0,"step":0.05,"ert":1,"jpeg_quality":1,"interaction_quality":100,"interaction_scale":0.125,"interaction_lod":1,"still_ms":10000,"lossless":true,"accumulate":64,"preintegration":false})"));
   EXPECT_EQ(std::get<QualityMsg>(parseClientMessage(R"({"type":"quality"})").body), QualityMsg{});
 }
 

@@ -165,19 +165,23 @@ TEST(Server, OrbitFinalFramesAreTheMeanOfTheRenderersJitteredFrames) {
   const render::TransferFunction tf = *render::TransferFunctionPresets::builtin().find(opened.tf);
   render::RenderSettings settings;
   settings.width = settings.height = 96;
+  settings.preintegration = true;           // PROTOCOL.md quality.preintegration's default
   constexpr std::uint32_t kAccumulate = 8;  // PROTOCOL.md quality.accumulate's default
 
   constexpr int kViews = 4;
   for (int i = 0; i < kViews; ++i) {
     const std::uint32_t id = 100 + std::uint32_t(i);
     const protocol::CameraMsg camera = orbit(opened, i, kViews);
-    // The last view asks for no accumulation: its final frame is the converged one.
+    // The last view asks for no accumulation and post-classification: its
+    // final frame is the converged one of that method.
     const bool last = i == kViews - 1;
     const std::uint32_t frames = last ? 1 : kAccumulate;
     if (last) {
       protocol::QualityMsg quality;
       quality.accumulate = 1;
+      quality.preintegration = false;
       viewer.send(quality, id - 1);
+      settings.preintegration = false;
     }
     viewer.send(camera, id);
     const auto frame = viewer.waitFinal(id);

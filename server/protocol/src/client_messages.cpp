@@ -185,7 +185,7 @@ ModeMsg readMode(const ObjectReader& r) {
 QualityMsg readQuality(const ObjectReader& r) {
   r.rejectUnknown({"type", "id", "lod_tolerance", "step", "ert", "jpeg_quality",
                    "interaction_quality", "interaction_scale", "interaction_lod", "still_ms",
-                   "lossless", "interaction_budget_ms", "accumulate"});
+                   "lossless", "interaction_budget_ms", "accumulate", "preintegration"});
   constexpr double kInf = std::numeric_limits<double>::infinity();
   QualityMsg q;
   q.lodTolerance = r.optNumberIn("lod_tolerance", 0, kInf);
@@ -199,6 +199,7 @@ QualityMsg readQuality(const ObjectReader& r) {
   q.lossless = r.optBool("lossless");
   if (auto v = r.optInteger("interaction_budget_ms", 0, 10000)) q.interactionBudgetMs = int(*v);
   if (auto v = r.optInteger("accumulate", 1, 64)) q.accumulate = int(*v);
+  q.preintegration = r.optBool("preintegration");
   return q;
 }
 
@@ -355,6 +356,7 @@ std::string encode(const ClientMessage& message) {
                    if (q.lossless) j["lossless"] = *q.lossless;
                    if (q.interactionBudgetMs) j["interaction_budget_ms"] = *q.interactionBudgetMs;
                    if (q.accumulate) j["accumulate"] = *q.accumulate;
+                   if (q.preintegration) j["preintegration"] = *q.preintegration;
                  },
                  [&](const ResizeMsg& m) {
                    j["view"] = viewName(m.view);

@@ -153,6 +153,7 @@ struct QualityMsg {
   std::optional<bool> lossless;
   std::optional<int> interactionBudgetMs;
   std::optional<int> accumulate;
+  std::optional<bool> preintegration;
   bool operator==(const QualityMsg&) const = default;
 };
 struct ResizeMsg {
