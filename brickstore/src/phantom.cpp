@@ -50,6 +50,7 @@ constexpr Ellipsoid kShepp[] = {
 struct PreparedEllipsoid {
   Ellipsoid e;
   double cosPhi, sinPhi, invA2, invB2, invC2;
+  double minAxis;  // the smallest semi-axis
 };
 
 const std::vector<PreparedEllipsoid>& sheppEllipsoids() {
@@ -58,7 +59,7 @@ const std::vector<PreparedEllipsoid>& sheppEllipsoids() {
     for (const Ellipsoid& e : kShepp) {
       const double phi = e.phiDeg * pi / 180.0;
       out.push_back({e, std::cos(phi), std::sin(phi), 1.0 / (e.a * e.a), 1.0 / (e.b * e.b),
-                     1.0 / (e.c * e.c)});
+                     1.0 / (e.c * e.c), std::min({e.a, e.b, e.c})});
     }
     return out;
   }();
@@ -86,32 +87,40 @@ double sheppLogan(double x, double y, double z) {
 // renderer shows as concentric rings around the ellipsoid's axis.
 constexpr int kSheppSubsamples = 4;
 
-// The fraction of a voxel's subsamples inside ellipsoid `p` (centre x, y, z;
-// subsample offsets up to h from it on each axis). Away from the surface every
-// subsample is on the same side as the centre, and the count is skipped: the
-// scaled radius sqrt(q) moves by at most |offset| / (smallest semi-axis).
+// The subsample offsets of a volume's voxels, (2k + 1 - S) / (S n) per axis,
+// and how far the farthest subsample lies from the voxel centre.
+struct SheppSubsamples {
+  std::array<std::array<double, kSheppSubsamples>, 3> offset{};
+  double radius = 0;
+
+  explicit SheppSubsamples(const Dims& d) {
+    const std::array<std::uint64_t, 3> n{d.x, d.y, d.z};
+    constexpr int S = kSheppSubsamples;
+    for (std::size_t a = 0; a < 3; ++a) {
+      for (int k = 0; k < S; ++k) offset[a][k] = double(2 * k + 1 - S) / (double(S) * double(n[a]));
+      radius += offset[a][S - 1] * offset[a][S - 1];
+    }
+    radius = std::sqrt(radius);
+  }
+};
+
+// The fraction of a voxel's subsamples inside ellipsoid `p` (centre x, y, z).
+// Away from the surface every subsample is on the same side as the centre, and
+// the count is skipped: the scaled radius moves by at most radius / minAxis.
 double fractionInside(const PreparedEllipsoid& p, double x, double y, double z,
-                      const std::array<double, 3>& h) {
+                      const SheppSubsamples& sub) {
   const double dx = x - p.e.x0, dy = y - p.e.y0, dz = z - p.e.z0;
   const double u = dx * p.cosPhi + dy * p.sinPhi;
   const double v = -dx * p.sinPhi + dy * p.cosPhi;
   const double r = std::sqrt(u * u * p.invA2 + v * v * p.invB2 + dz * dz * p.invC2);
-  const double reach =
-      std::sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]) / std::min({p.e.a, p.e.b, p.e.c}) * 1.001 +
-      1e-12;
+  const double reach = sub.radius / p.minAxis * 1.001 + 1e-12;
   if (r + reach < 1.0) return 1.0;
   if (r - reach > 1.0) return 0.0;
-  constexpr int S = kSheppSubsamples;
   int inside = 0;
-  for (int k = 0; k < S; ++k) {
-    const double sz = z + h[2] * double(2 * k + 1 - S) / double(S - 1);
-    for (int j = 0; j < S; ++j) {
-      const double sy = y + h[1] * double(2 * j + 1 - S) / double(S - 1);
-      for (int i = 0; i < S; ++i)
-        inside += insideEllipsoid(p, x + h[0] * double(2 * i + 1 - S) / double(S - 1), sy, sz);
-    }
-  }
-  return double(inside) / double(S * S * S);
+  for (const double oz : sub.offset[2])
+    for (const double oy : sub.offset[1])
+      for (const double ox : sub.offset[0]) inside += insideEllipsoid(p, x + ox, y + oy, z + oz);
+  return double(inside) / double(kSheppSubsamples * kSheppSubsamples * kSheppSubsamples);
 }
 
 // ---------------------------------------------------------------------------
@@ -246,7 +255,8 @@ T quantise(double v) {
 
 class PhantomSource final : public VolumeSource {
  public:
-  PhantomSource(const PhantomSpec& spec, std::array<double, 3> spacing) : spec_(spec) {
+  PhantomSource(const PhantomSpec& spec, std::array<double, 3> spacing)
+      : spec_(spec), subsamples_(spec.dims) {
     desc_.dims = spec.dims;
     desc_.spacing = spacing;
     desc_.type = spec.type;
@@ -293,17 +303,14 @@ class PhantomSource final : public VolumeSource {
     std::fill(row_.begin(), row_.end(), 0.0);
     switch (spec_.kind) {
       case PhantomKind::kSheppLogan: {
-        // Subsample offsets reach h = (S - 1) / (S n) from the centre per axis.
-        constexpr double spread = double(kSheppSubsamples - 1) / double(kSheppSubsamples);
-        const std::array<double, 3> h{spread / double(d.x), spread / double(d.y),
-                                      spread / double(d.z)};
+        const double hy = subsamples_.offset[1].back(), hz = subsamples_.offset[2].back();
         for (const PreparedEllipsoid& p : sheppEllipsoids()) {
           const Ellipsoid& e = p.e;
           const double reach = std::max(e.a, e.b);
-          if (std::abs(z - e.z0) > e.c + h[2] || std::abs(y - e.y0) > reach + h[1]) continue;
+          if (std::abs(z - e.z0) > e.c + hz || std::abs(y - e.y0) > reach + hy) continue;
           auto [lo, hi] = candidateRange(e.x0, reach, d.x);
           for (std::uint64_t x = lo; x < hi; ++x)
-            row_[x] += e.rho * fractionInside(p, voxelCentre(x, d.x), y, z, h);
+            row_[x] += e.rho * fractionInside(p, voxelCentre(x, d.x), y, z, subsamples_);
         }
         for (double& v : row_) v = std::clamp(v, 0.0, 1.0);
         break;
@@ -331,6 +338,7 @@ class PhantomSource final : public VolumeSource {
   PhantomSpec spec_;
   VolumeDesc desc_;
   std::vector<double> row_;
+  SheppSubsamples subsamples_;
   std::vector<double> radial_;
 };
 

@@ -140,24 +140,24 @@ class CodebookSearch {
     const double nv = std::sqrt(n2);
     std::size_t hi = std::size_t(std::lower_bound(norm_.begin(), norm_.end(), nv) - norm_.begin());
     std::size_t lo = hi;  // entries [lo, hi) visited; next below is lo - 1
+    // Until an entry is visited: "entry 0 at infinite distance", which every
+    // finite distance beats and which is the answer when all distances are.
     float best = std::numeric_limits<float>::infinity();
     std::uint32_t bestIndex = 0;
-    bool found = false;
     while (lo > 0 || hi < size_) {
       const double gapLo = lo > 0 ? nv - norm_[lo - 1] : std::numeric_limits<double>::infinity();
       const double gapHi = hi < size_ ? norm_[hi] - nv : std::numeric_limits<double>::infinity();
       const bool takeLo = gapLo <= gapHi;
       const double gap = takeLo ? gapLo : gapHi;
-      if (found && gap * gap > double(best) * (1 + 1e-4)) break;  // the other side is farther
+      if (gap * gap > double(best) * (1 + 1e-4)) break;  // the other side is farther
       const std::uint32_t k = order_[takeLo ? --lo : hi++];
       const float* e = book_ + std::size_t(k) * Dim;
       float d = 0;
       for (std::size_t c0 = 0; c0 < Dim && d <= best; c0 += 8)
         for (std::size_t c = c0; c < c0 + 8; ++c) d += (v[c] - e[c]) * (v[c] - e[c]);
-      if (!found || d < best || (d == best && k < bestIndex)) {
+      if (d < best || (d == best && k < bestIndex)) {
         best = d;
         bestIndex = k;
-        found = true;
       }
     }
     if (distance) *distance = best;
@@ -173,7 +173,7 @@ class CodebookSearch {
 
 /// The trained state: two codebooks, entry-major; entry 0 of each is the zero
 /// vector (fixed, never trained), so constant blocks are reproduced exactly.
-/// index() builds the searches once the codebooks are final.
+/// Each search is built once its codebook is final (index(): both).
 struct Codebooks {
   std::uint32_t size8 = 0, size64 = 0;
   std::vector<float> cb8;   // size8 * 8
@@ -568,17 +568,18 @@ class VqCodec final : public Codec {
     // The 64-vectors are what remains after the quantised 8-vector, which is
     // exactly what the encoder will quantise with the second codebook.
     std::vector<float>& residual = centred;
-    const CodebookSearch<kOctants> search8(books->cb8.data(), books->size8);
+    books->search8 = CodebookSearch<kOctants>(books->cb8.data(), books->size8);
     pool.parallelChunks(n, kAssignChunk, [&](std::size_t begin, std::size_t end) {
       for (std::size_t i = begin; i < end; ++i) {
         const float* e =
-            &books->cb8[std::size_t(search8.nearest(&vec8[i * kOctants], nullptr)) * kOctants];
+            &books->cb8[std::size_t(books->search8.nearest(&vec8[i * kOctants], nullptr)) *
+                        kOctants];
         for (std::size_t k = 0; k < kBlockVoxels; ++k)
           residual[i * kBlockVoxels + k] -= e[kOctantOf[k]];
       }
     });
     books->cb64 = trainCodebook<kBlockVoxels>(residual, codebookSize_, iterations_, pool);
-    books->index();
+    books->search64 = CodebookSearch<kBlockVoxels>(books->cb64.data(), books->size64);
     return std::make_unique<VqCodec>(codebookSize_, zstd_, iterations_, std::move(books));
   }
 

@@ -120,10 +120,9 @@ void ProgressBar::draw(bool final) {
   const int filled = int(frac * kWidth);
   std::string bar(std::size_t(filled), '#');
   bar.append(std::size_t(kWidth - filled), '.');
-  const std::string line = final ? fmt::format("{} [{}] {:5.1f}%  {:.1f} {}/s  took {:.1f}s",
-                                               label_, bar, 100.0 * frac, rate, unit_, elapsed)
-                                 : fmt::format("{} [{}] {:5.1f}%  {:.1f} {}/s  eta {:.0f}s", label_,
-                                               bar, 100.0 * frac, rate, unit_, eta);
+  const std::string line =
+      fmt::format("{} [{}] {:5.1f}%  {:.1f} {}/s  {}", label_, bar, 100.0 * frac, rate, unit_,
+                  final ? fmt::format("took {:.1f}s", elapsed) : fmt::format("eta {:.0f}s", eta));
   std::fprintf(stderr, "\r%s\x1b[K%s", line.c_str(), final ? "\n" : "");
   std::fflush(stderr);
 }
