@@ -3,7 +3,8 @@
 // 1/8 of the store's decoded bricks so that it must evict all the time) and N
 // WebSocket clients on loopback (tests/support/soak.h: each sends a random
 // orbit camera, or 1 in 8 times a random TF preset, then reads and
-// acknowledges frames for up to --max-pause ms, and again). One more session
+// acknowledges frames for up to --max-pause ms, or, after one camera in four,
+// until that view's final frame arrives (at most 4 s), and again). One more session
 // asks for `stats` every second; the process's resident set (VmRSS), its live
 // heap (mallinfo2, or the sanitizer allocator's count) and the GPU/CPU cache
 // are sampled with it. Not a test (the suite runs the same loop for 60 s with
@@ -181,13 +182,15 @@ int main(int argc, char** argv) {
     return base && !r.samples.empty() ? field(r.samples.back()) - field(*base) : 0.0;
   };
   std::printf(
-      "summary: %d clients x %.0f s: %llu cameras, first frame p50 %.0f ms p99 %.0f ms; errors "
+      "summary: %d clients x %.0f s: %llu cameras (%llu held still, %llu reached their final "
+      "frame), first frame p50 %.0f ms p99 %.0f ms; errors "
       "%llu, client failures %d; frames per client %d..%d; after the %.0f s warm-up: RSS "
       "+%.1f MB at most (+%.1f MB at the end), live heap +%.1f MB at most (+%.1f MB at the "
       "end); evictions %llu\n",
-      a.clients, a.seconds, (unsigned long long)r.cameras, r.latencyPercentile(50),
-      r.latencyPercentile(99), (unsigned long long)r.errors, failures, *lo, *hi, warmup,
-      rssGrowth / 1e6, endOf([](const auto& s) { return s.residentBytes; }) / 1e6, heapGrowth / 1e6,
+      a.clients, a.seconds, (unsigned long long)r.cameras, (unsigned long long)r.holds,
+      (unsigned long long)r.finalFrames, r.latencyPercentile(50), r.latencyPercentile(99),
+      (unsigned long long)r.errors, failures, *lo, *hi, warmup, rssGrowth / 1e6,
+      endOf([](const auto& s) { return s.residentBytes; }) / 1e6, heapGrowth / 1e6,
       endOf([](const auto& s) { return s.heapBytes; }) / 1e6,
       r.samples.empty() ? 0ull : (unsigned long long)r.samples.back().stats.evictions);
   return failures == 0 && r.errors == 0 ? 0 : 1;

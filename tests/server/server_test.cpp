@@ -713,7 +713,8 @@ TEST(Server, ShutdownTellsConnectedClientsAndReturns) {
 // crash, no deadlock, every viewer keeps getting frames, memory stays bounded.
 // The suite's soak (tests/bench/soak_bench is the 10-minute, 64-client one):
 // 16 clients rotate and switch presets at random for VS_SERVER_SOAK_SECONDS
-// (default 60) against a store 8x the GPU budget. After a warm-up quarter the
+// (default 60) against a store 8x the GPU budget; one camera change in four is
+// followed by holding still until that view's final frame. After a warm-up quarter the
 // live heap and the GPU cache stay flat, no client sees an error, every client
 // gets frames, and no client gets more than 3x another's.
 TEST(Server, SoakSixteenClientsAgainstAStoreEightTimesTheGpuBudget) {
@@ -755,6 +756,9 @@ TEST(Server, SoakSixteenClientsAgainstAStoreEightTimesTheGpuBudget) {
       EXPECT_EQ(s.stats.slots, r.samples.back().stats.slots);
     }
   }
+  // Clients that hold still get refined views, whose fine bricks cannot all
+  // stay resident: without holds, interaction frames alone may fit the budget.
+  EXPECT_GT(r.finalFrames, 0u) << "no view held still reached its final frame";
   EXPECT_GT(r.samples.back().stats.evictions, 0u) << "the store should not fit the GPU budget";
   // Flat: 16 sessions' framebuffers, queues and caches are allocated in the
   // warm-up; what follows may wobble by a few MB, never grow with time.
@@ -762,12 +766,13 @@ TEST(Server, SoakSixteenClientsAgainstAStoreEightTimesTheGpuBudget) {
   EXPECT_LE(r.samples.back().stats.cpuResidentBytes, std::uint64_t{64} << 20);  // TestServer's
   std::printf(
       "soak: 16 clients, %.0f s, store %.1f MB decoded vs GPU budget %.1f MB: frames per client "
-      "%d..%d, first frame p50 %.0f ms p99 %.0f ms (%llu cameras), errors %llu; after %.0f s "
-      "warm-up: live heap +%.1f MB, RSS +%.1f MB, CPU cache +%.1f MB, GPU resident %llu/%llu "
-      "slots, %llu evictions\n",
+      "%d..%d, first frame p50 %.0f ms p99 %.0f ms (%llu cameras, %llu held still, %llu reached "
+      "their final frame), errors %llu; after %.0f s warm-up: live heap +%.1f MB, RSS +%.1f MB, "
+      "CPU cache +%.1f MB, GPU resident %llu/%llu slots, %llu evictions\n",
       seconds, double(decodedBytes) / 1e6, double(gpuBudget) / 1e6, *lo, *hi,
       r.latencyPercentile(50), r.latencyPercentile(99), (unsigned long long)r.cameras,
-      (unsigned long long)r.errors, warmup, heapGrowth / 1e6, rssGrowth / 1e6, cpuGrowth / 1e6,
+      (unsigned long long)r.holds, (unsigned long long)r.finalFrames, (unsigned long long)r.errors,
+      warmup, heapGrowth / 1e6, rssGrowth / 1e6, cpuGrowth / 1e6,
       (unsigned long long)r.samples.back().stats.resident,
       (unsigned long long)r.samples.back().stats.slots,
       (unsigned long long)r.samples.back().stats.evictions);

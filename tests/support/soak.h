@@ -80,6 +80,11 @@ struct SoakOptions {
   int imageEdge = 64;
   /// Each client waits up to this long (uniformly random) between changes.
   std::chrono::milliseconds maxPause{200};
+  /// One camera change in `holdOneIn` is followed by holding still until the
+  /// view's final frame arrives (or `maxHold` passes), as a user who stops
+  /// to look: refinement then asks for the fine bricks. 0: never hold.
+  int holdOneIn = 4;
+  std::chrono::milliseconds maxHold{4000};
 };
 
 struct SoakSample {
@@ -94,6 +99,8 @@ struct SoakResult {
   std::vector<std::string> failures;  ///< one per client or sampler that failed ("" if none)
   std::uint64_t errors = 0;           ///< `error` messages received by any client
   std::uint64_t cameras = 0;
+  std::uint64_t holds = 0;        ///< camera changes followed by holding still
+  std::uint64_t finalFrames = 0;  ///< holds that ended with the view's final frame
 
   /// Nearest-rank percentile of firstFrameMs; 0 without samples.
   double latencyPercentile(double p) const {
@@ -164,7 +171,7 @@ inline SoakResult runSoak(const SoakOptions& options) {
   result.framesPerClient.assign(std::size_t(options.clients), 0);
   result.failures.assign(std::size_t(options.clients) + 1, "");
   std::atomic<bool> stop{false};
-  std::mutex mutex;  // result.firstFrameMs, errors, cameras
+  std::mutex mutex;  // result.firstFrameMs, errors, cameras, holds, finalFrames
   const Clock::time_point start = Clock::now();
 
   auto client = [&](int c) {
@@ -180,9 +187,10 @@ inline SoakResult runSoak(const SoakOptions& options) {
       std::uint32_t id = 10;
       std::map<std::uint32_t, Clock::time_point> pending;  // cameras not yet answered
       std::vector<double> latencies;
-      std::uint64_t errors = 0, cameras = 0;
+      std::uint64_t errors = 0, cameras = 0, holds = 0, finals = 0;
       int frames = 0;
       while (!stop) {
+        bool hold = false;
         if (rng() % 8 == 0) {
           protocol::TfMsg tf;
           tf.preset = opened.presets[rng() % opened.presets.size()];
@@ -191,9 +199,14 @@ inline SoakResult runSoak(const SoakOptions& options) {
           send(soak_detail::orbitCamera(opened, double(rng() % 360)), ++id);
           pending[id] = Clock::now();
           ++cameras;
+          hold = options.holdOneIn > 0 && rng() % std::uint32_t(options.holdOneIn) == 0;
+          holds += hold;
         }
-        const auto until = Clock::now() + std::chrono::milliseconds(
-                                              rng() % std::uint32_t(options.maxPause.count() + 1));
+        const std::uint32_t held = id;
+        const auto until =
+            Clock::now() +
+            (hold ? options.maxHold
+                  : std::chrono::milliseconds(rng() % std::uint32_t(options.maxPause.count() + 1)));
         while (Clock::now() < until && !stop) {
           auto m = ws.next(20ms);
           if (!m) {
@@ -217,6 +230,10 @@ inline SoakResult runSoak(const SoakOptions& options) {
             // Older cameras were replaced (latest wins) and never get a frame.
             pending.erase(pending.begin(), std::next(it));
           }
+          if (hold && h.requestId == held && h.kind == protocol::FrameKind::kFinal) {
+            ++finals;
+            break;
+          }
         }
       }
       result.framesPerClient[std::size_t(c)] = frames;
@@ -224,6 +241,8 @@ inline SoakResult runSoak(const SoakOptions& options) {
       result.firstFrameMs.insert(result.firstFrameMs.end(), latencies.begin(), latencies.end());
       result.errors += errors;
       result.cameras += cameras;
+      result.holds += holds;
+      result.finalFrames += finals;
     } catch (const std::exception& e) {
       result.failures[std::size_t(c)] = e.what();
     }
