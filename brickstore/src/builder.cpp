@@ -541,57 +541,99 @@ struct SplitMix64 {
   }
 };
 
-/// The training pass: a uniform sample of at most `maxBlocks` cubic blocks of
-/// `edge`^3 level-0 voxels, drawn by reservoir sampling (Vitter's algorithm R,
-/// fixed seed) over the blocks of the grid `[edge*a, edge*(a+1)) x ...` in
-/// streaming order, so memory is the sample plus `edge` slices whatever the
-/// volume's size. Blocks at the volume's far faces are completed by clamping
-/// coordinates (as the codec pads bricks). Blocks whose voxels all equal the
-/// background are skipped: they become empty bricks and teach nothing.
+/// Where the training pass cuts its blocks: cubes of `edge`^3 voxels whose
+/// origins are `stride` apart, the first at -`offset` (the store's bricks:
+/// edge B + 2A, stride B, offset A; plain blocks: stride = edge, offset 0).
+/// Coordinates outside the volume are clamped, as the builder fills aprons.
+struct BlockGrid {
+  std::uint32_t edge = 0, stride = 0, offset = 0;
+};
+
+/// What the training pass gathered: the sampled blocks, each one's interior
+/// extent inside the volume (its `stride`^3 cell clipped to the volume), how
+/// many non-background blocks it drew from, and the finite value range of
+/// every voxel it read (the whole level 0).
+struct TrainingBlocks {
+  std::vector<std::byte> voxels;
+  std::vector<std::array<std::uint32_t, 3>> interiors;
+  std::uint64_t candidates = 0;
+  double valueMin = 0, valueMax = -1;  // max < min: no finite voxel
+};
+
+/// The training pass: a uniform sample of at most `maxBlocks` blocks of
+/// `grid`, drawn by reservoir sampling (Vitter's algorithm R, fixed seed) in
+/// streaming order, so memory is the sample plus one block's slices whatever
+/// the volume's size. Blocks whose voxels all equal the background are
+/// skipped: they become empty bricks and teach nothing.
 template <typename T>
-std::vector<std::byte> sampleTrainingBlocks(VolumeSource& source, std::uint32_t edge,
-                                            std::size_t maxBlocks, T background,
-                                            const std::function<void(std::uint64_t)>& progress,
-                                            const std::atomic<bool>* cancel) {
+TrainingBlocks sampleTrainingBlocks(VolumeSource& source, const BlockGrid& grid,
+                                    std::size_t maxBlocks, T background,
+                                    const std::function<void(std::uint64_t)>& progress,
+                                    const std::atomic<bool>* cancel) {
   const VolumeDesc& desc = source.desc();
   const Dims& d = desc.dims;
+  const std::uint32_t edge = grid.edge;
   const std::size_t blockVoxels = std::size_t(edge) * edge * edge;
   std::vector<T> sample;
   sample.reserve(std::min<std::uint64_t>(maxBlocks, 1u << 16) * blockVoxels);
+  TrainingBlocks out;
   std::vector<T> slab(std::size_t(edge) * desc.sliceVoxels()), block(blockVoxels);
   SplitMix64 rng{0x5657534256514231ull};  // fixed seed: the build is deterministic
-  std::uint64_t seen = 0;
-  for (std::uint64_t z0 = 0; z0 < d.z; z0 += edge) {
+  double lo = std::numeric_limits<double>::infinity(), hi = -lo;
+  auto clampTo = [](std::int64_t v, std::uint64_t size) {
+    return std::uint64_t(std::clamp<std::int64_t>(v, 0, std::int64_t(size) - 1));
+  };
+  const std::int64_t offset = grid.offset;
+  for (std::uint64_t z0 = 0; z0 < d.z; z0 += grid.stride) {
     if (cancel && cancel->load()) throw Error(Errc::kCancelled, "build cancelled");
-    const std::uint64_t count = std::min<std::uint64_t>(edge, d.z - z0);
-    source.readSlab(z0, count,
-                    std::as_writable_bytes(std::span(slab.data(), count * desc.sliceVoxels())));
-    for (std::uint64_t y0 = 0; y0 < d.y; y0 += edge)
-      for (std::uint64_t x0 = 0; x0 < d.x; x0 += edge) {
+    const std::int64_t zStart = std::int64_t(z0) - offset;
+    const std::uint64_t first = clampTo(zStart, d.z);
+    const std::uint64_t count = clampTo(zStart + edge - 1, d.z) - first + 1;
+    const std::span<T> slices(slab.data(), count * desc.sliceVoxels());
+    source.readSlab(first, count, std::as_writable_bytes(slices));
+    for (const T v : slices)
+      if (isFiniteValue(v)) {
+        lo = std::min(lo, double(v));
+        hi = std::max(hi, double(v));
+      }
+    for (std::uint64_t y0 = 0; y0 < d.y; y0 += grid.stride)
+      for (std::uint64_t x0 = 0; x0 < d.x; x0 += grid.stride) {
         bool allBackground = true;
         for (std::size_t v = 0; v < blockVoxels; ++v) {
-          const std::uint64_t x = std::min<std::uint64_t>(x0 + v % edge, d.x - 1);
-          const std::uint64_t y = std::min<std::uint64_t>(y0 + (v / edge) % edge, d.y - 1);
+          const std::uint64_t x = clampTo(std::int64_t(x0) - offset + std::int64_t(v % edge), d.x);
+          const std::uint64_t y =
+              clampTo(std::int64_t(y0) - offset + std::int64_t((v / edge) % edge), d.y);
           const std::uint64_t z =
-              std::min<std::uint64_t>(v / (std::size_t(edge) * edge), count - 1);
+              clampTo(zStart + std::int64_t(v / (std::size_t(edge) * edge)), d.z) - first;
           block[v] = slab[(z * d.y + y) * d.x + x];
           allBackground &= std::memcmp(&block[v], &background, sizeof(T)) == 0;
         }
         if (allBackground) continue;
-        ++seen;
+        const std::array<std::uint32_t, 3> interior{
+            std::uint32_t(std::min<std::uint64_t>(grid.stride, d.x - x0)),
+            std::uint32_t(std::min<std::uint64_t>(grid.stride, d.y - y0)),
+            std::uint32_t(std::min<std::uint64_t>(grid.stride, d.z - z0))};
+        ++out.candidates;
         if (sample.size() < maxBlocks * blockVoxels) {
           sample.insert(sample.end(), block.begin(), block.end());
+          out.interiors.push_back(interior);
         } else {
-          const std::uint64_t j = rng.next() % seen;
-          if (j < maxBlocks)
+          const std::uint64_t j = rng.next() % out.candidates;
+          if (j < maxBlocks) {
             std::copy(block.begin(), block.end(), sample.begin() + std::ptrdiff_t(j * blockVoxels));
+            out.interiors[j] = interior;
+          }
         }
       }
-    if (progress) progress((z0 + count) * desc.sliceVoxels());
+    if (progress) progress(std::min<std::uint64_t>(z0 + grid.stride, d.z) * desc.sliceVoxels());
   }
-  std::vector<std::byte> bytes(sample.size() * sizeof(T));
-  std::memcpy(bytes.data(), sample.data(), bytes.size());
-  return bytes;
+  out.voxels.resize(sample.size() * sizeof(T));
+  std::memcpy(out.voxels.data(), sample.data(), out.voxels.size());
+  if (hi >= lo) {
+    out.valueMin = lo;
+    out.valueMax = hi;
+  }
+  return out;
 }
 
 }  // namespace
@@ -653,28 +695,45 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
     background = stats.min;
   }
 
-  // Pass 1b: training. The codebooks are per volume: learnt from level 0 and
-  // used for every level (FORMAT.md "Codec state").
+  // Pass 1b: training. The codebooks (vq) or the quantiser step (wavelet psnr)
+  // are per volume: learnt from level 0 and used for every level (FORMAT.md
+  // "Codec state"; a codec with no state to keep stores none).
   std::vector<format::CodecStateRecord> codecStates;
   if (const std::optional<codec::TrainingRequest> request = codec->trainingRequest()) {
+    const BlockGrid grid = request->storeBricks
+                               ? BlockGrid{layout.storedEdge(), layout.brickSize(), layout.apron()}
+                               : BlockGrid{request->blockEdge, request->blockEdge, 0};
     // The sample and the trainer's working copy (about 4 bytes per voxel plus
     // 32 per block) stay within half the memory budget.
-    const std::uint64_t perBlock = std::uint64_t(request->blockEdge) * request->blockEdge *
-                                       request->blockEdge * (codec::bytesPerVoxel(desc.type) + 4) +
-                                   32;
+    const std::uint64_t perBlock =
+        std::uint64_t(grid.edge) * grid.edge * grid.edge * (codec::bytesPerVoxel(desc.type) + 4) +
+        32;
     const std::size_t maxBlocks = std::size_t(
         std::clamp<std::uint64_t>(options.memoryLimitBytes / 2 / perBlock, 1, request->maxBlocks));
-    std::vector<std::byte> blocks;
+    TrainingBlocks blocks;
     codec::visitVoxelType(desc.type, [&]<typename T>() {
       blocks = sampleTrainingBlocks<T>(
-          source, request->blockEdge, maxBlocks, fromDouble<T>(background),
+          source, grid, maxBlocks, fromDouble<T>(background),
           [&](std::uint64_t done) {
             if (progress) progress({"train", done, total});
           },
           cancel);
     });
-    codec = codec->trained({desc.type, request->blockEdge, blocks, &pool});
-    codecStates.push_back({entry->numericId, codec->state()});
+    codec::TrainingSample sample{.type = desc.type,
+                                 .blockEdge = grid.edge,
+                                 .voxels = blocks.voxels,
+                                 .pool = &pool,
+                                 .volumeVoxels = total,
+                                 .volumeBlocks = blocks.candidates,
+                                 .valueMin = blocks.valueMin,
+                                 .valueMax = blocks.valueMax};
+    if (request->storeBricks) {
+      sample.apron = grid.offset;
+      sample.interiors = blocks.interiors;
+    }
+    codec = codec->trained(sample);
+    if (std::vector<std::byte> state = codec->state(); !state.empty())
+      codecStates.push_back({entry->numericId, std::move(state)});
   }
 
   detail::StoreWriter writer(outPath, layout,
@@ -709,6 +768,10 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
     }
     header.valueMin = b.valueMin();
     header.valueMax = b.valueMax();
+    summary.valueMin = header.valueMin;
+    summary.valueMax = header.valueMax;
+    summary.level0MaxError = b.levelErrors().front().maxError;
+    summary.level0RmsError = b.levelErrors().front().rmsError;
     header.nanCount = b.nanCount();
     header.infCount = b.infCount();
     // For integer types the background must be a representable value.

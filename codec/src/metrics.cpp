@@ -106,11 +106,14 @@ BrickError measureError(const BrickShape& shape, std::span<const std::byte> orig
     e.rmsError = std::sqrt(sumSquares / double(e.finiteVoxels));
     e.range = hi - lo;
   }
+  e.psnr = psnrDb(e.range, e.rmsError);
+  return e;
+}
+
+double psnrDb(double range, double rms) {
   // log10(0 / x) is -inf and log10(x / 0) +inf, which are the documented limits;
   // only 0 / 0 needs its own case.
-  e.psnr = e.rmsError == 0 ? std::numeric_limits<double>::infinity()
-                           : 20.0 * std::log10(e.range / e.rmsError);
-  return e;
+  return rms == 0 ? std::numeric_limits<double>::infinity() : 20.0 * std::log10(range / rms);
 }
 
 BrickStats brickStats(const BrickShape& shape, std::span<const std::byte> voxels) {

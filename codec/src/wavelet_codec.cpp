@@ -11,8 +11,9 @@
 // |-----------|-----------------|---------------------|----------------------------------------|
 // | mode      | lossy, lossless | lossy               | lossless: integer CDF 5/3, bit-exact   |
 // | max_error | > 0             | 1 (if no psnr/step) | guaranteed max abs error, every voxel  |
-// | psnr      | 1..200 (dB)     | -                   | target PSNR over the brick             |
-// | range     | > 0             | the brick's range   | range in the PSNR definition           |
+// | psnr      | 1..200 (dB)     | -                   | target PSNR of the volume (trained) or |
+// |           |                 |                     | of each brick (untrained)              |
+// | range     | > 0             | the volume's/brick's| range in the PSNR definition           |
 // | step      | > 0             | -                   | one quantiser step for every brick     |
 // | entropy   | octree, zstd    | octree              | lossy coefficients as kind 4 or kind 2 |
 // | levels    | 0..8            | min(4, shape allows)| decomposition levels                   |
@@ -21,11 +22,16 @@
 // arithmetic the format fixes) and stores a correction for every voxel outside
 // the bound, so every decoded voxel is within E of the original; for integer
 // types the bound holds after rounding, and an E below 1 means lossless. psnr
-// chooses the quantiser step by bisection so the brick's PSNR (20 log10(range /
-// RMSE) over its finite voxels) is at least the target; step fixes it (no
-// bound). Non-finite f32 voxels are filled from a neighbour before the
-// transform and restored bit-exact from an exception list; lossless mode keeps
-// every bit of every voxel.
+// is the volume's when the codec is trained (the builder does this: it hands
+// trained() the store's level-0 bricks, or a uniform sample of at most 1024 of
+// them): one quantiser step for every brick of every level, searched so that the
+// estimated PSNR of level 0 (20 log10(range / RMSE) over every voxel, empty
+// bricks included, range = the volume's finite value range) is P + 0.05 to
+// P + 0.45 dB; the builder measures the PSNR it got. Untrained, psnr chooses
+// each brick's step by bisection so that the brick's PSNR (range = the brick's)
+// is at least P. step fixes the step (no bound). Non-finite f32 voxels are filled from a neighbour
+// before the transform and restored bit-exact from an exception list; lossless mode keeps every bit
+// of every voxel.
 #include <algorithm>
 #include <array>
 #include <bit>
@@ -40,6 +46,7 @@
 #include <volstream/codec/check.h>
 #include <volstream/codec/codec.h>
 #include <volstream/codec/errc.h>
+#include <volstream/codec/worker_pool.h>
 
 #include "octree_coder.h"
 #include "params.h"
@@ -867,6 +874,24 @@ class LossyEncoder {
     return sum;
   }
 
+  /// The squared error sum of the last quantise() over the finite voxels of the
+  /// box [origin, origin + size) (x, y, z; inside the brick).
+  double squaredError(const std::array<std::uint32_t, 3>& origin,
+                      const std::array<std::uint32_t, 3>& size) const {
+    double sum = 0;
+    for (std::uint32_t z = 0; z < size[2]; ++z)
+      for (std::uint32_t y = 0; y < size[1]; ++y) {
+        const std::size_t row =
+            ((std::size_t(origin[2]) + z) * shape_.ny + origin[1] + y) * shape_.nx + origin[0];
+        for (std::uint32_t x = 0; x < size[0]; ++x) {
+          if (!finite_[row + x]) continue;
+          const double d = double(loadVoxel<T>(decoded_, row + x)) - original_[row + x];
+          sum += d * d;
+        }
+      }
+    return sum;
+  }
+
   /// The candidate for the last quantise(), with corrections (when
   /// `maxError` is set) and exceptions for the non-finite voxels.
   Candidate candidate(std::optional<double> maxError, bool octree) const {
@@ -1057,9 +1082,150 @@ std::vector<std::byte> encodeBrick(const Settings& settings, const BrickShape& s
   return std::move(*best);
 }
 
+// ---------------------------------------------------------------------------
+// psnr over the whole volume (Codec::trained): one quantiser step.
+
+/// At most this many store bricks are sampled (about 48 M voxels at 36^3): the
+/// search below transforms each once per trial step.
+constexpr std::size_t kMaxPsnrBlocks = 1024;
+/// The search aims at P + kPsnrAim dB and stops inside [P + kPsnrLow, P + kPsnrHigh]:
+/// the volume's PSNR must land in [P, P + 0.5] and the sample is an estimate.
+constexpr double kPsnrAim = 0.25, kPsnrLow = 0.05, kPsnrHigh = 0.45;
+constexpr int kMaxPsnrTrials = 14;
+
+/// The estimated level-0 MSE of the volume the sample stands for when every
+/// brick is quantised with `step`, exactly as encodeBrick's step mode does
+/// (constant bricks and bricks the lossy path cannot take are exact).
+template <typename T>
+double sampleMse(const Settings& settings, const TrainingSample& sample, float step,
+                 WorkerPool& pool) {
+  const std::uint32_t e = sample.blockEdge;
+  const BrickShape shape{sample.type, e, e, e};
+  const int levels = levelsFor(settings, {e, e, e});
+  const std::size_t blocks = sample.blockCount();
+  std::vector<double> sums(blocks, 0.0);
+  pool.parallelFor(blocks, [&](std::size_t b) {
+    const auto voxels = sample.voxels.subspan(b * sample.blockBytes(), sample.blockBytes());
+    if (bitwiseConstant(shape, voxels)) return;
+    LossyEncoder<T> enc(shape, voxels, levels);
+    if (!enc.usable()) return;
+    const double all = enc.quantise(step);
+    sums[b] =
+        sample.interiors.empty()
+            ? all
+            : enc.squaredError({sample.apron, sample.apron, sample.apron}, sample.interiors[b]);
+  });
+  double sum = 0, counted = 0;
+  for (std::size_t b = 0; b < blocks; ++b) {
+    sum += sums[b];
+    if (sample.interiors.empty()) {
+      counted += double(shape.voxelCount());
+    } else {
+      const auto& in = sample.interiors[b];
+      counted += double(in[0]) * in[1] * in[2];
+    }
+  }
+  // Unsampled non-background bricks are like the sampled ones; background
+  // bricks are stored empty and exact.
+  if (sample.volumeBlocks > 0 && blocks > 0) sum *= double(sample.volumeBlocks) / double(blocks);
+  const double voxelCount = sample.volumeVoxels > 0
+                                ? double(sample.volumeVoxels)
+                                : counted * (sample.volumeBlocks > 0 && blocks
+                                                 ? double(sample.volumeBlocks) / double(blocks)
+                                                 : 1.0);
+  return voxelCount > 0 ? sum / voxelCount : 0.0;
+}
+
+/// The finite value range of the sample's voxels (0 if none).
+template <typename T>
+double sampleRange(const TrainingSample& sample) {
+  double lo = std::numeric_limits<double>::infinity(), hi = -lo;
+  const std::size_t n = sample.voxels.size() / sizeof(T);
+  for (std::size_t i = 0; i < n; ++i) {
+    const double v = double(loadVoxel<T>(sample.voxels, i));
+    if (!std::isfinite(v)) continue;
+    lo = std::min(lo, v);
+    hi = std::max(hi, v);
+  }
+  return hi >= lo ? hi - lo : 0.0;
+}
+
+/// The step for psnr over the whole volume: a secant search on log MSE against
+/// log step (MSE grows about as step^2, less at low rates), kept inside the
+/// bracket found so far. nullopt: the target is out of the lossy path's reach.
+template <typename T>
+std::optional<float> volumeStep(const Settings& settings, const TrainingSample& sample,
+                                WorkerPool& pool) {
+  const double range = settings.range                      ? *settings.range
+                       : sample.valueMax > sample.valueMin ? sample.valueMax - sample.valueMin
+                                                           : sampleRange<T>(sample);
+  if (!(range > 0)) return clampStep(1.0);  // a constant volume: every brick is exact
+  const double targetMse = std::pow(range * std::pow(10.0, -settings.psnr / 20.0), 2);
+  const double aim = std::log(targetMse) - kPsnrAim * std::log(10.0) / 10.0;
+  const double low = std::log(targetMse) - kPsnrHigh * std::log(10.0) / 10.0;
+  const double high = std::log(targetMse) - kPsnrLow * std::log(10.0) / 10.0;
+  // log step -> log MSE of the trials; below: the largest step under the
+  // target so far (the answer if the window is never hit), above: the smallest over.
+  std::optional<std::pair<double, double>> below, above;
+  double x = std::log(std::sqrt(12.0 * targetMse)), slope = 2.0;
+  std::optional<std::pair<double, double>> last;
+  for (int trial = 0; trial < kMaxPsnrTrials; ++trial) {
+    const float step = clampStep(std::exp(x));
+    const double mse = sampleMse<T>(settings, sample, step, pool);
+    const double y = std::log(std::max(mse, 1e-300));
+    if (y >= low && y <= high) return step;
+    if (y < high) {
+      if (!below || x > below->first) below = {x, y};
+    } else if (!above || x < above->first) {
+      above = {x, y};
+    }
+    if (last && std::fabs(x - last->first) > 1e-9)
+      slope = std::clamp((y - last->second) / (x - last->first), 0.25, 4.0);
+    last = {x, y};
+    double next = x + (aim - y) / slope;
+    if (below && above && (next <= below->first || next >= above->first))
+      next = 0.5 * (below->first + above->first);  // outside the bracket: bisect
+    if (!above && below && x < std::log(range) + 4 && next <= x) next = x + 1;
+    if (!below && above && next >= x) next = x - 1;
+    if (std::fabs(next - x) < 1e-6) break;
+    x = next;
+    if (x < std::log(range) - 40) break;  // a step 1e-17 of the range still misses
+  }
+  if (below) return clampStep(std::exp(below->first));
+  return std::nullopt;
+}
+
 class WaveletCodec final : public Codec {
  public:
   explicit WaveletCodec(Settings settings) : settings_(settings) {}
+
+  /// psnr asks for the store's bricks: the target is the volume's (level 0,
+  /// every voxel), met with one quantiser step (volumeStep).
+  std::optional<TrainingRequest> trainingRequest() const override {
+    if (settings_.mode != Settings::Mode::kPsnr) return std::nullopt;
+    return TrainingRequest{0, kMaxPsnrBlocks, true};
+  }
+
+  std::unique_ptr<Codec> trained(const TrainingSample& sample) const override {
+    if (settings_.mode != Settings::Mode::kPsnr) return Codec::trained(sample);
+    if (sample.blockEdge == 0 || sample.voxels.size() % sample.blockBytes() != 0)
+      throw CodecError(Errc::kSizeMismatch,
+                       "wavelet: the psnr sample is not a whole number of blocks");
+    if (!sample.interiors.empty() && sample.interiors.size() != sample.blockCount())
+      throw CodecError(Errc::kSizeMismatch, "wavelet: one interior per sampled block expected");
+    WorkerPool serial(1);
+    WorkerPool& pool = sample.pool ? *sample.pool : serial;
+    const std::optional<float> step = visitVoxelType(
+        sample.type, [&]<typename T>() { return volumeStep<T>(settings_, sample, pool); });
+    Settings s = settings_;
+    if (step) {
+      s.mode = Settings::Mode::kStep;
+      s.step = *step;
+    } else {
+      s.mode = Settings::Mode::kLossless;
+    }
+    return std::make_unique<WaveletCodec>(s);
+  }
 
   std::string_view id() const override { return "wavelet"; }
   bool lossless() const override { return settings_.mode == Settings::Mode::kLossless; }
@@ -1091,7 +1257,8 @@ CodecRegistry::Entry waveletCodecEntry() {
           "bound, PSNR target or fixed step (lossy); CDF 5/3 lossless mode",
       .parameters =
           "mode: lossy|lossless (default lossy); max_error: > 0 (default 1); psnr: "
-          "1..200 dB; range: > 0 (default: the brick's); step: > 0 (one quantiser step "
+          "1..200 dB (the volume's level-0 PSNR when built; per brick when untrained); range: "
+          "> 0 (default: the volume's, untrained the brick's); step: > 0 (one quantiser step "
           "for every brick); entropy: octree|zstd (default octree); levels: 0..8 "
           "(default min(4, what the shape allows))",
       .factory = [](const CodecParams& params) -> std::unique_ptr<Codec> {

@@ -52,8 +52,12 @@ brickstore::ImportOptions InputArgs::options() const {
 
 void CodecArgs::addTo(CLI::App& cmd) {
   cmd.add_option("--level", level, "zstd: compression level");
-  cmd.add_option("--max-error", maxError, "wavelet/auto: max abs error bound per voxel");
-  cmd.add_option("--psnr", psnr, "wavelet: target PSNR in dB");
+  cmd.add_option("--max-error", maxError,
+                 "wavelet: max abs error per voxel (a guarantee for every voxel)");
+  cmd.add_option("--psnr", psnr,
+                 "wavelet: target PSNR in dB of the whole volume (level 0, every voxel, "
+                 "peak = the volume's value range), met within [P, P+0.5] by one quantiser "
+                 "step; `info` shows what each level got");
   cmd.add_option("--codebook", codebook, "vq: codebook entries (256, 1024, 4096)");
   cmd.add_option("--tolerance", tolerance, "zfp: fixed-accuracy tolerance");
   cmd.add_option("--rate", rate, "zfp: fixed rate in bits per voxel");

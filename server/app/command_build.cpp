@@ -9,6 +9,7 @@
 #include <volstream/brickstore/builder.h>
 #include <volstream/brickstore/importer.h>
 #include <volstream/codec/codec.h>
+#include <volstream/codec/metrics.h>
 
 #include "cli_support.h"
 #include "commands.h"
@@ -68,6 +69,10 @@ int runBuild(const BuildArgs& args) {
       summary.bricksStored, summary.bricksEmpty,
       100.0 * double(summary.bricksEmpty) / double(summary.bricksTotal),
       inMb / std::max(summary.seconds, 1e-9), summary.seconds, double(peakRssBytes()) / 1e6);
+  if (summary.level0MaxError > 0)
+    fmt::print("level 0: PSNR {:.2f} dB (peak {:g}, RMS error {:.4g}), max error {:.4g}\n",
+               codec::psnrDb(summary.valueMax - summary.valueMin, summary.level0RmsError),
+               summary.valueMax - summary.valueMin, summary.level0RmsError, summary.level0MaxError);
   return 0;
 }
 

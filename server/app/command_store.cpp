@@ -13,6 +13,7 @@
 #include <volstream/brickstore/store.h>
 #include <volstream/brickstore/store_access.h>
 #include <volstream/codec/codec.h>
+#include <volstream/codec/metrics.h>
 
 #include "cli_support.h"
 #include "commands.h"
@@ -72,14 +73,16 @@ int runInfo(const InfoArgs& args) {
     j["levels"] = nlohmann::json::array();
     for (int L = 0; L < layout.levelCount(); ++L) {
       const auto& l = store->level(L);
-      j["levels"].push_back({{"level", L},
-                             {"dims", {l.dims.x, l.dims.y, l.dims.z}},
-                             {"bricks", {l.bricks[0], l.bricks[1], l.bricks[2]}},
-                             {"bricks_total", layout.brickCount(L)},
-                             {"bricks_stored", l.storedBricks},
-                             {"stored_bytes", l.storedBytes},
-                             {"max_error", number(l.maxError)},
-                             {"rms_error", number(l.rmsError)}});
+      j["levels"].push_back(
+          {{"level", L},
+           {"dims", {l.dims.x, l.dims.y, l.dims.z}},
+           {"bricks", {l.bricks[0], l.bricks[1], l.bricks[2]}},
+           {"bricks_total", layout.brickCount(L)},
+           {"bricks_stored", l.storedBricks},
+           {"stored_bytes", l.storedBytes},
+           {"max_error", number(l.maxError)},
+           {"rms_error", number(l.rmsError)},
+           {"psnr_db", number(codec::psnrDb(h.valueMax - h.valueMin, l.rmsError))}});
     }
     j["level_count"] = layout.levelCount();
     j["bricks_total"] = layout.totalBricks();
@@ -109,16 +112,21 @@ int runInfo(const InfoArgs& args) {
   for (const auto& [name, count] : codecMix)
     mix += fmt::format("{}{} {}", mix.empty() ? "" : ", ", name, count);
   fmt::print("codecs     {}\n", mix);
-  fmt::print("\n{:>5} {:>16} {:>12} {:>8} {:>8} {:>12} {:>12} {:>12}\n", "level", "dims", "bricks",
-             "stored", "empty%", "bytes", "max error", "rms error");
+  fmt::print("\n{:>5} {:>16} {:>12} {:>8} {:>8} {:>12} {:>12} {:>12} {:>9}\n", "level", "dims",
+             "bricks", "stored", "empty%", "bytes", "max error", "rms error", "PSNR dB");
   for (int L = 0; L < layout.levelCount(); ++L) {
     const auto& l = store->level(L);
     const std::uint64_t count = layout.brickCount(L);
-    fmt::print("{:>5} {:>16} {:>12} {:>8} {:>7.1f}% {:>12} {:>12.4g} {:>12.4g}\n", L,
+    fmt::print("{:>5} {:>16} {:>12} {:>8} {:>7.1f}% {:>12} {:>12.4g} {:>12.4g} {:>9.2f}\n", L,
                l.dims.toString(), fmt::format("{}x{}x{}", l.bricks[0], l.bricks[1], l.bricks[2]),
                l.storedBricks, 100.0 * double(count - l.storedBricks) / double(count),
-               formatBytes(double(l.storedBytes)), l.maxError, l.rmsError);
+               formatBytes(double(l.storedBytes)), l.maxError, l.rmsError,
+               codec::psnrDb(h.valueMax - h.valueMin, l.rmsError));
   }
+  fmt::print(
+      "errors: level 0 against the source, level L >= 1 against the level-0 voxels it "
+      "covers; RMS over every voxel of level 0; PSNR 20 log10(({:g} - {:g}) / RMS)\n",
+      h.valueMax, h.valueMin);
   return 0;
 }
 

@@ -4,6 +4,7 @@
 #include <volstream/brickstore/builder.h>
 
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <limits>
 
@@ -14,6 +15,7 @@
 #include <volstream/brickstore/store.h>
 #include <volstream/brickstore/store_access.h>
 #include <volstream/codec/check.h>
+#include <volstream/codec/metrics.h>
 
 #include "brickstore_testing.h"
 #include "test_dir.h"
@@ -26,7 +28,9 @@ template <typename T>
 struct Volume {
   Dims dims;
   std::vector<T> v;
-  T at(std::uint64_t x, std::uint64_t y, std::uint64_t z) const { return v[(z * dims.y + y) * dims.x + x]; }
+  T at(std::uint64_t x, std::uint64_t y, std::uint64_t z) const {
+    return v[(z * dims.y + y) * dims.x + x];
+  }
 };
 
 template <typename T>
@@ -51,8 +55,9 @@ Volume<T> halve(const Volume<T>& a) {
         for (int dz = 0; dz < 2; ++dz)
           for (int dy = 0; dy < 2; ++dy)
             for (int dx = 0; dx < 2; ++dx) {
-              const T s = a.at(std::min(2 * x + dx, a.dims.x - 1), std::min(2 * y + dy, a.dims.y - 1),
-                               std::min(2 * z + dz, a.dims.z - 1));
+              const T s =
+                  a.at(std::min(2 * x + dx, a.dims.x - 1), std::min(2 * y + dy, a.dims.y - 1),
+                       std::min(2 * z + dz, a.dims.z - 1));
               if (!haveFirst) first = s, haveFirst = true;
               if (finite(s)) sum += double(s), ++n;
             }
@@ -95,10 +100,18 @@ Volume<T> makeVolume(Dims dims, std::uint64_t seed, bool withNonFinite = false) 
   return vol;
 }
 
-constexpr VoxelType typeFor(std::uint8_t) { return VoxelType::kU8; }
-constexpr VoxelType typeFor(std::uint16_t) { return VoxelType::kU16; }
-constexpr VoxelType typeFor(std::int16_t) { return VoxelType::kI16; }
-constexpr VoxelType typeFor(float) { return VoxelType::kF32; }
+constexpr VoxelType typeFor(std::uint8_t) {
+  return VoxelType::kU8;
+}
+constexpr VoxelType typeFor(std::uint16_t) {
+  return VoxelType::kU16;
+}
+constexpr VoxelType typeFor(std::int16_t) {
+  return VoxelType::kI16;
+}
+constexpr VoxelType typeFor(float) {
+  return VoxelType::kF32;
+}
 
 // Checks every brick of `store` against the brute-force pyramid of `level0`.
 template <typename T>
@@ -127,13 +140,15 @@ void expectStoreMatchesModel(const Store& store, const Volume<T>& level0, double
           auto clampAxis = [](std::int64_t c, std::uint64_t size) {
             return std::uint64_t(std::clamp<std::int64_t>(c, 0, std::int64_t(size) - 1));
           };
-          const std::int64_t gx = std::int64_t(key.i) * B - A + u, gy = std::int64_t(key.j) * B - A + v,
+          const std::int64_t gx = std::int64_t(key.i) * B - A + u,
+                             gy = std::int64_t(key.j) * B - A + v,
                              gz = std::int64_t(key.k) * B - A + w;
-          const T want = lv.at(clampAxis(gx, lv.dims.x), clampAxis(gy, lv.dims.y), clampAxis(gz, lv.dims.z));
+          const T want =
+              lv.at(clampAxis(gx, lv.dims.x), clampAxis(gy, lv.dims.y), clampAxis(gz, lv.dims.z));
           const T got = b[(std::size_t(w) * n + v) * n + u];
           ASSERT_EQ(std::memcmp(&want, &got, sizeof(T)), 0)
-              << key.toString() << " stored voxel " << u << "," << v << "," << w << ": " << double(got)
-              << " != " << double(want);
+              << key.toString() << " stored voxel " << u << "," << v << "," << w << ": "
+              << double(got) << " != " << double(want);
           allBackground &= std::memcmp(&got, &bg, sizeof(T)) == 0;
           if (!finite(got)) continue;
           lo = std::min(lo, double(got));
@@ -150,7 +165,8 @@ void expectStoreMatchesModel(const Store& store, const Volume<T>& level0, double
     }
     EXPECT_EQ(info.min, float(lo)) << key.toString();
     EXPECT_EQ(info.max, float(hi)) << key.toString();
-    EXPECT_NEAR(info.mean, count ? sum / double(count) : 0.0, 1e-4 * std::max(1.0, std::abs(sum / double(count))))
+    EXPECT_NEAR(info.mean, count ? sum / double(count) : 0.0,
+                1e-4 * std::max(1.0, std::abs(sum / double(count))))
         << key.toString();
     // Error against level 0 over the footprint, nearest (x >> L) reconstruction.
     const VoxelBox fp = layout.footprint(key);
@@ -167,13 +183,15 @@ void expectStoreMatchesModel(const Store& store, const Volume<T>& level0, double
           ++m;
         }
     EXPECT_FLOAT_EQ(info.maxError, float(maxAbs)) << key.toString();
-    EXPECT_NEAR(info.rmsError, m ? std::sqrt(sumSq / double(m)) : 0.0, 1e-3 + 1e-5 * maxAbs) << key.toString();
+    EXPECT_NEAR(info.rmsError, m ? std::sqrt(sumSq / double(m)) : 0.0, 1e-3 + 1e-5 * maxAbs)
+        << key.toString();
     if (key.level == 0) {
       EXPECT_EQ(info.maxError, 0.f);
     }
   }
   std::uint64_t emptyIndexed = 0;
-  for (int L = 0; L < layout.levelCount(); ++L) emptyIndexed += layout.brickCount(L) - store.level(L).storedBricks;
+  for (int L = 0; L < layout.levelCount(); ++L)
+    emptyIndexed += layout.brickCount(L) - store.level(L).storedBricks;
   EXPECT_EQ(emptySeen, emptyIndexed);
 }
 
@@ -205,14 +223,30 @@ void roundTrip(Dims dims, const std::string& codecName, std::uint32_t brick, std
   expectStoreMatchesModel(*store, vol, store->header().background);
 }
 
-TEST(Builder, RoundTripsU8WithOddDimsExactly) { roundTrip<std::uint8_t>({37, 23, 19}, "zstd", 8, 2); }
-TEST(Builder, RoundTripsU16WithOddDimsExactly) { roundTrip<std::uint16_t>({29, 31, 17}, "raw", 8, 1); }
-TEST(Builder, RoundTripsI16WithOddDimsExactly) { roundTrip<std::int16_t>({21, 18, 40}, "zstd", 8, 2); }
-TEST(Builder, RoundTripsF32WithNanAndInfExactly) { roundTrip<float>({33, 17, 20}, "zstd", 8, 2, true); }
-TEST(Builder, RoundTripsOneByOneByN) { roundTrip<std::uint16_t>({1, 1, 70}, "zstd", 8, 2); }
-TEST(Builder, RoundTripsASingleVoxel) { roundTrip<float>({1, 1, 1}, "raw", 4, 2); }
-TEST(Builder, RoundTripsWithoutApron) { roundTrip<std::uint8_t>({40, 9, 9}, "zstd", 4, 0); }
-TEST(Builder, RoundTripsBrick32WithApron4) { roundTrip<std::uint8_t>({70, 40, 35}, "zstd", 32, 4); }
+TEST(Builder, RoundTripsU8WithOddDimsExactly) {
+  roundTrip<std::uint8_t>({37, 23, 19}, "zstd", 8, 2);
+}
+TEST(Builder, RoundTripsU16WithOddDimsExactly) {
+  roundTrip<std::uint16_t>({29, 31, 17}, "raw", 8, 1);
+}
+TEST(Builder, RoundTripsI16WithOddDimsExactly) {
+  roundTrip<std::int16_t>({21, 18, 40}, "zstd", 8, 2);
+}
+TEST(Builder, RoundTripsF32WithNanAndInfExactly) {
+  roundTrip<float>({33, 17, 20}, "zstd", 8, 2, true);
+}
+TEST(Builder, RoundTripsOneByOneByN) {
+  roundTrip<std::uint16_t>({1, 1, 70}, "zstd", 8, 2);
+}
+TEST(Builder, RoundTripsASingleVoxel) {
+  roundTrip<float>({1, 1, 1}, "raw", 4, 2);
+}
+TEST(Builder, RoundTripsWithoutApron) {
+  roundTrip<std::uint8_t>({40, 9, 9}, "zstd", 4, 0);
+}
+TEST(Builder, RoundTripsBrick32WithApron4) {
+  roundTrip<std::uint8_t>({70, 40, 35}, "zstd", 32, 4);
+}
 
 TEST(Builder, ReadsTheSourceOncePerPassInAscendingSlabs) {
   testing::TestDir dir;
@@ -236,6 +270,57 @@ TEST(Builder, IsDeterministicAcrossThreadCounts) {
     return testing::readBytes(dir.file(name));
   };
   EXPECT_EQ(build(1, "a.vbs"), build(3, "b.vbs"));
+}
+
+// --psnr P is the volume's: level 0 as a whole (every voxel, empty bricks
+// included, the volume's finite value range as the peak) lands in [P, P + 0.5]
+// dB, whether the quantiser step is searched on every brick or on a sample of
+// 1024 of them (the Shepp-Logan case has about 1500 non-empty 8^3 bricks). The
+// PSNR is recomputed here from the decoded store against the source, and the
+// store's level-0 RMS error is that exact figure.
+TEST(Builder, WaveletPsnrTargetIsTheVolumesWithinHalfADecibel) {
+  struct Case {
+    PhantomSpec spec;
+    std::uint32_t brick;
+    double psnr;
+  };
+  const Case cases[] = {
+      {{PhantomKind::kSheppLogan, {96, 80, 72}, VoxelType::kU16}, 16, 40},
+      {{PhantomKind::kSheppLogan, {128, 128, 128}, VoxelType::kU8}, 8, 45},
+      {{PhantomKind::kCloud, {64, 64, 64}, VoxelType::kF32}, 16, 50},
+  };
+  const auto codecs = codec::CodecRegistry::withBuiltins();
+  for (const Case& c : cases) {
+    SCOPED_TRACE(c.spec.dims.toString() + " " + std::string(codec::toString(c.spec.type)));
+    testing::TestDir dir;
+    auto src = makePhantomSource(c.spec);
+    BuildOptions o;
+    o.brickSize = c.brick;
+    o.codec = "wavelet";
+    o.codecParams = {{"psnr", std::to_string(c.psnr)}};
+    o.threads = 2;
+    buildStore(*src, dir.file("w.vbs"), o, codecs);
+    const auto store = Store::open(dir.file("w.vbs"));
+    const Dims& d = c.spec.dims;
+    std::vector<std::byte> original(d.voxelCount() * codec::bytesPerVoxel(c.spec.type)), decoded;
+    src->readSlab(0, d.z, original);
+    readRegion(*store, codecs, 0, {{0, 0, 0}, {d.x, d.y, d.z}},
+               [&](std::uint64_t, std::uint64_t, std::span<const std::byte> b) {
+                 decoded.insert(decoded.end(), b.begin(), b.end());
+               });
+    ASSERT_EQ(decoded.size(), original.size());
+    const codec::BrickShape whole{c.spec.type, std::uint32_t(d.x), std::uint32_t(d.y),
+                                  std::uint32_t(d.z)};
+    const codec::BrickError e = codec::measureError(whole, original, decoded);
+    ASSERT_EQ(e.finiteVoxels, d.voxelCount());
+    EXPECT_GE(e.psnr, c.psnr) << e.toString();
+    EXPECT_LE(e.psnr, c.psnr + 0.5) << e.toString();
+    EXPECT_NEAR(store->level(0).rmsError, e.rmsError, 1e-4 * e.rmsError);
+    EXPECT_DOUBLE_EQ(store->header().valueMax - store->header().valueMin, e.range);
+    std::printf("[psnr] %s %s brick %u: target %.0f dB, level 0 %.2f dB over %llu stored bricks\n",
+                d.toString().c_str(), std::string(codec::toString(c.spec.type)).c_str(), c.brick,
+                c.psnr, e.psnr, (unsigned long long)store->level(0).storedBricks);
+  }
 }
 
 TEST(Builder, CloudPhantomIsMostlyEmptyBricks) {
@@ -277,7 +362,8 @@ TEST(Builder, RejectsAMemoryLimitTooSmallForTheSlices) {
     FAIL();
   } catch (const Error& e) {
     EXPECT_EQ(e.errc(), Errc::kInvalidArgument);
-    EXPECT_NE(std::string(e.what()).find("--memory-limit 16 MB is too small"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("--memory-limit 16 MB is too small"), std::string::npos)
+        << e.what();
   }
   EXPECT_FALSE(std::filesystem::exists(dir.file("m.vbs")));
 }

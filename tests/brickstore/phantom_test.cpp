@@ -80,7 +80,9 @@ TEST(Phantom, SourceSamplesTheAnalyticFunctionAtVoxelCentresOrAveragesItOverTheV
           }
         }
     // The surfaces really are partial: many voxels differ from their centre.
-    if (kind == PhantomKind::kSheppLogan) EXPECT_GT(partial, 1000u);
+    if (kind == PhantomKind::kSheppLogan) {
+      EXPECT_GT(partial, 1000u);
+    }
   }
 }
 

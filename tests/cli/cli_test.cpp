@@ -209,6 +209,31 @@ TEST(Cli, BuildInfoVerifyExtractRoundTrip) {
         ASSERT_EQ(std::memcmp(&part[n], &whole[((z * 38 + y) * 45 + x) * 2], 2), 0);
 }
 
+// --psnr is the volume's: build prints what level 0 got, info shows each
+// level's PSNR, and the level-0 figure lies in [P, P + 0.5].
+TEST(Cli, BuildPsnrIsTheVolumesAndInfoReportsItPerLevel) {
+  volstream::testing::TestDir dir;
+  const std::string store = dir.file("w.vbs");
+  RunResult b = run(
+      "build phantom:shepp-logan:64x64x64:u16 -q --brick 16 --codec wavelet --psnr 42 -o " + store,
+      dir);
+  ASSERT_EQ(b.status, 0) << b.err;
+  const std::size_t at = b.out.find("level 0: PSNR ");
+  ASSERT_NE(at, std::string::npos) << b.out;
+  const double printed = std::stod(b.out.substr(at + 14));
+  RunResult info = run("info --json " + store, dir);
+  ASSERT_EQ(info.status, 0) << info.err;
+  const auto j = nlohmann::json::parse(info.out);
+  const double psnr0 = j["levels"][0]["psnr_db"].get<double>();
+  EXPECT_GE(psnr0, 42.0);
+  EXPECT_LE(psnr0, 42.5);
+  EXPECT_NEAR(printed, psnr0, 0.006);
+  // Coarser levels are further from level 0 (their error includes the filter's).
+  EXPECT_LT(j["levels"][1]["psnr_db"].get<double>(), psnr0);
+  RunResult text = run("info " + store, dir);
+  EXPECT_NE(text.out.find("PSNR dB"), std::string::npos) << text.out;
+}
+
 TEST(Cli, StoreCommandErrorsAreOneLine) {
   volstream::testing::TestDir dir;
   const std::string store = dir.file("s.vbs");

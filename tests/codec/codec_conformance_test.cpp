@@ -24,6 +24,7 @@
 #include <volstream/codec/codec.h>
 #include <volstream/codec/errc.h>
 #include <volstream/codec/metrics.h>
+#include <volstream/codec/worker_pool.h>
 
 // The range coder is private to codec/; its contract is tested directly here
 // (the wavelet codec's kind 4 is its only user, tested through the codec below).
@@ -256,7 +257,11 @@ std::unique_ptr<Codec> trainedForSuite(const CodecConfig& config, const Codec& u
             }
     }
     WorkerPool pool(2);
-    const Bytes state = untrained.trained({type, request.blockEdge, blocks, &pool})->state();
+    const Bytes state =
+        untrained
+            .trained(
+                {.type = type, .blockEdge = request.blockEdge, .voxels = blocks, .pool = &pool})
+            ->state();
     it = states.emplace(key, state).first;
   }
   return registry.createFromState(registry.find(untrained.id())->numericId, it->second);

@@ -20,6 +20,7 @@
 #include <volstream/codec/codec.h>
 #include <volstream/codec/errc.h>
 #include <volstream/codec/metrics.h>
+#include <volstream/codec/worker_pool.h>
 
 namespace volstream::codec {
 namespace {
@@ -135,7 +136,7 @@ std::unique_ptr<Codec> trainedVq(VoxelType type, const std::vector<Bytes>& brick
   const auto untrained = CodecRegistry::withBuiltins().create("vq", params);
   const Bytes sample = blocksOf(bricks, type);
   WorkerPool pool(threads);
-  return untrained->trained({type, 4, sample, &pool});
+  return untrained->trained({.type = type, .blockEdge = 4, .voxels = sample, .pool = &pool});
 }
 
 /// A mixed training set: smooth, head-like and step bricks.
@@ -453,7 +454,7 @@ TEST(VqCodec, LargeCodebooksUseSixteenBitIndicesAndSurviveTinySamples) {
   sample.resize(300 * 64);
   const auto codec = CodecRegistry::withBuiltins()
                          .create("vq", {{"codebook", "4096"}, {"zstd", "0"}})
-                         ->trained({VoxelType::kU8, 4, sample});
+                         ->trained({.type = VoxelType::kU8, .blockEdge = 4, .voxels = sample});
   EXPECT_EQ(codec->state().size(), 16u + 4u * (4096 * 8 + 4096 * 64));
   const Bytes voxels = fieldBrick(shape, [](double x, double y, double) { return (x + y) / 22; });
   const Bytes payload = codec->encode(shape, voxels);
@@ -687,13 +688,14 @@ TEST(VqState, RejectsTrainingSamplesOfAnotherBlockEdge) {
   const auto codec = CodecRegistry::withBuiltins().create("vq");
   const Bytes sample(8 * 8 * 8);
   try {
-    codec->trained({VoxelType::kU8, 8, sample});
+    codec->trained({.type = VoxelType::kU8, .blockEdge = 8, .voxels = sample});
     ADD_FAILURE() << "accepted 8^3 blocks";
   } catch (const CodecError& e) {
     EXPECT_EQ(e.code(), Errc::kBadParameter) << e.what();
   }
   try {
-    CodecRegistry::withBuiltins().create("zstd")->trained({VoxelType::kU8, 4, Bytes(64)});
+    CodecRegistry::withBuiltins().create("zstd")->trained(
+        {.type = VoxelType::kU8, .blockEdge = 4, .voxels = Bytes(64)});
     ADD_FAILURE() << "zstd trained";
   } catch (const CodecError& e) {
     EXPECT_EQ(e.code(), Errc::kBadParameter) << e.what();

@@ -51,7 +51,8 @@ const std::vector<std::unique_ptr<Codec>>& codecs() {
         for (std::size_t i = 0; i < blocks.size(); ++i)
           blocks[i] = std::byte(std::uint8_t((i % blockVoxels) * 3 + (i / blockVoxels) * 7 +
                                              ((i % edge) >= edge / 2 ? 90 : 0)));
-        codec = codec->trained({VoxelType::kU8, request->blockEdge, blocks});
+        codec = codec->trained(
+            {.type = VoxelType::kU8, .blockEdge = request->blockEdge, .voxels = blocks});
       }
       out.push_back(std::move(codec));
     }

@@ -83,7 +83,7 @@ std::vector<ClientMessage> sampleClientMessages() {
   all.push_back({8, ModeMsg{Mode::kIso, 0.3, true}});
   all.push_back({9, ModeMsg{Mode::kMip, std::nullopt, std::nullopt}});
   all.push_back({10, QualityMsg{}});
-  all.push_back({11, QualityMsg{0.5, 1.0, 0.99, 90, 50, 0.25, 8, 0, false, 25, 4}});
+  all.push_back({11, QualityMsg{0.5, 1.0, 0.99, 90, 50, 0.25, 8, 0, false, 25, 4, true}});
   all.push_back({12, ResizeMsg{ViewKind::k3d, 1920, 1080}});
   all.push_back({13, ResizeMsg{ViewKind::kSagittal, 16, 4096}});
   all.push_back({14, SliceMsg{ViewKind::kCoronal, false, 0.125}});

@@ -51,6 +51,8 @@ struct BuildSummary {
   double seconds = 0;
   std::uint64_t pipelineBytes = 0;  ///< planned peak of the level buffers
   double background = 0;
+  double valueMin = 0, valueMax = 0;              ///< level 0's finite value range
+  double level0MaxError = 0, level0RmsError = 0;  ///< the codec's error over level 0
 };
 
 /// Builds `outPath` from `source`. The file appears only when complete (temp file,

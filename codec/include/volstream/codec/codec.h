@@ -3,6 +3,7 @@
 // and metrics live around it (codec/metrics.h).
 #pragma once
 
+#include <array>
 #include <cstddef>
 #include <cstdint>
 #include <functional>
@@ -16,9 +17,10 @@
 #include <vector>
 
 #include <volstream/codec/voxel_type.h>
-#include <volstream/codec/worker_pool.h>
 
 namespace volstream::codec {
+
+class WorkerPool;  // worker_pool.h
 
 /// Shape of one brick as a codec sees it: an nx*ny*nz block (interior + apron),
 /// x fastest, voxels in host byte order.
@@ -40,16 +42,23 @@ using CodecParams = std::map<std::string, std::string, std::less<>>;
 
 /// What a trainable codec must see of a volume before it can encode: a uniform
 /// sample of cubic blocks (course notes ch. 48.3: vector quantisation learns its
-/// codebooks from the data). The caller draws at most `maxBlocks` blocks by
-/// reservoir sampling, so training memory does not grow with the volume.
+/// codebooks from the data; a volume-wide PSNR target chooses one quantiser
+/// step from the bricks themselves). The caller draws at most `maxBlocks`
+/// blocks by reservoir sampling, so training memory does not grow with the
+/// volume.
 struct TrainingRequest {
-  std::uint32_t blockEdge = 0;  ///< each sampled block is blockEdge^3 voxels
+  std::uint32_t blockEdge = 0;  ///< each sampled block is blockEdge^3 voxels (0: storeBricks)
   std::size_t maxBlocks = 0;    ///< upper bound on the sample size
+  /// Sample the store's own level-0 bricks instead: blocks of the stored edge
+  /// (interior plus apron on each side) on the brick grid, the apron clamped at
+  /// the volume's faces exactly as the builder fills it.
+  bool storeBricks = false;
 };
 
 /// A training sample: `blockCount()` cubes of blockEdge^3 voxels of `type`, one
 /// after another, each x fastest, voxels in host byte order. Borrowed for the
-/// duration of Codec::trained().
+/// duration of Codec::trained(). Blocks whose voxels all equal the background
+/// are never sampled (they are stored as empty bricks).
 struct TrainingSample {
   VoxelType type = VoxelType::kU8;
   std::uint32_t blockEdge = 0;
@@ -57,6 +66,16 @@ struct TrainingSample {
   /// Worker threads the trainer may use (null: the calling thread alone);
   /// results do not depend on the pool's size.
   WorkerPool* pool = nullptr;
+
+  /// What the sample stands for, filled in by the builder. Zero / empty: the
+  /// sample is the whole volume and its blocks' voxels are all of it.
+  std::uint64_t volumeVoxels = 0;     ///< voxels of level 0
+  std::uint64_t volumeBlocks = 0;     ///< non-background blocks the sample was drawn from
+  double valueMin = 0, valueMax = 0;  ///< finite value range of level 0 (max < min: unknown)
+  /// storeBricks samples: the apron width, and per block the extent (x, y, z)
+  /// of its interior inside the volume, which starts `apron` voxels in.
+  std::uint32_t apron = 0;
+  std::span<const std::array<std::uint32_t, 3>> interiors{};
 
   std::size_t blockBytes() const {
     return std::size_t(blockEdge) * blockEdge * blockEdge * bytesPerVoxel(type);
@@ -73,8 +92,11 @@ struct TrainingSample {
 /// and decode, and state() exports that state as bytes, which the registry
 /// entry's stateFactory turns back into the same trained codec. The brick
 /// store keeps one state per codec per volume (brickstore/FORMAT.md, "Codec
-/// state"). An untrained codec's encode throws and its decode fails with
-/// Errc::kMissingCodecState. The defaults below describe a stateless codec.
+/// state"). An untrained vq codec's encode throws and its decode fails with
+/// Errc::kMissingCodecState. A codec whose parameters speak of the whole
+/// volume (wavelet psnr) also asks for a sample, but its trained copy has no
+/// state (payloads decode alone) and untrained it encodes brick by brick.
+/// The defaults below describe a stateless codec.
 class Codec {
  public:
   virtual ~Codec() = default;

@@ -61,6 +61,11 @@ struct BrickError {
   std::string toString() const;
 };
 
+/// 20 * log10(range / rms) in dB, the definition every PSNR in volstream uses
+/// (a brick's, a level's, a rendered image's): +inf when rms == 0, NaN when rms
+/// is NaN (not measured).
+double psnrDb(double range, double rms);
+
 /// Compares `decoded` against `original`, both `shape.byteSize()` bytes of
 /// voxels in host order, over `region` (default: the whole brick). Sizes that
 /// do not match the shape and regions outside it are programming errors
