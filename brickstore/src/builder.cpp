@@ -93,6 +93,14 @@ struct Slice {
   std::vector<std::byte> bytes;  // typed as T by the stage
 };
 
+/// One of the build's brick encoders and its registry id. A build has one, or
+/// for BuildOptions::codec == kAutoCodec several, of which each brick keeps the
+/// smallest payload.
+struct BrickEncoder {
+  const codec::Codec* codec = nullptr;
+  std::uint8_t id = 0;
+};
+
 /// Per-brick results of a row, produced by workers, written in order.
 struct BrickResult {
   BrickInfo info;
@@ -102,12 +110,11 @@ struct BrickResult {
 template <typename T>
 class Builder {
  public:
-  Builder(VolumeSource& source, const OctreeLayout& layout, const codec::Codec& codec,
-          std::uint8_t codecId, double background, detail::StoreWriter& writer, WorkerPool& pool)
+  Builder(VolumeSource& source, const OctreeLayout& layout, std::vector<BrickEncoder> encoders,
+          double background, detail::StoreWriter& writer, WorkerPool& pool)
       : source_(source),
         layout_(layout),
-        codec_(codec),
-        codecId_(codecId),
+        encoders_(std::move(encoders)),
         background_(fromDouble<T>(background)),
         writer_(writer),
         pool_(pool),
@@ -323,19 +330,37 @@ class Builder {
     info.min = anyFinite ? float(lo) : 0.f;
     info.max = anyFinite ? float(hi) : 0.f;
     info.mean = finite ? float(sum / double(finite)) : 0.f;
-    info.codecId = codecId_;
-    r.payload = codec_.encode(shape, bytes);
-    if (key.level == 0 && !codec_.lossless()) measureCodecError(key, shape, bytes, r);
+    // The smallest payload of the build's encoders (the first of equal sizes).
+    const BrickEncoder* chosen = nullptr;
+    for (const BrickEncoder& e : encoders_) {
+      std::vector<std::byte> payload = e.codec->encode(shape, bytes);
+      if (!chosen || payload.size() < r.payload.size()) {
+        r.payload = std::move(payload);
+        chosen = &e;
+      }
+    }
+    info.codecId = chosen->id;
+    if (key.level == 0 && !chosen->codec->lossless())
+      measureCodecError(key, *chosen->codec, shape, bytes, r);
     return r;
   }
 
+  /// The build's own encoder for codec `id` (trained codecs decode only with
+  /// it), or null.
+  const codec::Codec* encoderFor(std::uint8_t id) const {
+    for (const BrickEncoder& e : encoders_)
+      if (e.id == id) return e.codec;
+    return nullptr;
+  }
+
   // Level 0 of a lossy codec: error of the decoded interior against the input.
-  void measureCodecError(const BrickKey& key, const codec::BrickShape& shape,
-                         const std::vector<std::byte>& original, BrickResult& r) const {
+  void measureCodecError(const BrickKey& key, const codec::Codec& codec,
+                         const codec::BrickShape& shape, const std::vector<std::byte>& original,
+                         BrickResult& r) const {
     std::vector<std::byte> decoded(shape.byteSize());
-    if (auto ec = codec_.decode(shape, r.payload, decoded))
+    if (auto ec = codec.decode(shape, r.payload, decoded))
       throw Error(Errc::kDecodeFailed, fmt::format("codec {} cannot decode its own brick {}: {}",
-                                                   codec_.id(), key.toString(), ec.message()));
+                                                   codec.id(), key.toString(), ec.message()));
     const std::uint32_t n = shape.nx, A = layout_.apron();
     const VoxelBox box = layout_.interiorBox(key);
     const T* a = reinterpret_cast<const T*>(original.data());
@@ -366,8 +391,7 @@ class Builder {
 
   VolumeSource& source_;
   const OctreeLayout& layout_;
-  const codec::Codec& codec_;
-  std::uint8_t codecId_;
+  std::vector<BrickEncoder> encoders_;
   T background_;
   detail::StoreWriter& writer_;
   WorkerPool& pool_;
@@ -459,11 +483,12 @@ void Builder<T>::measureErrors(std::uint64_t slabSlices,
             throw Error(Errc::kIo, fmt::format("{}: cannot read brick {} back at byte {}: {}",
                                                writer_.tempPath(), key.toString(),
                                                info.payloadOffset, ec.message()));
-          // Bricks of this build's codec decode with the (possibly trained)
+          // Bricks of this build's codecs decode with the (possibly trained)
           // encoder itself; a stateful codec's shared decoder has no state.
           const codec::CodecRegistry::Entry* entry = codecs.findNumeric(info.codecId);
           VS_CHECK(entry != nullptr);
-          const codec::Codec& dec = info.codecId == codecId_ ? codec_ : *entry->decoder;
+          const codec::Codec* own = encoderFor(info.codecId);
+          const codec::Codec& dec = own ? *own : *entry->decoder;
           if (auto ec = dec.decode(shape, payload, decoded))
             throw Error(Errc::kDecodeFailed,
                         fmt::format("brick {} does not decode: {}", key.toString(), ec.message()));
@@ -636,6 +661,38 @@ TrainingBlocks sampleTrainingBlocks(VolumeSource& source, const BlockGrid& grid,
   return out;
 }
 
+/// A codec of the build with its registry entry.
+struct Encoder {
+  const codec::CodecRegistry::Entry* entry = nullptr;
+  std::unique_ptr<codec::Codec> codec;
+};
+
+/// The build's codecs: options.codec with its parameters, or for kAutoCodec
+/// wavelet (max_error = E), zfp (tolerance = E) and zstd (lossless), each
+/// brick keeping the smallest payload, so every voxel is within E.
+std::vector<Encoder> makeEncoders(const BuildOptions& options, const codec::CodecRegistry& codecs) {
+  std::vector<Encoder> out;
+  if (options.codec != kAutoCodec) {
+    out.push_back({codecs.find(options.codec), codecs.create(options.codec, options.codecParams)});
+    return out;
+  }
+  const auto bound = options.codecParams.find("max_error");
+  if (bound == options.codecParams.end() || options.codecParams.size() != 1)
+    throw Error(Errc::kInvalidArgument,
+                "codec auto takes exactly one parameter, max_error (--max-error E): the bound "
+                "every brick's codec must meet");
+  const std::pair<const char*, codec::CodecParams> choices[] = {
+      {"wavelet", {{"max_error", bound->second}}},
+      {"zfp", {{"tolerance", bound->second}}},
+      {"zstd", {}}};
+  for (const auto& [id, params] : choices)
+    if (const codec::CodecRegistry::Entry* entry = codecs.find(id))
+      out.push_back({entry, codecs.create(id, params)});
+  if (out.empty())
+    throw Error(Errc::kInvalidArgument, "codec auto: none of wavelet, zfp, zstd is registered");
+  return out;
+}
+
 }  // namespace
 
 BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
@@ -645,8 +702,7 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
   const auto start = Clock::now();
   const VolumeDesc& desc = source.desc();
   const OctreeLayout layout(desc.dims, options.brickSize, options.apron);
-  const codec::CodecRegistry::Entry* entry = codecs.find(options.codec);
-  std::unique_ptr<codec::Codec> codec = codecs.create(options.codec, options.codecParams);
+  std::vector<Encoder> encoders = makeEncoders(options, codecs);
   const std::uint64_t total = desc.dims.voxelCount();
 
   // Memory plan: each level keeps B + 2A window slices, one pending slice and one
@@ -699,7 +755,9 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
   // are per volume: learnt from level 0 and used for every level (FORMAT.md
   // "Codec state"; a codec with no state to keep stores none).
   std::vector<format::CodecStateRecord> codecStates;
-  if (const std::optional<codec::TrainingRequest> request = codec->trainingRequest()) {
+  for (Encoder& encoder : encoders) {
+    const std::optional<codec::TrainingRequest> request = encoder.codec->trainingRequest();
+    if (!request) continue;
     const BlockGrid grid = request->storeBricks
                                ? BlockGrid{layout.storedEdge(), layout.brickSize(), layout.apron()}
                                : BlockGrid{request->blockEdge, request->blockEdge, 0};
@@ -731,9 +789,9 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
       sample.apron = grid.offset;
       sample.interiors = blocks.interiors;
     }
-    codec = codec->trained(sample);
-    if (std::vector<std::byte> state = codec->state(); !state.empty())
-      codecStates.push_back({entry->numericId, std::move(state)});
+    encoder.codec = encoder.codec->trained(sample);
+    if (std::vector<std::byte> state = encoder.codec->state(); !state.empty())
+      codecStates.push_back({encoder.entry->numericId, std::move(state)});
   }
 
   detail::StoreWriter writer(outPath, layout,
@@ -749,7 +807,9 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
   header.background = background;
 
   codec::visitVoxelType(desc.type, [&]<typename T>() {
-    Builder<T> b(source, layout, *codec, entry->numericId, background, writer, pool);
+    std::vector<BrickEncoder> brickEncoders;
+    for (const Encoder& e : encoders) brickEncoders.push_back({e.codec.get(), e.entry->numericId});
+    Builder<T> b(source, layout, std::move(brickEncoders), background, writer, pool);
     b.build(
         slabSlices,
         [&](std::uint64_t done) {

@@ -53,7 +53,7 @@ brickstore::ImportOptions InputArgs::options() const {
 void CodecArgs::addTo(CLI::App& cmd) {
   cmd.add_option("--level", level, "zstd: compression level");
   cmd.add_option("--max-error", maxError,
-                 "wavelet: max abs error per voxel (a guarantee for every voxel)");
+                 "wavelet, auto: max abs error per voxel (a guarantee for every voxel)");
   cmd.add_option("--psnr", psnr,
                  "wavelet: target PSNR in dB of the whole volume (level 0, every voxel, "
                  "peak = the volume's value range), met within [P, P+0.5] by one quantiser "

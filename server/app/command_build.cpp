@@ -90,7 +90,8 @@ Command addBuildCommand(CLI::App& app) {
       "--codec", args->codec,
       "Brick codec: " +
           fmt::format("{}", fmt::join(codec::CodecRegistry::withBuiltins().ids(), ", ")) +
-          " (default zstd)");
+          " (default zstd), or auto: with --max-error E, per brick the smallest of wavelet, zfp "
+          "and zstd within E (info shows the mix)");
   args->codecArgs.addTo(*cmd);
   cmd->add_option("--threads", args->threads, "Encoder threads (default: all cores)");
   cmd->add_option("--memory-limit", args->memoryLimitMb,

@@ -7,6 +7,7 @@
 #include <cstdio>
 #include <cstring>
 #include <limits>
+#include <map>
 
 #include <gtest/gtest.h>
 
@@ -320,6 +321,67 @@ TEST(Builder, WaveletPsnrTargetIsTheVolumesWithinHalfADecibel) {
     std::printf("[psnr] %s %s brick %u: target %.0f dB, level 0 %.2f dB over %llu stored bricks\n",
                 d.toString().c_str(), std::string(codec::toString(c.spec.type)).c_str(), c.brick,
                 c.psnr, e.psnr, (unsigned long long)store->level(0).storedBricks);
+  }
+}
+
+// --codec auto --max-error E: each brick keeps the smallest payload of
+// wavelet (max_error E), zfp (tolerance E) and zstd, so the store's payload is
+// no larger than any of the three alone, both kinds of brick are chosen on a
+// volume that is half smooth texture (the transforms win) and half flat
+// blocks (zstd wins), and every voxel is within E.
+TEST(Builder, AutoCodecKeepsEachBricksSmallestPayloadWithinTheBound) {
+  const Dims d{64, 32, 32};
+  std::vector<std::uint16_t> v(d.voxelCount());
+  std::uint32_t noise = 12345;
+  for (std::uint64_t z = 0; z < d.z; ++z)
+    for (std::uint64_t y = 0; y < d.y; ++y)
+      for (std::uint64_t x = 0; x < d.x; ++x) {
+        noise = noise * 1664525u + 1013904223u;
+        const double smooth = 20000 + 8000 * std::sin(0.3 * double(x)) * std::cos(0.2 * double(y)) +
+                              3000 * std::sin(0.25 * double(z)) + double(noise >> 29);
+        v[(z * d.y + y) * d.x + x] =
+            x < 32 ? std::uint16_t(smooth) : std::uint16_t(((x / 8 + y / 8 + z / 8) % 3) * 10000);
+      }
+  const auto codecs = codec::CodecRegistry::withBuiltins();
+  testing::TestDir dir;
+  auto build = [&](const std::string& name, codec::CodecParams params) {
+    testing::MemorySource<std::uint16_t> src(d, VoxelType::kU16, v);
+    BuildOptions o;
+    o.brickSize = 16;
+    o.codec = name;
+    o.codecParams = std::move(params);
+    o.threads = 2;
+    return buildStore(src, dir.file(name + ".vbs"), o, codecs).payloadBytes;
+  };
+  const std::uint64_t autoBytes = build("auto", {{"max_error", "4"}});
+  EXPECT_LE(autoBytes, build("wavelet", {{"max_error", "4"}}));
+  EXPECT_LE(autoBytes, build("zfp", {{"tolerance", "4"}}));
+  EXPECT_LE(autoBytes, build("zstd", {}));
+
+  const auto store = Store::open(dir.file("auto.vbs"));
+  std::map<std::uint8_t, int> mix;
+  for (std::uint64_t i = 0; i < store->layout().totalBricks(); ++i) ++mix[store->info(i).codecId];
+  EXPECT_GE(mix.size(), 2u) << "one codec won every brick";
+  EXPECT_TRUE(mix.contains(codecs.find("zstd")->numericId));
+  std::vector<std::byte> decoded;
+  readRegion(*store, codecs, 0, {{0, 0, 0}, {d.x, d.y, d.z}},
+             [&](std::uint64_t, std::uint64_t, std::span<const std::byte> b) {
+               decoded.insert(decoded.end(), b.begin(), b.end());
+             });
+  ASSERT_EQ(decoded.size(), v.size() * 2);
+  const codec::BrickShape whole{VoxelType::kU16, 64, 32, 32};
+  const codec::BrickError e = codec::measureError(whole, std::as_bytes(std::span(v)), decoded);
+  EXPECT_LE(e.maxAbsError, 4.0) << e.toString();
+  EXPECT_GT(e.maxAbsError, 0.0) << "lossy codecs were never chosen";
+
+  BuildOptions bad;
+  bad.codec = "auto";
+  testing::MemorySource<std::uint16_t> src(d, VoxelType::kU16, v);
+  try {
+    buildStore(src, dir.file("bad.vbs"), bad, codecs);
+    ADD_FAILURE() << "auto without max_error was accepted";
+  } catch (const Error& err) {
+    EXPECT_NE(std::string(err.what()).find("max_error"), std::string::npos) << err.what();
   }
 }
 

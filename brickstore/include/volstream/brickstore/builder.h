@@ -6,6 +6,7 @@
 #include <functional>
 #include <optional>
 #include <string>
+#include <string_view>
 
 #include <volstream/brickstore/byte_source.h>
 #include <volstream/brickstore/volume_source.h>
@@ -13,12 +14,18 @@
 
 namespace volstream::brickstore {
 
+/// BuildOptions::codec value for the per-brick choice among codecs.
+inline constexpr std::string_view kAutoCodec = "auto";
+
 struct BuildOptions {
   std::uint32_t brickSize = 32;  ///< interior edge B (power of two)
   std::uint32_t apron = 2;       ///< apron A (2 allows on-the-fly central differences)
   /// Registry id of the brick codec. A codec that needs training (vq) is
   /// trained first on a bounded reservoir sample of level-0 blocks; its state
   /// (one per volume, used for every level) is stored in the file.
+  /// kAutoCodec with codecParams {"max_error": E}: per brick, the smallest
+  /// payload of wavelet (max_error=E), zfp (tolerance=E) and zstd (lossless),
+  /// so every voxel is within E whichever is chosen.
   std::string codec = "zstd";
   codec::CodecParams codecParams;
   int threads = 0;                              ///< encoder threads; 0 = hardware concurrency
