@@ -10,6 +10,7 @@
 // rate, completeness and samples per ray; with --reference also the PSNR and
 // max pixel error against the CPU reference renderer.
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -63,6 +64,7 @@ struct RenderArgs {
   bool half = false;
   bool precomputedGradients = false;
   bool reference = false;
+  std::string referenceOut;
   double referenceStep = 0.25;
   int maxPasses = 16;
   std::string eglPlatform = "auto";
@@ -149,7 +151,8 @@ int runRender(const RenderArgs& args) {
              store->layout().levelCount(), renderer.slotCount(),
              formatBytes(double(renderer.atlasBytes())));
   std::unique_ptr<render::ReferenceRenderer> reference;
-  if (args.reference) reference = std::make_unique<render::ReferenceRenderer>(*store, codecs);
+  if (args.reference || !args.referenceOut.empty())
+    reference = std::make_unique<render::ReferenceRenderer>(*store, codecs);
 
   render::RenderSettings settings;
   settings.width = args.size[0];
@@ -168,6 +171,7 @@ int runRender(const RenderArgs& args) {
 
   // PSNR and max pixel error of `image` against the CPU reference of the same
   // view, appended to the printed line and the stats record.
+  render::Image referenceImage;
   auto compareWithReference = [&](const render::Image& image, const render::Camera& camera,
                                   std::string& line, nlohmann::json& r) {
     render::ReferenceSettings rs;
@@ -178,7 +182,8 @@ int runRender(const RenderArgs& args) {
     rs.shading = settings.shading;
     rs.lighting = settings.lighting;
     rs.isoValue = settings.isoValue;
-    const render::ImageDiff diff = render::compareImages(image, reference->render(camera, tf, rs));
+    referenceImage = reference->render(camera, tf, rs);
+    const render::ImageDiff diff = render::compareImages(image, referenceImage);
     line += fmt::format(", vs reference: PSNR {:.2f} dB, max pixel error {:.4f} ({:.1f}/255)",
                         diff.psnr, diff.maxError, diff.maxError * 255.0);
     r["psnr"] = number(diff.psnr);
@@ -241,9 +246,11 @@ int runRender(const RenderArgs& args) {
     const std::string path =
         orbit ? (std::filesystem::path(args.output) / fmt::format("frame_{:04}.png", v)).string()
               : args.output;
-    writeImage(render::compositeOver(frame.image, {args.background[0], args.background[1],
-                                                   args.background[2], args.background[3]}),
-               path);
+    const std::array<float, 4> background{args.background[0], args.background[1],
+                                          args.background[2], args.background[3]};
+    writeImage(render::compositeOver(frame.image, background), path);
+    if (!args.referenceOut.empty() && v + 1 == cameras.size())
+      writeImage(render::compositeOver(referenceImage, background), args.referenceOut);
   }
   if (!args.stats.empty()) {
     std::ofstream out(args.stats);
@@ -310,6 +317,9 @@ Command addRenderCommand(CLI::App& app) {
   cmd->add_flag("--no-ess", args->noEss, "Disable empty-space culling and skipping");
   cmd->add_flag("--reference", args->reference,
                 "Also render the CPU reference and print PSNR / max error");
+  cmd->add_option("--reference-out", args->referenceOut,
+                  "Write the CPU reference image of the (last) view here (PNG); implies "
+                  "--reference");
   cmd->add_option("--reference-step", args->referenceStep,
                   "Reference step in voxels (default 0.25)");
   cmd->add_option("--max-passes", args->maxPasses,

@@ -234,6 +234,30 @@ TEST(Cli, BuildPsnrIsTheVolumesAndInfoReportsItPerLevel) {
   EXPECT_NE(text.out.find("PSNR dB"), std::string::npos) << text.out;
 }
 
+// --reference-out writes the CPU reference of the view beside the GPU image
+// (same size, PNG) and implies --reference (the PSNR line).
+TEST(Cli, RenderWritesTheCpuReferenceImageWhenAsked) {
+  volstream::testing::TestDir dir;
+  const std::string store = dir.file("r.vbs"), ref = dir.file("ref.png");
+  ASSERT_EQ(run("build phantom:shepp-logan:32x32x32 -q --brick 16 -o " + store, dir).status, 0);
+  RunResult r =
+      run("render " + store + " --size 40 24 --reference-out " + ref + " -o " + dir.file("gpu.png"),
+          dir);
+  ASSERT_EQ(r.status, 0) << r.err;
+  EXPECT_NE(r.out.find("vs reference: PSNR"), std::string::npos) << r.out;
+  const auto png = volstream::testing::readBytes(ref);
+  ASSERT_GE(png.size(), 24u);
+  auto be32 = [&](std::size_t at) {
+    return (std::uint32_t(std::uint8_t(png[at])) << 24) |
+           (std::uint32_t(std::uint8_t(png[at + 1])) << 16) |
+           (std::uint32_t(std::uint8_t(png[at + 2])) << 8) |
+           std::uint32_t(std::uint8_t(png[at + 3]));
+  };
+  EXPECT_EQ(std::memcmp(png.data() + 1, "PNG", 3), 0);
+  EXPECT_EQ(be32(16), 40u);  // IHDR width, height
+  EXPECT_EQ(be32(20), 24u);
+}
+
 TEST(Cli, StoreCommandErrorsAreOneLine) {
   volstream::testing::TestDir dir;
   const std::string store = dir.file("s.vbs");
