@@ -113,6 +113,7 @@ if(VS_BUILD_TESTS)
         render/camera_test.cpp
         render/frame_renderer_test.cpp
         render/gl_context_test.cpp
+        render/hard_cases_test.cpp
         render/lod_selection_test.cpp
         render/page_table_test.cpp
         render/preintegration_test.cpp

@@ -5,6 +5,7 @@
 #include <atomic>
 #include <cmath>
 #include <cstring>
+#include <limits>
 #include <optional>
 #include <thread>
 
@@ -64,7 +65,8 @@ double ReferenceRenderer::sample(double cx, double cy, double cz) const {
   const double c11 = at(i0[0], i1[1], i1[2]) * (1 - f[0]) + at(i1[0], i1[1], i1[2]) * f[0];
   const double c0 = c00 * (1 - f[1]) + c10 * f[1];
   const double c1 = c01 * (1 - f[1]) + c11 * f[1];
-  return c0 * (1 - f[2]) + c1 * f[2];
+  const double v = c0 * (1 - f[2]) + c1 * f[2];
+  return std::isfinite(v) ? v : std::numeric_limits<double>::quiet_NaN();
 }
 
 Vec3 ReferenceRenderer::gradient(const Vec3& c) const {
@@ -81,7 +83,7 @@ namespace {
 // d with a headlight: {factor on the colour, specular term}.
 std::array<double, 2> blinnPhong(const Vec3& g, const Vec3& d, const Lighting& l) {
   const double len = length(g);
-  if (!(len > 0)) return {l.ambient, 0.0};
+  if (!(len > 0) || !std::isfinite(len)) return {l.ambient, 0.0};
   const double ndl = std::abs(dot(g, d)) / len;
   return {l.ambient + l.diffuse * ndl, l.specular * std::pow(ndl, l.power)};
 }

@@ -2,6 +2,7 @@
 // one-line message, and a volume held in memory as a VolumeSource.
 #pragma once
 
+#include <array>
 #include <cstring>
 #include <functional>
 #include <initializer_list>
@@ -28,7 +29,8 @@ inline void expectError(const std::function<void()>& fn, brickstore::Errc code,
     const std::string what = e.what();
     EXPECT_EQ(e.errc(), code) << what << " " << context;
     for (const std::string& f : fragments)
-      EXPECT_NE(what.find(f), std::string::npos) << "'" << f << "' not in: " << what << " " << context;
+      EXPECT_NE(what.find(f), std::string::npos)
+          << "'" << f << "' not in: " << what << " " << context;
     EXPECT_EQ(what.find('\n'), std::string::npos) << "message is not one line: " << what;
   }
 }
@@ -42,11 +44,13 @@ inline void expectError(const std::function<void()>& fn, brickstore::Errc code,
 template <typename T>
 class MemorySource final : public brickstore::VolumeSource {
  public:
-  MemorySource(brickstore::Dims dims, codec::VoxelType type, std::vector<T> values)
+  MemorySource(brickstore::Dims dims, codec::VoxelType type, std::vector<T> values,
+               std::array<double, 3> spacing = {1.0, 1.0, 1.0})
       : values_(std::move(values)) {
     VS_CHECK_EQ(values_.size(), dims.voxelCount());
     desc_.dims = dims;
     desc_.type = type;
+    desc_.spacing = spacing;
     desc_.source = "memory";
     desc_.format = "memory";
   }

@@ -136,6 +136,13 @@ float entryT(vec3 o, vec3 d, vec3 invD, vec3 lo, vec3 hi) {
   return max(t.x, max(t.y, t.z));
 }
 
+// A sample that is skipped (f32 stores): NaN, or infinite, since the texture
+// unit's filtering of an infinite texel (a + w (b - a)) gives NaN as often as
+// infinity; the reference renderer skips both too.
+bool nonFinite(float v) {
+  return isnan(v) || isinf(v);
+}
+
 // The transfer function at normalised position s, linearly interpolated (not
 // premultiplied, opacity per reference step).
 vec4 classify(float s) {
@@ -176,7 +183,7 @@ vec3 gradient(vec3 qa, vec3 texelWorld) {
 // gets ambient only.
 vec2 lighting(vec3 g, vec3 d) {
   const float len = length(g);
-  if (!(len > 0.0)) return vec2(uLighting.x, 0.0);
+  if (!(len > 0.0) || isinf(len)) return vec2(uLighting.x, 0.0);
   const vec3 n = g / len;
   const float ndl = abs(dot(n, d));  // light and half vector both along -d
   return vec2(uLighting.x + uLighting.y * ndl, uLighting.z * pow(ndl, uLighting.w));
@@ -221,7 +228,7 @@ bool takeSample(vec3 qa, float tq, float fraction, int tfBase, vec3 texelWorld, 
 #endif
   ++gCount;
 #if VS_NAN_VOXELS
-  if (isnan(v)) return false;
+  if (nonFinite(v)) return false;
 #endif
   const float s = v * uTfMap.x + uTfMap.y;
 #if VS_MODE == 1
@@ -307,7 +314,7 @@ vec4 slice(vec3 o, vec3 d) {
   if (node.level < 0.0) return vec4(0.0, 0.0, 0.0, 1.0);
   const float v = voxelAt(p * (uLevel0Scale / exp2(node.level)) + node.offset);
 #if VS_NAN_VOXELS
-  if (isnan(v)) return vec4(0.0, 0.0, 0.0, 1.0);
+  if (nonFinite(v)) return vec4(0.0, 0.0, 0.0, 1.0);
 #endif
   return vec4(classify(v * uTfMap.x + uTfMap.y).rgb, 1.0);
 }
@@ -459,7 +466,7 @@ vec4 castRay(vec2 pixel) {
             gPrevS = v * uTfMap.x + uTfMap.y;
             gPrevT = ts - h;
 #if VS_NAN_VOXELS
-            if (isnan(gPrevS)) gPrevS = -1e30;
+            if (nonFinite(gPrevS)) gPrevS = -1e30;
 #endif
           }
 #endif
@@ -474,7 +481,7 @@ vec4 castRay(vec2 pixel) {
             // earlier node the ray crossed without a sample (beyond the apron).
             gSegT = max(ts - h, gSegFloor);
             const float v = voxelAt(oa + da * max(gSegT, t));
-            gSegS = isnan(v) ? 0.0 : clamp(v * uTfMap.x + uTfMap.y, 0.0, 1.0);
+            gSegS = nonFinite(v) ? 0.0 : clamp(v * uTfMap.x + uTfMap.y, 0.0, 1.0);
           }
           for (; ts < tFull; ts += h) {
             if (takeSample(oa + da * ts, ts, (ts - gSegT) / h, tfBase, texelWorld, oa, da, d)) {

@@ -55,7 +55,10 @@ class ReferenceRenderer {
                const ReferenceSettings& settings) const;
 
   /// Trilinear value at voxel-space position c (voxel centre i at c = i), with
-  /// clamp-to-edge outside: what the bricks' clamped aprons also hold.
+  /// clamp-to-edge outside: what the bricks' clamped aprons also hold. NaN
+  /// when it is not finite (a NaN or infinite voxel among the eight): such
+  /// samples are skipped, as on the GPU, whose filtering of an infinity
+  /// (a + w (b - a)) gives NaN as often as infinity.
   double sample(double cx, double cy, double cz) const;
   /// Gradient of the trilinear field at voxel-space c by central differences
   /// (half a voxel either side), in store units per world unit.
