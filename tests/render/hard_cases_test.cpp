@@ -134,10 +134,9 @@ TEST(HardCases, NanAndInfVoxelsGiveNoNanPixel) {
     std::printf("  NaN/Inf voxels%s%s: %s\n", shading ? ", shaded" : "",
                 preintegration ? ", pre-integrated" : "", c.diff.toString().c_str());
     EXPECT_GT(coverage(c.reference), 0.1);
-    // Measured 54.4 / 52.3 / 43.8 dB. Pre-integrated, the two differ next to
-    // skipped samples: the reference drops both segments that touch one, the
-    // GPU bridges the gap from the last finite sample.
-    EXPECT_GT(c.diff.psnr, preintegration ? 40.0 : 48.0);
+    // Measured 54.4 / 52.3 / 48.6 dB (pre-integrated: neither segment that
+    // touches a skipped sample draws, in both renderers).
+    EXPECT_GT(c.diff.psnr, preintegration ? 45.0 : 48.0);
   }
   expectNoGlErrors();
 }

@@ -5,7 +5,7 @@
 //   VS_MODE        0: DVR, 1: MIP, 2: first-hit isosurface, 3: slice (one sample
 //                  per pixel on the plane through uPlanePoint normal to uForward)
 //   VS_SHADING     1: Blinn-Phong with on-the-fly gradients (DVR; iso always shades)
-//   VS_NAN_VOXELS  1: the store may hold NaN (f32): NaN samples are skipped
+//   VS_NAN_VOXELS  1: the store may hold NaN (f32): NaN and infinite samples are skipped
 //   VS_GRADIENTS   1: gradients from the pre-computed atlas uGradients; 2: from
 //                  the G, B, A channels of an RGBA8 atlas (u8 stores: value in R)
 //   VS_PREINTEGRATION 1: DVR classifies each segment between consecutive samples
@@ -196,6 +196,7 @@ uint gCount;  // samples taken
 float gSegS;  // normalised tf position where the next segment starts
 float gSegT;  // ... and its ray parameter (-1e30: no run, fetch one)
 float gSegFloor;  // the end of the last leapt (invisible) region: no run starts before
+bool gSegSkip;    // the segment's front is a skipped (non-finite) sample: it draws nothing
 #endif
 
 // A hash of the pixel and frame index to [0, 1) (PCG-style integer mixing).
@@ -228,7 +229,14 @@ bool takeSample(vec3 qa, float tq, float fraction, int tfBase, vec3 texelWorld, 
 #endif
   ++gCount;
 #if VS_NAN_VOXELS
-  if (nonFinite(v)) return false;
+  if (nonFinite(v)) {
+#if VS_PREINTEGRATION && VS_MODE == 0
+    // Neither segment that touches a skipped sample draws (as the reference).
+    gSegSkip = true;
+    gSegT = tq;
+#endif
+    return false;
+  }
 #endif
   const float s = v * uTfMap.x + uTfMap.y;
 #if VS_MODE == 1
@@ -256,6 +264,12 @@ bool takeSample(vec3 qa, float tq, float fraction, int tfBase, vec3 texelWorld, 
   // and 4096 entries against the 2D table's bilinear cell (which blurs a
   // transfer function's edge, the error that dominates at tiny steps).
   const float sc = clamp(s, 0.0, 1.0);
+  if (gSegSkip) {
+    gSegSkip = false;
+    gSegS = sc;
+    gSegT = tq;
+    return false;
+  }
   vec4 c;
   if (abs(sc - gSegS) * (uPreintSize - 1.0) < 1.0) {
     const float sm = 0.5 * (sc + gSegS);
@@ -365,6 +379,7 @@ vec4 castRay(vec2 pixel) {
 #if VS_PREINTEGRATION && VS_MODE == 0
   gSegT = -1e30;
   gSegFloor = t0;
+  gSegSkip = false;
 #endif
   // Nested loops (node -> sub-block -> samples). (One flat loop, an iteration
   // being one sample or one traversal step, measured 2.8x slower on llvmpipe:
@@ -481,7 +496,8 @@ vec4 castRay(vec2 pixel) {
             // earlier node the ray crossed without a sample (beyond the apron).
             gSegT = max(ts - h, gSegFloor);
             const float v = voxelAt(oa + da * max(gSegT, t));
-            gSegS = nonFinite(v) ? 0.0 : clamp(v * uTfMap.x + uTfMap.y, 0.0, 1.0);
+            gSegSkip = nonFinite(v);
+            gSegS = gSegSkip ? 0.0 : clamp(v * uTfMap.x + uTfMap.y, 0.0, 1.0);
           }
           for (; ts < tFull; ts += h) {
             if (takeSample(oa + da * ts, ts, (ts - gSegT) / h, tfBase, texelWorld, oa, da, d)) {
