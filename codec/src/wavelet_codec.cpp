@@ -29,9 +29,9 @@
 // bricks included, range = the volume's finite value range) is P + 0.05 to
 // P + 0.45 dB; the builder measures the PSNR it got. Untrained, psnr chooses
 // each brick's step by bisection so that the brick's PSNR (range = the brick's)
-// is at least P. step fixes the step (no bound). Non-finite f32 voxels are filled from a neighbour
-// before the transform and restored bit-exact from an exception list; lossless mode keeps every bit
-// of every voxel.
+// is at least P. step fixes the step (no bound). Non-finite f32 voxels are
+// filled from a neighbour before the transform and restored bit-exact from an
+// exception list; lossless mode keeps every bit of every voxel.
 #include <algorithm>
 #include <array>
 #include <bit>
