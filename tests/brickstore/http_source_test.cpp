@@ -398,8 +398,9 @@ TEST_F(HttpStore, APrefetchOfAdjacentBricksIsCoalescedIntoFewerRequestsWithTheSa
     SCOPED_TRACE(maxBytes);
     HttpOptions o = smallTail();
     o.coalesceMaxBytes = maxBytes;
-    const auto s = openRemote("good.vbs", o);
     nginx_.clearAccessLog();
+    const auto s = openRemote("good.vbs", o);
+    nginx_.clearAccessLogAfter(std::size_t(stats(*s).requests));  // the open's requests
     const HttpStats before = stats(*s);
     BrickCache cache(s, codecs_, 64 << 20, 2);
     cache.prefetch(requests);
@@ -477,11 +478,12 @@ TEST_F(HttpStore, ACorruptBrickInsideACoalescedRequestFailsAlone) {
 TEST_F(HttpStore, ConcurrentReadsShareABoundedPoolOfKeepAliveConnections) {
   HttpOptions o = smallTail();
   o.maxConnections = 3;
+  nginx_.clearAccessLog();
   auto source = openHttpSource(nginx_.url("good.vbs"), o);
   const auto s = Store::open(source, codecs_);
   std::map<BrickKey, std::vector<std::byte>> want;
   for (const BrickKey& k : stored_) ASSERT_FALSE(reference_->readPayload(k, want[k]));
-  nginx_.clearAccessLog();
+  nginx_.clearAccessLogAfter(std::size_t(source->stats().requests));  // the open's requests
   const std::uint64_t before = source->stats().requests;
   std::atomic<int> mismatches{0};
   std::vector<std::thread> threads;

@@ -220,6 +220,14 @@ class NginxServer {
   }
   /// Empties the access log (nginx appends with O_APPEND, so truncating is safe).
   void clearAccessLog() const { std::ofstream(dir_ / "access.log", std::ios::trunc); }
+  /// Empties the access log once the `answered` requests made since the last
+  /// clear are in it: their lines are written after their responses, so a
+  /// plain clear right after them can miss a line that then lands in the next
+  /// log.
+  void clearAccessLogAfter(std::size_t answered) const {
+    accessLog(answered);
+    clearAccessLog();
+  }
 
   std::string errorLogTail() const {
     std::ifstream f(dir_ / "error.log");
