@@ -103,6 +103,15 @@ double blob(double x, double y, double z, const brickstore::Dims& d) {
   return std::exp(-6.0 * (u * u + v * v + w * w));
 }
 
+/// The blob over every voxel of `d` (x fastest), as lo + scale * blob.
+template <typename T>
+std::vector<T> blobVolume(const brickstore::Dims& d, double lo = 0, double scale = 1) {
+  std::vector<T> v(d.voxelCount());
+  for (std::uint64_t i = 0; i < v.size(); ++i)
+    v[i] = T(lo + scale * blob(double(i % d.x), double(i / d.x % d.y), double(i / (d.x * d.y)), d));
+  return v;
+}
+
 TransferFunction ramp() {
   return TransferFunction::fromPoints(
       {{0.0, {0, 0, 0, 0}}, {0.5, {0.2, 0.4, 0.9, 0.05}}, {1.0, {1.0, 0.9, 0.6, 0.4}}});
@@ -114,9 +123,8 @@ TransferFunction ramp() {
 TEST(HardCases, NanAndInfVoxelsGiveNoNanPixel) {
   TestDir dir;
   const brickstore::Dims d{24, 24, 24};
-  std::vector<float> v(d.voxelCount());
+  std::vector<float> v = blobVolume<float>(d);
   for (std::uint64_t i = 0; i < v.size(); ++i) {
-    v[i] = float(blob(double(i % d.x), double(i / d.x % d.y), double(i / (d.x * d.y)), d));
     if (i % 97 == 5) v[i] = std::numeric_limits<float>::quiet_NaN();
     if (i % 389 == 7) v[i] = std::numeric_limits<float>::infinity();
     if (i % 401 == 11) v[i] = -std::numeric_limits<float>::infinity();
@@ -163,10 +171,7 @@ TEST(HardCases, ValuesSpanningSixtyDecadesStayFinite) {
 TEST(HardCases, AnisotropicSpacingMatchesTheReference) {
   TestDir dir;
   const brickstore::Dims d{40, 24, 8};
-  std::vector<std::uint8_t> v(d.voxelCount());
-  for (std::uint64_t i = 0; i < v.size(); ++i)
-    v[i] = std::uint8_t(255 *
-                        blob(double(i % d.x), double(i / d.x % d.y), double(i / (d.x * d.y)), d));
+  const std::vector<std::uint8_t> v = blobVolume<std::uint8_t>(d, 0, 255);
   const auto store = buildStore(dir, "aniso", d, v, 8, {0.2, 1.0, 5.0});
   const Comparison c = compare(store, orbitCamera(worldBox(store->header()), 1, 8), ramp());
   std::printf("  spacing 0.2:1:5: %s\n", c.diff.toString().c_str());
@@ -205,10 +210,7 @@ TEST(HardCases, OneByOneByNAndSingleVoxelVolumesRender) {
 TEST(HardCases, CameraOnBrickBoundariesInsideTheVolume) {
   TestDir dir;
   const brickstore::Dims d{32, 32, 32};
-  std::vector<std::uint8_t> v(d.voxelCount());
-  for (std::uint64_t i = 0; i < v.size(); ++i)
-    v[i] = std::uint8_t(255 *
-                        blob(double(i % d.x), double(i / d.x % d.y), double(i / (d.x * d.y)), d));
+  const std::vector<std::uint8_t> v = blobVolume<std::uint8_t>(d, 0, 255);
   const auto store = buildStore(dir, "inside", d, v, 8);
   Camera corner;
   corner.eye = {16, 16, 16};  // brick corner (bricks of 8 voxels, spacing 1)
@@ -232,10 +234,7 @@ TEST(HardCases, CameraOnBrickBoundariesInsideTheVolume) {
 TEST(HardCases, TransparentTfUploadsNothingAndOpaqueTfStopsAtOnce) {
   TestDir dir;
   const brickstore::Dims d{32, 32, 32};
-  std::vector<std::uint8_t> v(d.voxelCount());
-  for (std::uint64_t i = 0; i < v.size(); ++i)
-    v[i] = std::uint8_t(
-        1 + 254 * blob(double(i % d.x), double(i / d.x % d.y), double(i / (d.x * d.y)), d));
+  const std::vector<std::uint8_t> v = blobVolume<std::uint8_t>(d, 1, 254);
   const auto store = buildStore(dir, "tf", d, v, 8);
   const Camera camera = orbitCamera(worldBox(store->header()), 2, 8);
 
