@@ -36,6 +36,7 @@ add_custom_command(
   VERBATIM)
 
 add_library(volstream_render
+  src/adaptive_sampling.cpp
   src/brick_gradients.cpp
   src/brick_occupancy.cpp
   src/camera.cpp

@@ -8,7 +8,9 @@
 #include <cstring>
 #include <fstream>
 #include <optional>
+#include <span>
 #include <string>
+#include <tuple>
 
 #include <fmt/format.h>
 
@@ -32,7 +34,7 @@ std::string FrameStats::toString() const {
       "frame {}: {:.1f} ms (select {:.2f}, page {:.2f}, classify {:.2f}, cast {:.2f}, read-back "
       "{:.2f}), drawn{} ({} empty skipped), uploaded {} bricks / {:.2f} MiB, hit rate {:.3f}, "
       "completeness {:.3f} ({}/{}, {} pending), samples/ray {:.1f}, resident {}/{}, evictions {}, "
-      "classified {}, load errors {}{}{}{}{}",
+      "classified {}, load errors {}{}{}{}{}{}",
       frame, ms, selectMs, pageMs, classifyMs, castMs, readbackMs, levels, emptyNodes, uploads,
       double(bytesUploaded) / (1024.0 * 1024.0), cacheHitRate, completeness, bricksResident,
       bricksWanted, pendingBricks, samplesPerRay, residentSlots, slotCount, evictions,
@@ -42,7 +44,18 @@ std::string FrameStats::toString() const {
       budgetLimited ? ", capped by the GPU cache" : "",
       preintegrationTablesBuilt > 0 ? fmt::format(", pre-integration tables built {} ({:.1f} ms)",
                                                   preintegrationTablesBuilt, preintegrationMs)
-                                    : "");
+                                    : "",
+      adaptiveSummary());
+}
+
+std::string FrameStats::adaptiveSummary() const {
+  std::uint32_t total = 0;
+  for (std::uint32_t n : subBlocksByStride) total += n;
+  if (total == 0 && slotsStrided == 0) return "";
+  std::string strides;
+  for (std::size_t k = 0; k < subBlocksByStride.size(); ++k)
+    strides += fmt::format("{}{}x {}", k > 0 ? ", " : "", 1 << k, subBlocksByStride[k]);
+  return fmt::format(", sub-block strides {} (strided {})", strides, slotsStrided);
 }
 
 namespace {
@@ -99,6 +112,20 @@ struct FrameRenderer::Impl {
   std::vector<std::uint64_t> slotMasks, slotMaskUpload, slotMaskGeneration;
   std::uint64_t occupancyGeneration = 0;
   std::optional<std::uint64_t> occupancyTfRevision;
+  // Adaptive sampling: per slot, the stride exponents of its sub-blocks (two
+  // bits each, as the shader's step buffer) and what they were computed from,
+  // like the masks; the generation changes with the tf, step or tolerance.
+  std::vector<std::array<std::uint32_t, 4>> slotStrides;
+  std::vector<std::uint64_t> slotStrideUpload, slotStrideGeneration;
+  std::uint64_t strideGeneration = 0;
+  std::optional<std::tuple<std::uint64_t, double, double>> strideKey;  // tf, step, tolerance
+  // The per-level classification tables (as uploaded) and their variation
+  // (built on first use after the tables change).
+  std::vector<std::array<float, 4>> tfTable;
+  std::vector<ClassificationVariation> levelVariation;
+  std::vector<std::array<std::uint32_t, 4>> gpuStrides;  // parallel to gpuNodes
+  GLuint strideBuffer = 0;
+  std::uint64_t strideBufferBytes = 0;
 
   // GL objects of this view.
   GLuint tfTexture = 0, tfTableBuffer = 0, nodeBuffer = 0, counterBuffer = 0, lookupBuffer = 0,
@@ -141,6 +168,7 @@ struct FrameRenderer::Impl {
     bool iso = false, slice = false;
     double isoValue = 0;
     bool skipSubBlocks = false;
+    bool adaptive = false;  // DVR with adaptive sampling: strides per sub-block
     const TransferFunction& cullTf() const { return isoTf ? *isoTf : tf; }
   };
 
@@ -172,6 +200,7 @@ struct FrameRenderer::Impl {
     if (entry.cpuCache) entry.cpuCache->cancelPrefetch(queue);
     discardInFlight();
     if (preintTexture) glDeleteTextures(1, &preintTexture);
+    if (strideBuffer) glDeleteBuffers(1, &strideBuffer);
     const GLuint textures[] = {tfTexture, colour};
     glDeleteTextures(2, textures);
     const GLuint buffers[] = {nodeBuffer, counterBuffer, tfTableBuffer, lookupBuffer, packBuffer};
@@ -195,14 +224,15 @@ struct FrameRenderer::Impl {
     if (!(s.stepFactor > 0) || !std::isfinite(s.stepFactor) || !(s.lodTolerancePx >= 0) ||
         std::isnan(s.errorBudget) || !(s.ertThreshold > 0) ||
         s.preintegrationTableSize < PreintegrationTable::kMinSize ||
-        s.preintegrationTableSize > PreintegrationTable::kMaxSize)
-      throw Error(
-          Errc::kInvalidArgument,
-          fmt::format("render settings out of range: step factor {} (> 0), LOD tolerance "
-                      "{} (>= 0), ERT threshold {} (> 0), pre-integration table size {} "
-                      "([{}, {}])",
-                      s.stepFactor, s.lodTolerancePx, s.ertThreshold, s.preintegrationTableSize,
-                      PreintegrationTable::kMinSize, PreintegrationTable::kMaxSize));
+        s.preintegrationTableSize > PreintegrationTable::kMaxSize || !(s.adaptiveTolerance >= 0) ||
+        !std::isfinite(s.adaptiveTolerance))
+      throw Error(Errc::kInvalidArgument,
+                  fmt::format("render settings out of range: step factor {} (> 0), LOD tolerance "
+                              "{} (>= 0), ERT threshold {} (> 0), pre-integration table size {} "
+                              "([{}, {}]), adaptive tolerance {} (>= 0, finite)",
+                              s.stepFactor, s.lodTolerancePx, s.ertThreshold,
+                              s.preintegrationTableSize, PreintegrationTable::kMinSize,
+                              PreintegrationTable::kMaxSize, s.adaptiveTolerance));
     checkImageFits(s.width, s.height);
     Setup f{start, s, CameraFrame(camera, s.width, s.height),
             bindToStore(tfIn, entry.store->header())};
@@ -214,6 +244,7 @@ struct FrameRenderer::Impl {
     }
     // MIP samples everything; a slice shows the colour of transparent values too.
     f.skipSubBlocks = s.emptySpaceSkipping && s.mode != RenderMode::kMip && !f.slice;
+    f.adaptive = s.adaptive && s.mode == RenderMode::kDvr;
     return f;
   }
 
@@ -440,7 +471,8 @@ struct FrameRenderer::Impl {
     if (tfTableKey == key) return;
     tfTableKey = key;
     const int levels = entry.store->layout().levelCount();
-    std::vector<std::array<float, 4>> tfTable(std::size_t(levels) * kTfTableSize);
+    tfTable.assign(std::size_t(levels) * kTfTableSize, {});
+    levelVariation.clear();
     for (int i = 0; i < kTfTableSize; ++i) {
       const auto c = tf.sample(double(i) / double(kTfTableSize - 1));
       for (int L = 0; L < levels; ++L) {
@@ -453,6 +485,47 @@ struct FrameRenderer::Impl {
     glCreateBuffers(1, &tfTableBuffer);
     glNamedBufferStorage(tfTableBuffer, GLsizeiptr(tfTable.size() * sizeof(tfTable[0])),
                          tfTable.data(), 0);
+  }
+
+  // The stride exponents of `slot`'s sub-blocks (a brick of `level`) under this
+  // view's transfer function, step and tolerance (adaptive_sampling.h),
+  // computed again only when the slot was uploaded anew or one of those
+  // changed. Sub-block s's change per step: the slope of level's table over
+  // its value range (per normalised tf unit) times its data variation (store
+  // units per voxel) times the step (voxels), over the tf domain's width; or
+  // the table's total variation over the range, when that is smaller.
+  const std::array<std::uint32_t, 4>& subBlockStrides(const Atlas& a, std::uint32_t slot, int level,
+                                                      const Setup& f, FrameStats& stats) {
+    if (slotStrideUpload[slot] == a.slotUpload[slot] &&
+        slotStrideGeneration[slot] == strideGeneration)
+      return slotStrides[slot];
+    slotStrideUpload[slot] = a.slotUpload[slot];
+    slotStrideGeneration[slot] = strideGeneration;
+    ++stats.slotsStrided;
+    if (levelVariation.empty()) {
+      const std::size_t levels = tfTable.size() / kTfTableSize;
+      for (std::size_t L = 0; L < levels; ++L)
+        levelVariation.emplace_back(
+            std::span(tfTable).subspan(L * kTfTableSize, std::size_t(kTfTableSize)));
+    }
+    const ClassificationVariation& variation = levelVariation[std::size_t(level)];
+    const auto [lo, hi] = f.tf.resolvedDomain();
+    const double perTf = 1.0 / (hi - lo);
+    std::array<std::uint32_t, 4> words{};
+    const std::size_t first = std::size_t(slot) * a.subBlocks.count();
+    for (std::uint32_t s = 0; s < a.subBlocks.count(); ++s) {
+      const auto [vmin, vmax] = a.slotRanges[first + s];
+      if (!(vmin <= vmax)) continue;  // nothing finite: invisible
+      const double w = a.slotVariation[first + s];
+      if (!std::isfinite(w)) continue;  // a non-finite voxel: the fixed step
+      const double x0 = (vmin - lo) * perTf, x1 = (vmax - lo) * perTf;
+      const double change = std::min(variation.maxSlope(x0, x1) * f.settings.stepFactor * w * perTf,
+                                     variation.totalVariation(x0, x1));
+      const auto k = std::uint32_t(adaptiveStepLog2(change, f.settings.adaptiveTolerance));
+      words[s / 16] |= k << (2 * (s % 16));
+    }
+    slotStrides[slot] = words;
+    return slotStrides[slot];
   }
 
   // Pre-integration tables for the levels drawn this frame (ch. 22): level L's
@@ -505,6 +578,9 @@ struct FrameRenderer::Impl {
       slotMasks.assign(slots, 0);
       slotMaskUpload.assign(slots, 0);
       slotMaskGeneration.assign(slots, 0);
+      slotStrides.assign(slots, {});
+      slotStrideUpload.assign(slots, 0);
+      slotStrideGeneration.assign(slots, 0);
     }
     uploadTransferFunction(f.tf);
     uploadClassificationTables(f.tf, f.settings.stepFactor);
@@ -513,10 +589,19 @@ struct FrameRenderer::Impl {
       occupancyTfRevision = cullTf.revision();
       ++occupancyGeneration;
     }
+    if (f.adaptive) {
+      const std::tuple<std::uint64_t, double, double> key{f.tf.revision(), f.settings.stepFactor,
+                                                          f.settings.adaptiveTolerance};
+      if (strideKey != key) {
+        strideKey = key;
+        ++strideGeneration;
+      }
+    }
 
     const auto& layout = entry.store->layout();
     std::fill(cells.begin(), cells.end(), -1);
     gpuNodes.clear();
+    gpuStrides.clear();
     const std::uint32_t B = layout.brickSize(), A = layout.apron();
     const std::array<double, 3> atlasSize = a.texels();
     float maxError = -INFINITY;
@@ -525,6 +610,7 @@ struct FrameRenderer::Impl {
       const auto fp = layout.footprint(node.key);
       const Box3 box = entry.selector->nodeBox(node.key);
       GpuNode g{};
+      std::array<std::uint32_t, 4> strides{};
       g.lo[0] = float(box.lo.x), g.lo[1] = float(box.lo.y), g.lo[2] = float(box.lo.z);
       g.hi[0] = float(box.hi.x), g.hi[1] = float(box.hi.y), g.hi[2] = float(box.hi.z);
       if (d && d->source) {
@@ -542,6 +628,11 @@ struct FrameRenderer::Impl {
             f.skipSubBlocks ? visibleSubBlocks(a, d->slot, cullTf, stats) : ~std::uint64_t{0};
         g.maskLo = std::uint32_t(mask);
         g.maskHi = std::uint32_t(mask >> 32);
+        if (f.adaptive) {
+          strides = subBlockStrides(a, d->slot, int(s.level), f, stats);
+          for (std::uint32_t b = 0; b < a.subBlocks.count(); ++b)
+            if ((mask >> b) & 1) ++stats.subBlocksByStride[(strides[b / 16] >> (2 * (b % 16))) & 3];
+        }
         ++stats.bricksDrawnPerLevel[s.level];
         ++stats.bricksDrawn;
         const int level = int(s.level);
@@ -552,6 +643,7 @@ struct FrameRenderer::Impl {
         if (!std::isnan(error)) maxError = std::max(maxError, error);
       }
       gpuNodes.push_back(g);
+      if (f.adaptive) gpuStrides.push_back(strides);
       for (std::uint64_t k = fp.lo[2] / B; k < (fp.hi[2] + B - 1) / B; ++k)
         for (std::uint64_t j = fp.lo[1] / B; j < (fp.hi[1] + B - 1) / B; ++j)
           for (std::uint64_t i = fp.lo[0] / B; i < (fp.hi[0] + B - 1) / B; ++i)
@@ -583,6 +675,18 @@ struct FrameRenderer::Impl {
                            GL_DYNAMIC_STORAGE_BIT);
     }
     glNamedBufferSubData(nodeBuffer, 0, GLsizeiptr(nodeBytes), gpuNodes.data());
+    if (f.adaptive) {
+      gpuStrides.resize(gpuNodes.size());  // (the placeholder node above)
+      const std::uint64_t strideBytes = gpuStrides.size() * sizeof(gpuStrides[0]);
+      if (strideBytes > strideBufferBytes) {
+        if (strideBuffer) glDeleteBuffers(1, &strideBuffer);
+        glCreateBuffers(1, &strideBuffer);
+        strideBufferBytes = std::max<std::uint64_t>(strideBytes, 2 * strideBufferBytes);
+        glNamedBufferStorage(strideBuffer, GLsizeiptr(strideBufferBytes), nullptr,
+                             GL_DYNAMIC_STORAGE_BIT);
+      }
+      glNamedBufferSubData(strideBuffer, 0, GLsizeiptr(strideBytes), gpuStrides.data());
+    }
     stats.classifyMs = msSince(start);
   }
 
@@ -614,7 +718,7 @@ struct FrameRenderer::Impl {
     const CameraFrame& view = f.view;
     const bool preintegrated = s.preintegration && s.mode == RenderMode::kDvr;
     const GLuint program =
-        cache.variant(s.mode, s.shading || f.iso, preintegrated, a, options.caster);
+        cache.variant(s.mode, s.shading || f.iso, preintegrated, f.adaptive, a, options.caster);
     auto uniform = [&](const char* name) { return glGetUniformLocation(program, name); };
     const GLuint zeros[2] = {0, 0};
     glNamedBufferSubData(counterBuffer, 0, sizeof(zeros), zeros);
@@ -685,6 +789,7 @@ struct FrameRenderer::Impl {
     glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 1, counterBuffer);
     glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 2, tfTableBuffer);
     glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 3, lookupBuffer);
+    if (f.adaptive) glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 4, strideBuffer);
     if (options.caster == RayCaster::kCompute) {
       glBindImageTexture(0, colour, 0, GL_FALSE, 0, GL_WRITE_ONLY, GL_RGBA32F);
       glDispatchCompute(GLuint((s.width + 7) / 8), GLuint((s.height + 7) / 8), 1);
@@ -857,7 +962,7 @@ FrameRenderer::FrameRenderer(GpuBrickCache& cache, StoreId store,
   cache.impl_->context.makeCurrent();
   impl_ = std::make_unique<Impl>(*cache.impl_, store, options);
   // Fail at construction, not at the first frame.
-  cache.impl_->variant(RenderMode::kDvr, false, false, impl_->atlas(), options.caster);
+  cache.impl_->variant(RenderMode::kDvr, false, false, false, impl_->atlas(), options.caster);
 }
 
 FrameRenderer::~FrameRenderer() = default;

@@ -269,6 +269,7 @@ void GpuBrickCache::Impl::allocateAtlas(Atlas& atlas, std::uint64_t budget) {
   if (gradients) linearClamped(atlas.gradients);
   const std::uint32_t slots = atlas.pageTable.slotCount();
   atlas.slotRanges.assign(std::size_t(slots) * atlas.subBlocks.count(), {0.0f, -1.0f});
+  atlas.slotVariation.assign(std::size_t(slots) * atlas.subBlocks.count(), 0.0f);
   atlas.slotUpload.assign(slots, 0);
   spdlog::info("GPU brick atlas: {} slots ({}x{}x{}) of {}, {:.1f} MiB of a {:.1f} MiB share",
                slots, nx, ny, nz, describeShape(atlas.shape), double(atlas.bytes()) / 1048576.0,
@@ -305,23 +306,25 @@ void GpuBrickCache::Impl::ensurePbo() {
 }
 
 GLuint GpuBrickCache::Impl::variant(RenderMode mode, bool shading, bool preintegration,
-                                    const Atlas& atlas, RayCaster caster) {
+                                    bool adaptive, const Atlas& atlas, RayCaster caster) {
   const bool nan = atlas.shape.type == codec::VoxelType::kF32;
   const bool compute = caster == RayCaster::kCompute;
   const int gradients = atlas.packedGradients ? 2 : options.precomputedGradients ? 1 : 0;
   preintegration = preintegration && mode == RenderMode::kDvr;
-  const int key = (preintegration ? 1024 : 0) + int(mode) * 32 + gradients * 8 + (shading ? 4 : 0) +
-                  (nan ? 2 : 0) + (compute ? 1 : 0);
+  adaptive = adaptive && mode == RenderMode::kDvr;
+  const int key = (adaptive ? 2048 : 0) + (preintegration ? 1024 : 0) + int(mode) * 32 +
+                  gradients * 8 + (shading ? 4 : 0) + (nan ? 2 : 0) + (compute ? 1 : 0);
   if (const auto it = programs.find(key); it != programs.end()) return it->second;
   const std::string prelude = fmt::format(
       "#version 450 core\n#define VS_MODE {}\n#define VS_SHADING {}\n"
       "#define VS_NAN_VOXELS {}\n#define VS_GRADIENTS {}\n#define VS_PREINTEGRATION {}\n"
-      "#line 1\n",
-      int(mode), shading ? 1 : 0, nan ? 1 : 0, gradients, preintegration ? 1 : 0);
+      "#define VS_ADAPTIVE {}\n#line 1\n",
+      int(mode), shading ? 1 : 0, nan ? 1 : 0, gradients, preintegration ? 1 : 0, adaptive ? 1 : 0);
   const std::string body = prelude + std::string(detail::embeddedShader("raycast.glsl"));
   const std::string name =
-      fmt::format("raycast ({}{}{}, {})", toString(mode), shading ? ", shaded" : "",
-                  preintegration ? ", pre-integrated" : "", compute ? "compute" : "fragment");
+      fmt::format("raycast ({}{}{}{}, {})", toString(mode), shading ? ", shaded" : "",
+                  preintegration ? ", pre-integrated" : "", adaptive ? ", adaptive" : "",
+                  compute ? "compute" : "fragment");
   GLuint p = 0;
   if (compute) {
     p = detail::buildProgram(name,
@@ -397,6 +400,13 @@ void GpuBrickCache::Impl::uploadBrick(const StoreEntry& entry, Atlas& atlas, std
                  rangeScratch);
   std::copy(rangeScratch.begin(), rangeScratch.end(),
             atlas.slotRanges.begin() + std::ptrdiff_t(slot) * atlas.subBlocks.count());
+  const double minSpacing = referenceStep(header);
+  subBlockVariation(voxels, header.type, edge, entry.store->layout().apron(), atlas.subBlocks,
+                    {minSpacing / header.spacing[0], minSpacing / header.spacing[1],
+                     minSpacing / header.spacing[2]},
+                    variationScratch);
+  std::copy(variationScratch.begin(), variationScratch.end(),
+            atlas.slotVariation.begin() + std::ptrdiff_t(slot) * atlas.subBlocks.count());
   atlas.slotUpload[slot] = ++uploadSerial;
 }
 

@@ -61,12 +61,14 @@ struct Atlas {
   std::array<std::uint32_t, 3> slotGrid{};
   PageTable pageTable{1};
   GLuint texture = 0, gradients = 0;
-  // Per slot: the value range of each sub-block (computed on upload), and the
-  // upload that filled it (a cache-wide serial; 0: empty), so that each view
+  // Per slot: the value range and data variation (subBlockVariation, for
+  // adaptive sampling) of each sub-block (computed on upload), and the upload
+  // that filled it (a cache-wide serial; 0: empty), so that each view
   // re-classifies a slot exactly when its content or the view's transfer
   // function changed.
   SubBlockGrid subBlocks;
   std::vector<std::pair<float, float>> slotRanges;  // slot * subBlocks.count() + s
+  std::vector<float> slotVariation;                 // slot * subBlocks.count() + s
   std::vector<std::uint64_t> slotUpload;
   // Changes when the atlas is re-created (a budget re-partition): per-slot
   // state of the views is stale then.
@@ -164,6 +166,7 @@ struct GpuBrickCache::Impl {
   std::vector<std::int8_t> gradientScratch;  // RGBA8_SNORM directions of one brick
   std::vector<std::byte> packScratch;        // RGBA8 value + gradient texels of one brick
   std::vector<std::pair<float, float>> rangeScratch;
+  std::vector<float> variationScratch;
 
   std::mutex arrivedMutex;
   std::function<void()> arrived;  // setBrickArrivedCallback
@@ -182,11 +185,11 @@ struct GpuBrickCache::Impl {
   void ensurePbo();
   void resplitCpuBudget();
 
-  // The ray caster variant for this mode, shading, pre-integration (DVR only),
-  // atlas and entry point,
-  // compiled on first use (raycast.glsl's defines).
-  GLuint variant(RenderMode mode, bool shading, bool preintegration, const detail::Atlas& atlas,
-                 RayCaster caster);
+  // The ray caster variant for this mode, shading, pre-integration and
+  // adaptive sampling (DVR only), atlas and entry point, compiled on first use
+  // (raycast.glsl's defines).
+  GLuint variant(RenderMode mode, bool shading, bool preintegration, bool adaptive,
+                 const detail::Atlas& atlas, RayCaster caster);
 
   // Reads (or takes from the CPU cache), decodes and uploads `key` of `id` into
   // a fresh slot of its atlas. Returns the slot, or nullopt when no slot is free

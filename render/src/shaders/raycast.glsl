@@ -10,6 +10,8 @@
 //                  the G, B, A channels of an RGBA8 atlas (u8 stores: value in R)
 //   VS_PREINTEGRATION 1: DVR classifies each segment between consecutive samples
 //                  by the pre-integrated table of its level (uPreint, ch. 22)
+//   VS_ADAPTIVE    1: DVR steps through each sub-block by its own stride of 2^k
+//                  grid steps (the step buffer, adaptive_sampling.h; ch. 20)
 //
 // Traversal: `lookup` (an SSBO; measured no slower than an R32I 3D texture)
 // has one cell per level-0 brick holding the index of the selected node
@@ -44,6 +46,22 @@
 // (invisible) region; the last segment ends at the volume exit. Segments of another length d than the
 // table's h (entry, exit, a level change, jitter) are opacity-corrected by
 // d / h (ch. 20), exact for a constant scalar.
+//
+// Adaptive sampling (VS_ADAPTIVE, ch. 20): each visible sub-block of a node
+// has a stride of 2^k grid steps (k from the step buffer, computed on the CPU
+// from the data's variation in the sub-block and the transfer function's over
+// its value range). One sample stands for up to that many consecutive grid
+// intervals, never past the sub-block's end (nor the volume exit's cut-short
+// interval): it is taken at their middle and opacity-corrected to their
+// length, a' = 1 - (1 - a)^k (the table's a is for one step h). The grid
+// itself is unchanged, so leaps, level changes and sub-block boundaries stay
+// where they were and intervals still tile the ray; a stride of 1 takes
+// exactly the fixed-step samples. With pre-integration a sample ends a segment
+// of up to k steps from the previous one, looked up in the level's table (for
+// one step h) by its end values and opacity-corrected by its length as any
+// segment of another length: exact where the scalar or the transfer function
+// is constant over it, which is what a long stride is chosen for. The
+// jittered first sample of a ray stays a single one.
 //
 // Jitter (uJitter, ch. 20 "stochastic jittering"): the grid starts at t0 + j h
 // with j in [0, 1) hashed from the pixel and uJitterFrame instead of t0 + h/2;
@@ -114,6 +132,11 @@ layout(std430, binding = 2) readonly buffer TfTable { vec4 tfTable[]; };
 // One cell per level-0 brick (x fastest): the index of the node covering it,
 // or -1 where the frustum culled everything.
 layout(std430, binding = 3) readonly buffer Lookup { int lookup[]; };
+#if VS_ADAPTIVE
+// Per node (parallel to nodes): sub-block s's stride exponent k (stride 2^k
+// grid steps) in bits 2 (s % 16) .. 2 (s % 16) + 1 of word s / 16.
+layout(std430, binding = 4) readonly buffer StepBuffer { uvec4 steps[]; };
+#endif
 
 // The atlas, trilinearly filtered by the texture unit at normalised position
 // qa. (Measured on llvmpipe: two bilinear lookups in a 2D array texture and a
@@ -443,6 +466,12 @@ vec4 castRay(vec2 pixel) {
         const vec3 dtx = d * texelWorld;
         const vec3 invDtx = mix(1.0 / dtx, vec3(0.0), equal(dtx, vec3(0.0)));
         const float invEdge = 1.0 / uSubBlockEdge;
+#if VS_ADAPTIVE
+        const uvec4 nodeSteps = steps[index];
+        const bool walkSubBlocks = true;  // every sub-block has its own stride
+#else
+        const bool walkSubBlocks = uSkipSubBlocks;
+#endif
         // Sub-blocks along the segment: invisible ones are leapt (their
         // samples would all classify to zero opacity), the rest sampled. A
         // line crosses at most 3n - 2 of n^3 sub-blocks; the bound only stops
@@ -450,7 +479,10 @@ vec4 castRay(vec2 pixel) {
         for (int block = 0; block < 4 * uSubBlockCount + 8 && ts < tLimit && gAcc.a < uErt;
              ++block) {
           float tEnd = tLimit;
-          if (uSkipSubBlocks) {
+#if VS_ADAPTIVE
+          int stride = 1;  // grid steps per sample in this sub-block
+#endif
+          if (walkSubBlocks) {
             const vec3 texel = ot + dtx * min(ts, t1);
             const ivec3 sub = clamp(ivec3(floor(texel * invEdge)), ivec3(0),
                                     ivec3(uSubBlockCount - 1));
@@ -472,6 +504,9 @@ vec4 castRay(vec2 pixel) {
               continue;
             }
             tEnd = max(tEnd, ts + 0.5 * h);  // at least this sample
+#if VS_ADAPTIVE
+            stride = 1 << int((nodeSteps[bit >> 4] >> uint(2 * (bit & 15))) & 3u);
+#endif
           }
 #if VS_MODE == 2
           if (gPrevS <= -1e29 && ts - h > t0) {
@@ -499,18 +534,51 @@ vec4 castRay(vec2 pixel) {
             gSegSkip = nonFinite(v);
             gSegS = gSegSkip ? 0.0 : clamp(v * uTfMap.x + uTfMap.y, 0.0, 1.0);
           }
+#if VS_ADAPTIVE
+          while (ts < tFull) {
+            // Up to `stride` grid steps, each of whose samples lies before tFull.
+            int k = int(min(float(stride), ceil((tFull - ts) / h)));
+            if (k > 1 && ts + float(k - 1) * h >= tFull) --k;
+            k = max(k, 1);
+            const float tq = ts + float(k - 1) * h;
+            if (takeSample(oa + da * tq, tq, (tq - gSegT) / h, tfBase, texelWorld, oa, da, d)) {
+              done = true;
+              break;
+            }
+            ts += float(k) * h;
+          }
+#else
           for (; ts < tFull; ts += h) {
             if (takeSample(oa + da * ts, ts, (ts - gSegT) / h, tfBase, texelWorld, oa, da, d)) {
               done = true;
               break;
             }
           }
+#endif
           if (!done && ts < tEnd) {
             // The last segment ends at the volume exit (just inside it).
             const float tq = max(t1 - uEpsilon, gSegT);
             if (tq > gSegT)
               takeSample(oa + da * tq, tq, (tq - gSegT) / h, tfBase, texelWorld, oa, da, d);
             ts += h;
+          }
+#else
+#if VS_ADAPTIVE
+          while (ts < tFull) {
+            // One sample for up to `stride` grid intervals, each of whose
+            // samples lies before tFull, at their middle (the jittered first
+            // sample of the ray stays a single one).
+            const bool first = uJitter && ts - t0 < h;
+            int k = first ? 1 : int(min(float(stride), ceil((tFull - ts) / h)));
+            if (k > 1 && ts + float(k - 1) * h >= tFull) --k;
+            k = max(k, 1);
+            const float tq = ts + 0.5 * float(k - 1) * h;
+            const float fraction = first ? (ts - t0) / h + 0.5 : float(k);
+            if (takeSample(oa + da * tq, tq, fraction, tfBase, texelWorld, oa, da, d)) {
+              done = true;
+              break;
+            }
+            ts += float(k) * h;
           }
 #else
           for (; ts < tFull; ts += h) {
@@ -521,6 +589,7 @@ vec4 castRay(vec2 pixel) {
               break;
             }
           }
+#endif
           if (!done && ts < tEnd) {
             // The last interval before the volume exit is cut short by it: its
             // sample moves to the middle of what is left and counts for less

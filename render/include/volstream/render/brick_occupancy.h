@@ -1,10 +1,13 @@
 // Value ranges of sub-blocks of a brick, for empty-space skipping finer than
 // the brick grid (course notes ch. 6 "Empty-Space Skipping": a min/max grid
-// classified against the transfer function; ch. 50.2). The renderer computes
+// classified against the transfer function; ch. 50.2), and how fast the data
+// varies inside each, for adaptive sampling (ch. 20). The renderer computes
 // them once per uploaded brick and re-classifies them only when the transfer
-// function changes; rays then leap every sub-block whose range is invisible.
+// function changes; rays then leap every sub-block whose range is invisible
+// and cross homogeneous ones in longer steps (adaptive_sampling.h).
 #pragma once
 
+#include <array>
 #include <cstddef>
 #include <cstdint>
 #include <span>
@@ -36,5 +39,19 @@ SubBlockGrid subBlockGrid(std::uint32_t brickSize);
 void subBlockRanges(std::span<const std::byte> brick, codec::VoxelType type,
                     std::uint32_t storedEdge, std::uint32_t apron, const SubBlockGrid& grid,
                     std::vector<std::pair<float, float>>& out);
+
+/// For each sub-block s (x fastest), a bound on how much a trilinear sample
+/// inside it changes per unit of ray length, the unit being one voxel of the
+/// brick's level along the smallest spacing: |w| with w_a = g_a * axisScale[a],
+/// g_a the largest |difference| of neighbouring voxels along axis a among the
+/// voxels subBlockRanges reads for s, and axisScale[a] = smallest spacing /
+/// spacing[a] (a trilinear field's derivative along axis a lies between its
+/// neighbour differences, so |d . grad| <= sum |d_a| g_a / spacing_a <= |w| /
+/// smallest spacing for a unit direction d). +infinity when s reads a
+/// non-finite voxel (a skipped sample must not stand for a longer step); 0 for
+/// a constant sub-block.
+void subBlockVariation(std::span<const std::byte> brick, codec::VoxelType type,
+                       std::uint32_t storedEdge, std::uint32_t apron, const SubBlockGrid& grid,
+                       const std::array<double, 3>& axisScale, std::vector<float>& out);
 
 }  // namespace volstream::render

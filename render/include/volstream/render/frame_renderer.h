@@ -10,6 +10,7 @@
 // reports how complete it is.
 #pragma once
 
+#include <array>
 #include <cstdint>
 #include <limits>
 #include <memory>
@@ -17,6 +18,7 @@
 #include <string>
 #include <vector>
 
+#include <volstream/render/adaptive_sampling.h>
 #include <volstream/render/camera.h>
 #include <volstream/render/gpu_brick_cache.h>
 #include <volstream/render/image.h>
@@ -64,6 +66,17 @@ struct RenderSettings {
   /// jitterFrame converges to the integral (FrameAccumulator).
   bool jitter = false;
   std::uint32_t jitterFrame = 0;
+  /// DVR: adaptive sampling (adaptive_sampling.h, ch. 20): each sub-block of a
+  /// brick is crossed in strides of 2^k steps, k <= kMaxStepLog2 the largest
+  /// with 2^k * (the most one classified sample can change from the next:
+  /// the data's variation in the sub-block times the transfer function's
+  /// slope over its value range) < adaptiveTolerance; each sample
+  /// opacity-corrected to its stride. Off, or a tolerance of 0: the fixed step
+  /// (the same image).
+  bool adaptive = false;
+  /// The most a classified sample (premultiplied colour or opacity for one
+  /// step) may change between consecutive samples of a longer stride.
+  double adaptiveTolerance = 0.01;
 };
 
 /// What one frame did; every field is for this frame alone unless it says so.
@@ -107,9 +120,18 @@ struct FrameStats {
   /// Of classifyMs: pre-integration tables built this frame, and their time.
   std::uint32_t preintegrationTablesBuilt = 0;
   double preintegrationMs = 0;
+  /// Adaptive sampling: visible sub-blocks of the drawn bricks by stride
+  /// exponent k (stride 2^k steps), and slots whose strides were computed this
+  /// frame (as slotsClassified). All zero without adaptive sampling.
+  std::array<std::uint32_t, kMaxStepLog2 + 1> subBlocksByStride{};
+  std::uint32_t slotsStrided = 0;
   std::uint64_t rays = 0, samples = 0;  ///< rays that hit the volume, samples they took
   double samplesPerRay = 0;
   bool budgetLimited = false;  ///< the selection was capped by the GPU cache's capacity
+
+  /// ", sub-block strides 1x 10, 2x 4, 4x 0, 8x 50 (strided 3)"; empty without
+  /// adaptive sampling.
+  std::string adaptiveSummary() const;
 
   /// One line: "frame 3: 12.3 ms (select 0.1, page 2.0, classify 0.3, cast 0.2,
   /// read-back 9.7), drawn L0 40 L1 2, uploaded 1.2 MiB, hit rate 0.95, ...".
