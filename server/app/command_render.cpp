@@ -1,6 +1,7 @@
 // volstream render STORE [--size W H] [--camera FILE.json | --orbit N] [--tf PRESET|FILE]
 //   [--mode dvr|mip|iso] [--iso VALUE] [--shade] [--gpu-budget MB] [--lod-tolerance PX]
 //   [--caster fragment|compute] [--preintegration on|off] [--jitter on|off]
+//   [--adaptive on|off] [--adaptive-tolerance T]
 //   [--accumulate N] [--background R G B A] [--reference] [--stats FILE.json] -o OUT
 //
 // One frame to OUT (PNG or EXR), or an orbit of N frames into the folder OUT,
@@ -72,6 +73,8 @@ struct RenderArgs {
   std::string preintegration = "off";
   int preintegrationSize = 256;
   std::string jitter = "off";
+  std::string adaptive = "off";
+  double adaptiveTolerance = render::RenderSettings{}.adaptiveTolerance;
   int accumulate = 1;
   std::vector<float> background{0, 0, 0, 1};
   std::string output;
@@ -104,6 +107,7 @@ int runRender(const RenderArgs& args) {
   if (!mode || !platform || args.size.size() != 2 || args.size[0] <= 0 || args.size[1] <= 0 ||
       args.orbit < 0 || !(args.gpuBudgetMb > 0) || !(args.uploadBudgetMb > 0) ||
       args.maxPasses < 1 || (!compute && args.caster != "fragment") || args.accumulate < 1 ||
+      !(args.adaptiveTolerance >= 0) || !std::isfinite(args.adaptiveTolerance) ||
       args.background.size() != 4 ||
       std::any_of(args.background.begin(), args.background.end(),
                   [](float c) { return !(c >= 0 && c <= 1); }))
@@ -111,7 +115,7 @@ int runRender(const RenderArgs& args) {
         render::Errc::kInvalidArgument,
         "bad option: --mode dvr|mip|iso|slice, --egl-platform auto|surfaceless|device, --caster "
         "fragment|compute, --size W H > 0, --orbit >= 0, budgets > 0, --max-passes >= 1, "
-        "--accumulate >= 1, --background R G B A in [0, 1]");
+        "--accumulate >= 1, --adaptive-tolerance >= 0, --background R G B A in [0, 1]");
   if (!args.camera.empty() && args.orbit > 0)
     throw render::Error(render::Errc::kInvalidArgument, "--camera and --orbit exclude each other");
 
@@ -168,6 +172,8 @@ int runRender(const RenderArgs& args) {
   settings.preintegration = args.preintegration == "on";
   settings.preintegrationTableSize = args.preintegrationSize;
   settings.jitter = args.jitter == "on";
+  settings.adaptive = args.adaptive == "on";
+  settings.adaptiveTolerance = args.adaptiveTolerance;
 
   // PSNR and max pixel error of `image` against the CPU reference of the same
   // view, appended to the printed line and the stats record.
@@ -212,6 +218,7 @@ int runRender(const RenderArgs& args) {
                           {"cache_hit_rate", s.cacheHitRate},
                           {"completeness", s.completeness},
                           {"samples_per_ray", s.samplesPerRay},
+                          {"sub_blocks_by_stride", s.subBlocksByStride},
                           {"load_errors", s.loadErrors},
                           {"upload_ms", s.uploadMs},
                           {"preintegration_ms", s.preintegrationMs},
@@ -336,6 +343,16 @@ Command addRenderCommand(CLI::App& app) {
                   "Jittered ray starts (per-pixel hashed offset of the first sample): on | off "
                   "(default off)")
       ->check(CLI::IsMember({"on", "off"}));
+  cmd->add_option("--adaptive", args->adaptive,
+                  "DVR: adaptive sampling, a stride of 1, 2, 4 or 8 steps per brick sub-block "
+                  "from the data's variation there and the transfer function's over its value "
+                  "range, each sample opacity-corrected to its stride: on | off (default off)")
+      ->check(CLI::IsMember({"on", "off"}));
+  cmd->add_option("--adaptive-tolerance", args->adaptiveTolerance,
+                  fmt::format("With --adaptive on: the most a classified sample (premultiplied "
+                              "colour or opacity of one step) may change between the samples of "
+                              "a longer stride (default {:g}; 0 = the fixed step)",
+                              args->adaptiveTolerance));
   cmd->add_option("--accumulate", args->accumulate,
                   "With --jitter on: average N frames with different offsets (default 1)");
   cmd->add_option("--background", args->background,
