@@ -107,6 +107,7 @@ if(VS_BUILD_TESTS)
     # GL tests run on whatever EGL gives (llvmpipe without a GPU).
     vs_add_test_binary(render_tests LABEL render
       SOURCES
+        render/adaptive_sampling_test.cpp
         render/brick_fault_test.cpp
         render/brick_gradients_test.cpp
         render/brick_occupancy_test.cpp
