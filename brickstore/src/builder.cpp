@@ -702,6 +702,9 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
   const auto start = Clock::now();
   const VolumeDesc& desc = source.desc();
   const OctreeLayout layout(desc.dims, options.brickSize, options.apron);
+  if (options.storeVersion != 1 && options.storeVersion != kStoreVersion)
+    throw Error(Errc::kInvalidArgument, fmt::format("store version {} cannot be written (1 or {})",
+                                                    options.storeVersion, kStoreVersion));
   std::vector<Encoder> encoders = makeEncoders(options, codecs);
   const std::uint64_t total = desc.dims.voxelCount();
 
@@ -798,6 +801,7 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
                              options.fileSystem ? *options.fileSystem : localFileSystem());
   BuildSummary summary;
   StoreHeader header;
+  header.version = options.storeVersion;
   header.dims = desc.dims;
   header.type = desc.type;
   header.brickSize = layout.brickSize();

@@ -1,6 +1,7 @@
 #include <volstream/brickstore/store.h>
 
 #include <algorithm>
+#include <bit>
 #include <cerrno>
 #include <cmath>
 #include <cstring>
@@ -138,8 +139,20 @@ std::shared_ptr<const Store> Store::open(std::shared_ptr<const ByteSource> sourc
         levelSection = &sec;
         break;
       case format::SectionType::kBrickIndex:
+      case format::SectionType::kSparseBrickIndex: {
+        // Version 1 has the dense index, version 2 the sparse one; never both.
+        const bool dense = sec.type == std::uint32_t(format::SectionType::kBrickIndex);
+        if (dense != (s->header_.version == 1) || indexSection)
+          throw Error(
+              Errc::kCorruptStore,
+              fmt::format("{}: a {} brick index (section type {}) in a version {} store", path,
+                          indexSection ? "second"
+                          : dense      ? "dense"
+                                       : "sparse",
+                          sec.type, s->header_.version));
         indexSection = &sec;
         break;
+      }
       case format::SectionType::kMetadata:
         metadataSection = &sec;
         break;
@@ -187,27 +200,56 @@ std::shared_ptr<const Store> Store::open(std::shared_ptr<const ByteSource> sourc
                   fmt::format("{}: level {} record disagrees with the geometry", path, L));
 
   const std::uint64_t total = s->layout_.totalBricks();
-  if (indexSection->size != total * format::kBrickEntrySize)
-    throw Error(Errc::kCorruptStore,
-                fmt::format("{}: brick index is {} bytes, {} bricks need {}", path,
-                            indexSection->size, total, total * format::kBrickEntrySize));
-  const auto index = loadSection(*indexSection, "brick index");
-  s->entries_.resize(total);
-  for (std::uint64_t n = 0; n < total; ++n) {
-    std::span<const std::byte, format::kBrickEntrySize> e(
-        index.data() + n * format::kBrickEntrySize, format::kBrickEntrySize);
-    auto where = [&] { return fmt::format("{}: brick {}", path, s->layout_.keyAt(n).toString()); };
-    BrickInfo& info = s->entries_[n];
-    info = format::parseBrickEntry(e, path);
-    if (!info.empty() &&
-        (info.payloadSize == 0 || info.payloadOffset < format::kHeaderSize ||
-         info.payloadOffset > payloadEnd || info.payloadSize > payloadEnd - info.payloadOffset))
-      throw Error(Errc::kIndexOutOfRange,
-                  fmt::format("{} payload ({} bytes at {}) lies outside the payload region "
-                              "[{}, {})",
-                              where(), info.payloadSize, info.payloadOffset, format::kHeaderSize,
-                              payloadEnd));
+  for (const LevelInfo& level : s->levels_)
+    s->implicit_.push_back(format::implicitBrickEntry(s->header_.background, level));
+  format::SparseBrickIndex index;
+  if (s->header_.version == 1) {
+    // The dense index of version 1, held as version 2 holds it in memory.
+    if (indexSection->size != total * format::kBrickEntrySize)
+      throw Error(Errc::kCorruptStore,
+                  fmt::format("{}: brick index is {} bytes, {} bricks need {}", path,
+                              indexSection->size, total, total * format::kBrickEntrySize));
+    const auto bytes = loadSection(*indexSection, "brick index");
+    std::vector<BrickInfo> dense(total);
+    for (std::uint64_t n = 0; n < total; ++n)
+      dense[n] = format::parseBrickEntry(
+          std::span<const std::byte, format::kBrickEntrySize>(
+              bytes.data() + n * format::kBrickEntrySize, format::kBrickEntrySize),
+          path);
+    index = format::sparseBrickIndex(dense, s->layout_.levelStarts(), s->implicit_);
+  } else {
+    // The bitmap alone is one bit per brick: refuse a section smaller than it
+    // before it is read (a hostile geometry cannot make us allocate more than
+    // the file holds).
+    if (indexSection->size / 8 < (total + 63) / 64)
+      throw Error(Errc::kCorruptStore,
+                  fmt::format("{}: brick index is {} bytes, shorter than the bitmap of {} bricks",
+                              path, indexSection->size, total));
+    index = format::parseSparseBrickIndex(loadSection(*indexSection, "brick index"), total, path);
   }
+  s->indexFileBytes_ = indexSection->size;
+  s->present_ = std::move(index.present);
+  s->entries_ = std::move(index.entries);
+  s->rank_.resize(s->present_.size());
+  for (std::uint64_t w = 0, before = 0; w < s->present_.size(); ++w) {
+    s->rank_[w] = before;
+    before += std::uint64_t(std::popcount(s->present_[w]));
+  }
+  std::uint64_t m = 0;
+  for (std::uint64_t w = 0; w < s->present_.size(); ++w)
+    for (std::uint64_t bits = s->present_[w]; bits != 0; bits &= bits - 1, ++m) {
+      const BrickInfo& info = s->entries_[m];
+      if (info.empty() ||
+          (info.payloadSize != 0 && info.payloadOffset >= format::kHeaderSize &&
+           info.payloadOffset <= payloadEnd && info.payloadSize <= payloadEnd - info.payloadOffset))
+        continue;
+      const std::uint64_t n = 64 * w + std::uint64_t(std::countr_zero(bits));
+      throw Error(Errc::kIndexOutOfRange,
+                  fmt::format("{}: brick {} payload ({} bytes at {}) lies outside the payload "
+                              "region [{}, {})",
+                              path, s->layout_.keyAt(n).toString(), info.payloadSize,
+                              info.payloadOffset, format::kHeaderSize, payloadEnd));
+    }
   for (const format::Section* sec : stateSections) {
     format::CodecStateRecord record =
         format::parseCodecState(loadSection(*sec, "codec state"), path);
@@ -234,7 +276,7 @@ std::shared_ptr<const Store> Store::open(std::shared_ptr<const ByteSource> sourc
   }
   // A brick of a stateful codec cannot be decoded without the store's state.
   for (std::uint64_t n = 0; n < total; ++n) {
-    const BrickInfo& info = s->entries_[n];
+    const BrickInfo& info = s->info(n);
     if (info.empty()) continue;
     const codec::CodecRegistry::Entry* entry = codecs.findNumeric(info.codecId);
     if (entry && entry->stateful() && s->codecState(info.codecId).empty())
@@ -264,9 +306,24 @@ codec::BrickShape Store::brickShape() const {
   return {header_.type, n, n, n};
 }
 
+const BrickInfo& Store::info(std::uint64_t linearIndex) const {
+  VS_CHECK(linearIndex < layout_.totalBricks());
+  const std::uint64_t word = present_[linearIndex / 64];
+  const std::uint64_t below = (std::uint64_t{1} << (linearIndex % 64)) - 1;
+  if ((word >> (linearIndex % 64)) & 1)
+    return entries_[rank_[linearIndex / 64] + std::uint64_t(std::popcount(word & below))];
+  int level = 0;
+  while (linearIndex >= layout_.firstIndexOfLevel(level) + layout_.brickCount(level)) ++level;
+  return implicit_[std::size_t(level)];
+}
+
+std::uint64_t Store::indexMemoryBytes() const {
+  return 8 * (present_.size() + rank_.size()) + sizeof(BrickInfo) * entries_.size();
+}
+
 const BrickInfo* Store::find(const BrickKey& key) const {
   if (!layout_.contains(key)) return nullptr;
-  return &entries_[layout_.linearIndex(key)];
+  return &info(layout_.linearIndex(key));
 }
 
 std::error_code Store::readPayload(const BrickKey& key, std::vector<std::byte>& out,

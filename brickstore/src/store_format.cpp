@@ -11,6 +11,7 @@
 #include <fmt/format.h>
 
 #include <volstream/brickstore/errc.h>
+#include <volstream/codec/check.h>
 #include <volstream/codec/voxel_type.h>
 
 namespace volstream::brickstore::format {
@@ -270,6 +271,78 @@ BrickInfo parseBrickEntry(std::span<const std::byte, kBrickEntrySize> b, const s
     throw Error(Errc::kCorruptStore,
                 fmt::format("{}: empty brick with a payload offset, size or checksum", where));
   return info;
+}
+
+bool sameBrickEntry(const BrickInfo& a, const BrickInfo& b) {
+  std::array<std::byte, kBrickEntrySize> ea{}, eb{};
+  encodeBrickEntry(a, ea);
+  encodeBrickEntry(b, eb);
+  return ea == eb;
+}
+
+BrickInfo implicitBrickEntry(double background, const LevelInfo& level) {
+  BrickInfo e;
+  e.min = e.max = e.mean = float(background);
+  const bool measured = !std::isnan(level.maxError);
+  e.maxError = e.rmsError = measured ? 0.0f : std::numeric_limits<float>::quiet_NaN();
+  return e;
+}
+
+SparseBrickIndex sparseBrickIndex(std::span<const BrickInfo> dense,
+                                  std::span<const std::uint64_t> firstOfLevel,
+                                  std::span<const BrickInfo> implicit) {
+  VS_CHECK(firstOfLevel.size() == implicit.size() + 1 && firstOfLevel.back() == dense.size());
+  SparseBrickIndex index;
+  index.present.assign((dense.size() + 63) / 64, 0);
+  for (std::size_t L = 0; L < implicit.size(); ++L)
+    for (std::uint64_t n = firstOfLevel[L]; n < firstOfLevel[L + 1]; ++n)
+      if (!sameBrickEntry(dense[n], implicit[L])) {
+        index.present[n / 64] |= std::uint64_t{1} << (n % 64);
+        index.entries.push_back(dense[n]);
+      }
+  return index;
+}
+
+std::vector<std::byte> encodeSparseBrickIndex(const SparseBrickIndex& index) {
+  const std::size_t words = index.present.size();
+  std::vector<std::byte> out(8 * words + kBrickEntrySize * index.entries.size());
+  for (std::size_t w = 0; w < words; ++w) put<std::uint64_t>(out, 8 * w, index.present[w]);
+  for (std::size_t m = 0; m < index.entries.size(); ++m)
+    encodeBrickEntry(index.entries[m],
+                     std::span<std::byte, kBrickEntrySize>(
+                         out.data() + 8 * words + m * kBrickEntrySize, kBrickEntrySize));
+  return out;
+}
+
+SparseBrickIndex parseSparseBrickIndex(std::span<const std::byte> b, std::uint64_t totalBricks,
+                                       const std::string& path) {
+  const std::uint64_t words = (totalBricks + 63) / 64;
+  if (b.size() / 8 < words)
+    throw corrupt(path, fmt::format("brick index is {} bytes, shorter than the {}-byte bitmap of "
+                                    "{} bricks",
+                                    b.size(), 8 * words, totalBricks));
+  SparseBrickIndex index;
+  index.present.resize(words);
+  std::uint64_t count = 0;
+  for (std::uint64_t w = 0; w < words; ++w) {
+    index.present[w] = get<std::uint64_t>(b, 8 * w);
+    count += std::uint64_t(std::popcount(index.present[w]));
+  }
+  if (totalBricks % 64 != 0 && (index.present.back() >> (totalBricks % 64)) != 0)
+    throw corrupt(
+        path, fmt::format("brick index bitmap marks bricks past the last one ({})", totalBricks));
+  const std::uint64_t entryBytes = b.size() - 8 * words;
+  if (entryBytes != count * kBrickEntrySize)
+    throw corrupt(path, fmt::format("brick index bitmap marks {} entries, which need {} bytes, "
+                                    "but {} follow it",
+                                    count, count * kBrickEntrySize, entryBytes));
+  index.entries.reserve(count);
+  for (std::uint64_t m = 0; m < count; ++m)
+    index.entries.push_back(
+        parseBrickEntry(std::span<const std::byte, kBrickEntrySize>(
+                            b.data() + 8 * words + m * kBrickEntrySize, kBrickEntrySize),
+                        path));
+  return index;
 }
 
 }  // namespace volstream::brickstore::format

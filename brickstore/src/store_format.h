@@ -27,6 +27,9 @@ enum class SectionType : std::uint32_t {
   kBrickIndex = 2,
   kMetadata = 3,
   kCodecState = 4,  ///< trained state of one codec (vq codebooks), required
+  /// Version 2's brick index: an occupancy bitmap and entries for the bricks
+  /// it marks only (FORMAT.md "Brick index, version 2"), required.
+  kSparseBrickIndex = 5,
 };
 inline constexpr std::uint32_t kSectionRequired = 1u;
 
@@ -89,5 +92,35 @@ void encodeBrickEntry(const BrickInfo& info, std::span<std::byte, kBrickEntrySiz
 /// Parses one entry; `where` names it in messages ("store.vbs: brick L0(1,2,3)").
 BrickInfo parseBrickEntry(std::span<const std::byte, kBrickEntrySize> bytes,
                           const std::string& where);
+/// Whether two entries encode to the same 48 bytes (NaN errors included).
+bool sameBrickEntry(const BrickInfo& a, const BrickInfo& b);
+
+/// The entry a version-2 index leaves out for a brick of a level whose
+/// record is `level` (FORMAT.md "Brick index, version 2"): empty, min = max =
+/// mean = background, both errors 0, or NaN when the level's errors were not
+/// measured.
+BrickInfo implicitBrickEntry(double background, const LevelInfo& level);
+
+/// Version 2's index in memory as in the file: bit n of `present` (word n/64,
+/// bit n%64) marks brick n (the dense numbering of FORMAT.md) as having an
+/// entry, and `entries` holds those entries in increasing n.
+struct SparseBrickIndex {
+  std::vector<std::uint64_t> present;
+  std::vector<BrickInfo> entries;
+};
+/// The version-2 index of every brick's entry (`dense`, in dense order):
+/// entries equal to implicit[level] are left out. `firstOfLevel` holds the
+/// dense number of each level's first brick and the total at the end.
+SparseBrickIndex sparseBrickIndex(std::span<const BrickInfo> dense,
+                                  std::span<const std::uint64_t> firstOfLevel,
+                                  std::span<const BrickInfo> implicit);
+/// The section's bytes: the bitmap's words, then the entries.
+std::vector<std::byte> encodeSparseBrickIndex(const SparseBrickIndex& index);
+/// Parses a version-2 index of `totalBricks` bricks. Throws Error(kCorruptStore)
+/// for a size that does not match the bitmap's count, bitmap bits past the last
+/// brick, or an entry with reserved bytes set or an empty entry with a payload.
+/// Sizes are checked before anything is allocated from them.
+SparseBrickIndex parseSparseBrickIndex(std::span<const std::byte> bytes, std::uint64_t totalBricks,
+                                       const std::string& path);
 
 }  // namespace volstream::brickstore::format

@@ -59,12 +59,23 @@ void StoreWriter::finish(const StoreHeader& header, const std::vector<LevelInfo>
   };
   addSection(format::SectionType::kLevelTable, format::kSectionRequired,
              format::encodeLevelTable(levels));
-  std::vector<std::byte> index(entries_.size() * format::kBrickEntrySize);
-  for (std::size_t n = 0; n < entries_.size(); ++n)
-    format::encodeBrickEntry(
-        entries_[n], std::span<std::byte, format::kBrickEntrySize>(
-                         index.data() + n * format::kBrickEntrySize, format::kBrickEntrySize));
-  addSection(format::SectionType::kBrickIndex, format::kSectionRequired, index);
+  if (header.version == 1) {
+    // Version 1's dense index: an entry for every brick (kept for tests of
+    // the reader's backward compatibility).
+    std::vector<std::byte> index(entries_.size() * format::kBrickEntrySize);
+    for (std::size_t n = 0; n < entries_.size(); ++n)
+      format::encodeBrickEntry(
+          entries_[n], std::span<std::byte, format::kBrickEntrySize>(
+                           index.data() + n * format::kBrickEntrySize, format::kBrickEntrySize));
+    addSection(format::SectionType::kBrickIndex, format::kSectionRequired, index);
+  } else {
+    std::vector<BrickInfo> implicit;
+    for (const LevelInfo& level : levels)
+      implicit.push_back(format::implicitBrickEntry(header.background, level));
+    addSection(format::SectionType::kSparseBrickIndex, format::kSectionRequired,
+               format::encodeSparseBrickIndex(
+                   format::sparseBrickIndex(entries_, layout_.levelStarts(), implicit)));
+  }
   for (const format::CodecStateRecord& record : codecStates)
     addSection(format::SectionType::kCodecState, format::kSectionRequired,
                format::encodeCodecState(record));

@@ -27,6 +27,7 @@ struct BuildArgs {
   std::uint64_t memoryLimitMb = 1024;
   std::optional<double> background;
   bool noErrors = false;
+  std::uint32_t formatVersion = brickstore::kStoreVersion;
   bool quiet = false;
 };
 
@@ -44,6 +45,7 @@ int runBuild(const BuildArgs& args) {
   o.memoryLimitBytes = args.memoryLimitMb << 20;
   o.background = args.background;
   o.measureErrors = !args.noErrors;
+  o.storeVersion = args.formatVersion;
   o.metadataSource = args.input.input;
 
   std::unique_ptr<ProgressBar> bar;
@@ -100,6 +102,12 @@ Command addBuildCommand(CLI::App& app) {
                   "Value of empty space (default: the volume minimum)");
   cmd->add_flag("--no-errors", args->noErrors,
                 "Skip measuring per-brick error against level 0 (saves one pass)");
+  cmd->add_option("--format-version", args->formatVersion,
+                  fmt::format("Store format version to write: {} (default; the index lists "
+                              "non-empty bricks only) or 1 (dense index, for readers that "
+                              "predate version 2); brickstore/FORMAT.md",
+                              brickstore::kStoreVersion))
+      ->check(CLI::IsMember(std::vector<std::uint32_t>{1u, brickstore::kStoreVersion}));
   cmd->add_flag("-q,--quiet", args->quiet, "No progress bar");
   return {cmd, [args] { return runBuild(*args); }};
 }

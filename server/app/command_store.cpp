@@ -93,6 +93,9 @@ int runInfo(const InfoArgs& args) {
     j["payload_bytes"] = payload;
     j["stored_bytes"] = store->fileSize();
     j["ratio"] = ratio;
+    j["index_entries"] = store->indexEntries();
+    j["index_bytes"] = store->indexFileBytes();
+    j["index_memory_bytes"] = store->indexMemoryBytes();
     j["codecs"] = codecMix;
     j["metadata"] = nlohmann::json::parse(store->metadata(), nullptr, false);
     std::printf("%s\n", j.dump(2).c_str());
@@ -108,6 +111,9 @@ int runInfo(const InfoArgs& args) {
              formatBytes(double(store->fileSize())), ratio);
   fmt::print("bricks     {} total, {} stored, {} empty ({:.1f}%)\n", layout.totalBricks(), stored,
              empty, 100.0 * double(empty) / double(layout.totalBricks()));
+  fmt::print("index      {} entries, {} in the file, {} in memory\n", store->indexEntries(),
+             formatBytes(double(store->indexFileBytes())),
+             formatBytes(double(store->indexMemoryBytes())));
   std::string mix;
   for (const auto& [name, count] : codecMix)
     mix += fmt::format("{}{} {}", mix.empty() ? "" : ", ", name, count);

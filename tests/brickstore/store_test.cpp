@@ -28,11 +28,17 @@ class StoreFile : public ::testing::Test {
     o.brickSize = 8;
     buildStore(*src, path_, o, codec::CodecRegistry::withBuiltins());
     good_ = testing::readBytes(path_);
+    o.storeVersion = 1;
+    const std::string p1 = dir_.file("good-v1.vbs");
+    buildStore(*src, p1, o, codec::CodecRegistry::withBuiltins());
+    version1_ = testing::readBytes(p1);
+    std::filesystem::remove(p1);  // the directory holds the good store alone
   }
 
   // Writes `bytes` as a new file and expects Store::open to fail with `code`
   // and a message containing `fragment`.
-  void expectOpenFails(const std::vector<std::byte>& bytes, Errc code, const std::string& fragment) {
+  void expectOpenFails(const std::vector<std::byte>& bytes, Errc code,
+                       const std::string& fragment) {
     const std::string p = dir_.file("bad.vbs");
     testing::writeBytes(p, bytes);
     try {
@@ -72,9 +78,28 @@ class StoreFile : public ::testing::Test {
     std::memcpy(b.data() + b.size() - format::kFooterSize, fb.data(), fb.size());
   }
 
+  // Whether brick n has an entry of its own in version-2 store bytes `b`.
+  bool bitmapBit(const std::vector<std::byte>& b, std::uint64_t n) {
+    const auto idx = section(sections(b), format::SectionType::kSparseBrickIndex);
+    return (std::to_integer<unsigned>(b[idx.offset + n / 8]) >> (n % 8)) & 1u;
+  }
+  // Where the index entry of brick n (which must have one) starts in `b`.
+  std::uint64_t entryOffset(const std::vector<std::byte>& b, std::uint64_t n) {
+    if (format::parseHeader(b, "x").version == 1)
+      return section(sections(b), format::SectionType::kBrickIndex).offset +
+             n * format::kBrickEntrySize;
+    const auto idx = section(sections(b), format::SectionType::kSparseBrickIndex);
+    const std::uint64_t total = Store::open(path_)->layout().totalBricks();
+    std::uint64_t rank = 0;
+    for (std::uint64_t m = 0; m < n; ++m) rank += bitmapBit(b, m) ? 1 : 0;
+    EXPECT_TRUE(bitmapBit(b, n));
+    return idx.offset + 8 * ((total + 63) / 64) + rank * format::kBrickEntrySize;
+  }
+
   testing::TestDir dir_;
   std::string path_;
   std::vector<std::byte> good_;
+  std::vector<std::byte> version1_;  ///< the same volume written as version 1
 };
 
 TEST_F(StoreFile, OpensAndVerifiesAGoodStore) {
@@ -105,7 +130,7 @@ TEST_F(StoreFile, RejectsAFutureVersion) {
   h.version = kStoreVersion + 1;
   const auto hb = format::encodeHeader(h);
   std::memcpy(b.data(), hb.data(), hb.size());
-  expectOpenFails(b, Errc::kUnsupportedVersion, "version 2 is not supported");
+  expectOpenFails(b, Errc::kUnsupportedVersion, "version 3 is not supported");
 }
 
 TEST_F(StoreFile, RejectsAFlippedHeaderByte) {
@@ -128,7 +153,8 @@ TEST_F(StoreFile, RejectsABackgroundTheVoxelTypeCannotHold) {
 }
 
 TEST_F(StoreFile, RejectsATruncatedFileAtAnyLength) {
-  for (std::size_t keep : {good_.size() - 1, good_.size() - 64, good_.size() / 2, std::size_t(200), std::size_t(100)}) {
+  for (std::size_t keep : {good_.size() - 1, good_.size() - 64, good_.size() / 2, std::size_t(200),
+                           std::size_t(100)}) {
     std::vector<std::byte> b(good_.begin(), good_.begin() + std::ptrdiff_t(keep));
     expectOpenFails(b, Errc::kTruncated, keep < 192 ? "too short" : "footer");
   }
@@ -142,24 +168,94 @@ TEST_F(StoreFile, RejectsAnExtendedFile) {
 
 TEST_F(StoreFile, RejectsAFlippedIndexByte) {
   auto b = good_;
-  const auto idx = section(sections(b), format::SectionType::kBrickIndex);
-  b[idx.offset + 3 * format::kBrickEntrySize + 17] ^= std::byte{0x40};
+  const auto idx = section(sections(b), format::SectionType::kSparseBrickIndex);
+  b[idx.offset + idx.size - 3 * format::kBrickEntrySize + 17] ^= std::byte{0x40};
   expectOpenFails(b, Errc::kChecksumMismatch, "brick index checksum mismatch");
 }
 
 TEST_F(StoreFile, RejectsAnIndexEntryPointingPastTheEnd) {
-  auto b = good_;
   auto s = Store::open(path_);
   std::uint64_t n = 0;
   while (s->info(n).empty()) ++n;
-  const auto idx = section(sections(b), format::SectionType::kBrickIndex);
   BrickInfo e = s->info(n);
-  e.payloadOffset = b.size() - 10;
-  format::encodeBrickEntry(e, std::span<std::byte, format::kBrickEntrySize>(
-                                  b.data() + idx.offset + n * format::kBrickEntrySize,
-                                  format::kBrickEntrySize));
+  e.payloadOffset = good_.size() - 10;
+  for (const std::uint32_t version : {2u, 1u}) {
+    auto b = version == 1 ? version1_ : good_;
+    format::encodeBrickEntry(e, std::span<std::byte, format::kBrickEntrySize>(
+                                    b.data() + entryOffset(b, n), format::kBrickEntrySize));
+    resealSections(b);
+    expectOpenFails(b, Errc::kIndexOutOfRange, "lies outside the payload region");
+  }
+}
+
+// Version 2 lists only the bricks that are not implicitly empty; a version-1
+// store of the same volume, with an entry for every brick, reads as the same
+// bricks (FORMAT.md "Brick index, version 2").
+TEST_F(StoreFile, TheIndexListsOnlyBricksThatAreNotImplicitlyEmptyAndVersion1StillReads) {
+  auto s2 = Store::open(path_);
+  const std::string p1 = dir_.file("v1.vbs");
+  testing::writeBytes(p1, version1_);
+  auto s1 = Store::open(p1);
+  EXPECT_EQ(s2->header().version, 2u);
+  EXPECT_EQ(s1->header().version, 1u);
+  const std::uint64_t total = s2->layout().totalBricks();
+  std::uint64_t stored = 0, explicitEmpty = 0;
+  for (std::uint64_t n = 0; n < total; ++n) {
+    const BrickInfo& a = s2->info(n);
+    ASSERT_TRUE(format::sameBrickEntry(a, s1->info(n))) << s2->layout().keyAt(n).toString();
+    if (!a.empty())
+      ++stored;
+    else if (a.maxError != 0 || a.rmsError != 0 || a.min != float(s2->header().background))
+      ++explicitEmpty;
+  }
+  ASSERT_GT(stored, 0u);
+  ASSERT_LT(stored, total) << "the test volume must have empty bricks";
+  EXPECT_EQ(s2->indexEntries(), stored + explicitEmpty);
+  const auto idx = section(sections(good_), format::SectionType::kSparseBrickIndex);
+  EXPECT_EQ(idx.size, 8 * ((total + 63) / 64) + format::kBrickEntrySize * s2->indexEntries());
+  const auto dense = section(sections(version1_), format::SectionType::kBrickIndex);
+  EXPECT_EQ(dense.size, format::kBrickEntrySize * total);
+  EXPECT_EQ(version1_.size() - good_.size(), dense.size - idx.size);
+  const auto& codecs = codec::CodecRegistry::withBuiltins();
+  std::vector<std::byte> o1(s1->brickShape().byteSize()), o2(o1.size());
+  for (std::uint64_t n = 0; n < total; ++n) {
+    const BrickKey key = s2->layout().keyAt(n);
+    ASSERT_FALSE(s1->readBrick(key, codecs, o1));
+    ASSERT_FALSE(s2->readBrick(key, codecs, o2));
+    ASSERT_EQ(o1, o2) << key.toString();
+  }
+}
+
+TEST_F(StoreFile, RejectsASparseIndexWhoseBitmapDisagreesWithItsEntries) {
+  auto s = Store::open(path_);
+  const std::uint64_t total = s->layout().totalBricks();
+  const auto idx = section(sections(good_), format::SectionType::kSparseBrickIndex);
+  {  // one more brick marked than there are entries
+    auto b = good_;
+    std::uint64_t n = 0;
+    while (!s->info(n).empty() || bitmapBit(b, n)) ++n;
+    b[idx.offset + n / 8] ^= std::byte(1u << (n % 8));
+    resealSections(b);
+    expectOpenFails(b, Errc::kCorruptStore, "which need");
+  }
+  if (total % 64 != 0) {  // a bit past the last brick
+    auto b = good_;
+    b[idx.offset + 8 * ((total + 63) / 64) - 1] ^= std::byte{0x80};
+    resealSections(b);
+    expectOpenFails(b, Errc::kCorruptStore, "past the last one");
+  }
+}
+
+TEST_F(StoreFile, RejectsAnIndexOfTheOtherVersion) {
+  auto b = good_;  // version 2 with its index relabelled as version 1's
+  auto secs = sections(b);
+  for (auto& sec : secs)
+    if (sec.type == std::uint32_t(format::SectionType::kSparseBrickIndex))
+      sec.type = std::uint32_t(format::SectionType::kBrickIndex);
+  const auto dir = format::encodeSections(secs);
+  std::memcpy(b.data() + footer(b).sectionDirOffset, dir.data(), dir.size());
   resealSections(b);
-  expectOpenFails(b, Errc::kIndexOutOfRange, "lies outside the payload region");
+  expectOpenFails(b, Errc::kCorruptStore, "a dense brick index (section type 2) in a version 2");
 }
 
 TEST_F(StoreFile, RejectsAbsurdBrickCounts) {
@@ -194,7 +290,8 @@ TEST_F(StoreFile, FlippedPayloadByteIsCaughtOnReadAndByVerify) {
   testing::writeBytes(p, b);
   auto s = Store::open(p);  // structure is intact
   std::vector<std::byte> out(s->brickShape().byteSize());
-  EXPECT_EQ(s->readBrick(victim, codec::CodecRegistry::withBuiltins(), out), make_error_code(Errc::kChecksumMismatch));
+  EXPECT_EQ(s->readBrick(victim, codec::CodecRegistry::withBuiltins(), out),
+            make_error_code(Errc::kChecksumMismatch));
   const auto report = verifyStore(*s, codec::CodecRegistry::withBuiltins());
   ASSERT_TRUE(report.firstFailure);
   EXPECT_EQ(report.failures, 1u);
@@ -218,7 +315,8 @@ TEST_F(StoreFile, FailedRebuildLeavesTheGoodStoreUnchanged) {
   EXPECT_THROW(buildStore(*src, path_, o, codec::CodecRegistry::withBuiltins()), codec::CodecError);
   std::atomic<bool> cancel{true};
   o.codecParams = {};
-  EXPECT_THROW(buildStore(*src, path_, o, codec::CodecRegistry::withBuiltins(), {}, &cancel), Error);
+  EXPECT_THROW(buildStore(*src, path_, o, codec::CodecRegistry::withBuiltins(), {}, &cancel),
+               Error);
   EXPECT_EQ(testing::readBytes(path_), good_);
   EXPECT_EQ(std::distance(std::filesystem::directory_iterator(dir_.path()), {}), 1);
 }

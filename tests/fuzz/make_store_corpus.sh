@@ -18,4 +18,8 @@ build wavelet_f32_9 phantom:marschner-lobb:9x9x9:f32 wavelet
 build zfp_f32_8     phantom:shepp-logan:8x8x8:f32    zfp
 build vq_u8_8       phantom:shepp-logan:8x8x8:u8     vq --codebook 256
 build zstd_i16_1x1x5 phantom:shepp-logan:1x1x5:i16  zstd
+# Version 1 (dense index), which readers still accept.
+build v1_raw_u8_12   phantom:shepp-logan:12x10x8:u8   raw --format-version 1
+build v1_zstd_u16_12 phantom:cloud:12x12x12:u16       zstd --format-version 1
+build v1_vq_u8_8     phantom:shepp-logan:8x8x8:u8     vq --codebook 256 --format-version 1
 ls -l "$out"

@@ -9,6 +9,7 @@
 #include <string_view>
 
 #include <volstream/brickstore/byte_source.h>
+#include <volstream/brickstore/store.h>
 #include <volstream/brickstore/volume_source.h>
 #include <volstream/codec/codec.h>
 
@@ -40,6 +41,9 @@ struct BuildOptions {
   /// Where the store is written (byte_source.h); nullptr: localFileSystem().
   /// Tests pass a fault-injecting one. Must outlive the call.
   FileSystem* fileSystem = nullptr;
+  /// Format version written: kStoreVersion, or 1 (dense index) for readers
+  /// that predate version 2. Anything else is kInvalidArgument.
+  std::uint32_t storeVersion = kStoreVersion;
 };
 
 /// Progress of a build: `stage` is "scan", "train" (codecs that need training,

@@ -7,6 +7,7 @@
 #include <cstdint>
 #include <functional>
 #include <optional>
+#include <span>
 #include <string>
 #include <vector>
 
@@ -78,6 +79,8 @@ class OctreeLayout {
   std::uint64_t linearIndex(const BrickKey& key) const;
   BrickKey keyAt(std::uint64_t linearIndex) const;
   std::uint64_t firstIndexOfLevel(int level) const { return firstIndex_.at(std::size_t(level)); }
+  /// firstIndexOfLevel of every level, then totalBricks().
+  std::span<const std::uint64_t> levelStarts() const { return firstIndex_; }
 
   /// The parent (level + 1, i/2, j/2, k/2), or nullopt at the root.
   std::optional<BrickKey> parent(const BrickKey& key) const;

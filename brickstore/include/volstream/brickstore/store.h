@@ -18,8 +18,10 @@
 
 namespace volstream::brickstore {
 
-/// The one store format version this code writes; readers accept 1..kStoreVersion.
-inline constexpr std::uint32_t kStoreVersion = 1;
+/// The store format version this code writes; readers accept 1..kStoreVersion.
+/// Version 2 (FORMAT.md changelog) stores an entry only for bricks that are
+/// not implicitly empty; version 1's dense index is still read.
+inline constexpr std::uint32_t kStoreVersion = 2;
 
 /// Numeric codec id 0: the brick is empty (every stored voxel equals the
 /// background) and has no payload.
@@ -130,7 +132,17 @@ class Store {
 
   /// The index entry of `key`; nullptr if the key is outside the octree.
   const BrickInfo* find(const BrickKey& key) const;
-  const BrickInfo& info(std::uint64_t linearIndex) const { return entries_[linearIndex]; }
+  /// The index entry of brick number `linearIndex` (layout().linearIndex(),
+  /// below layout().totalBricks()). A brick the file lists no entry for gets
+  /// its level's implicit empty entry (FORMAT.md "Brick index, version 2").
+  const BrickInfo& info(std::uint64_t linearIndex) const;
+  /// How many bricks have an entry of their own: the stored ones and any empty
+  /// brick whose entry differs from its level's implicit one.
+  std::uint64_t indexEntries() const { return entries_.size(); }
+  /// Bytes the index holds in memory: bitmap, rank table and entries.
+  std::uint64_t indexMemoryBytes() const;
+  /// Bytes of the index section in the file.
+  std::uint64_t indexFileBytes() const { return indexFileBytes_; }
 
   /// Reads the payload of a stored brick into `out` (resized) and verifies its
   /// checksum. Errors: kNoSuchBrick, the source's errno (system_category; matches
@@ -181,7 +193,14 @@ class Store {
   StoreHeader header_;
   OctreeLayout layout_{Dims{1, 1, 1}, 4, 0};
   std::vector<LevelInfo> levels_;
+  /// The index, in proportion to the bricks with an entry: bit n of present_
+  /// (word n/64) marks brick n as having entries_[rank_[n/64] + bits of the
+  /// word below n]; an unmarked brick of level L has implicit_[L].
+  std::vector<std::uint64_t> present_;
+  std::vector<std::uint64_t> rank_;
   std::vector<BrickInfo> entries_;
+  std::vector<BrickInfo> implicit_;
+  std::uint64_t indexFileBytes_ = 0;
   std::string metadata_;
   std::uint64_t payloadEnd_ = 0;
   /// Codecs with trained state: their state bytes and the decoder made from them.
