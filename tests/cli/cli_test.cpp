@@ -10,6 +10,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
+#include <fstream>
 #include <string>
 #include <thread>
 
@@ -232,6 +233,36 @@ TEST(Cli, BuildPsnrIsTheVolumesAndInfoReportsItPerLevel) {
   EXPECT_LT(j["levels"][1]["psnr_db"].get<double>(), psnr0);
   RunResult text = run("info " + store, dir);
   EXPECT_NE(text.out.find("PSNR dB"), std::string::npos) << text.out;
+}
+
+// --adaptive on|off and --adaptive-tolerance reach the renderer: a loose
+// tolerance strides some sub-blocks (the stats JSON counts them), off strides
+// none, and a bad value is one error line naming the option.
+TEST(Cli, RenderAdaptiveSamplingFlags) {
+  volstream::testing::TestDir dir;
+  const std::string store = dir.file("a.vbs"), stats = dir.file("s.json");
+  ASSERT_EQ(run("build phantom:shepp-logan:32x32x32 -q --brick 16 -o " + store, dir).status, 0);
+  auto strided = [&](const std::string& flags) {
+    RunResult r = run("render " + store + " --size 24 24 --lod-tolerance 0 " + flags + " --stats " +
+                          stats + " -o " + dir.file("a.png"),
+                      dir);
+    EXPECT_EQ(r.status, 0) << r.err;
+    std::ifstream in(stats);
+    const auto j = nlohmann::json::parse(in);
+    const auto& byStride = j.back()["sub_blocks_by_stride"];
+    return byStride[1].get<int>() + byStride[2].get<int>() + byStride[3].get<int>();
+  };
+  EXPECT_GT(strided("--adaptive on --adaptive-tolerance 1"), 0);
+  EXPECT_EQ(strided("--adaptive on --adaptive-tolerance 0"), 0);
+  EXPECT_EQ(strided("--adaptive off --adaptive-tolerance 1"), 0);
+  RunResult help = run("render --help", dir);
+  EXPECT_NE(help.out.find("--adaptive-tolerance"), std::string::npos);
+  expectOneLineError(run("render " + store + " --adaptive maybe -o " + dir.file("b.png"), dir),
+                     "--adaptive");
+  expectOneLineError(
+      run("render " + store + " --adaptive on --adaptive-tolerance -1 -o " + dir.file("b.png"),
+          dir),
+      "--adaptive-tolerance");
 }
 
 // --reference-out writes the CPU reference of the view beside the GPU image
