@@ -235,21 +235,25 @@ std::shared_ptr<const Store> Store::open(std::shared_ptr<const ByteSource> sourc
     s->rank_[w] = before;
     before += std::uint64_t(std::popcount(s->present_[w]));
   }
-  std::uint64_t m = 0;
-  for (std::uint64_t w = 0; w < s->present_.size(); ++w)
-    for (std::uint64_t bits = s->present_[w]; bits != 0; bits &= bits - 1, ++m) {
-      const BrickInfo& info = s->entries_[m];
-      if (info.empty() ||
-          (info.payloadSize != 0 && info.payloadOffset >= format::kHeaderSize &&
-           info.payloadOffset <= payloadEnd && info.payloadSize <= payloadEnd - info.payloadOffset))
-        continue;
-      const std::uint64_t n = 64 * w + std::uint64_t(std::countr_zero(bits));
-      throw Error(Errc::kIndexOutOfRange,
-                  fmt::format("{}: brick {} payload ({} bytes at {}) lies outside the payload "
-                              "region [{}, {})",
-                              path, s->layout_.keyAt(n).toString(), info.payloadSize,
-                              info.payloadOffset, format::kHeaderSize, payloadEnd));
-    }
+  // Calls fn(n, entry) for every brick the index lists, in increasing n (the
+  // implicit entries have no payload and no codec to check).
+  auto forEachListed = [&](auto&& fn) {
+    std::uint64_t m = 0;
+    for (std::uint64_t w = 0; w < s->present_.size(); ++w)
+      for (std::uint64_t bits = s->present_[w]; bits != 0; bits &= bits - 1, ++m)
+        fn(64 * w + std::uint64_t(std::countr_zero(bits)), s->entries_[m]);
+  };
+  forEachListed([&](std::uint64_t n, const BrickInfo& info) {
+    if (info.empty() ||
+        (info.payloadSize != 0 && info.payloadOffset >= format::kHeaderSize &&
+         info.payloadOffset <= payloadEnd && info.payloadSize <= payloadEnd - info.payloadOffset))
+      return;
+    throw Error(Errc::kIndexOutOfRange,
+                fmt::format("{}: brick {} payload ({} bytes at {}) lies outside the payload "
+                            "region [{}, {})",
+                            path, s->layout_.keyAt(n).toString(), info.payloadSize,
+                            info.payloadOffset, format::kHeaderSize, payloadEnd));
+  });
   for (const format::Section* sec : stateSections) {
     format::CodecStateRecord record =
         format::parseCodecState(loadSection(*sec, "codec state"), path);
@@ -275,16 +279,15 @@ std::shared_ptr<const Store> Store::open(std::shared_ptr<const ByteSource> sourc
     s->codecStates_.push_back(std::move(st));
   }
   // A brick of a stateful codec cannot be decoded without the store's state.
-  for (std::uint64_t n = 0; n < total; ++n) {
-    const BrickInfo& info = s->info(n);
-    if (info.empty()) continue;
+  forEachListed([&](std::uint64_t n, const BrickInfo& info) {
+    if (info.empty()) return;
     const codec::CodecRegistry::Entry* entry = codecs.findNumeric(info.codecId);
     if (entry && entry->stateful() && s->codecState(info.codecId).empty())
       throw Error(Errc::kCorruptStore,
                   fmt::format("{}: brick {} uses codec {} (id {}) but the store has no codec-state "
                               "section for it",
                               path, s->layout_.keyAt(n).toString(), entry->id, info.codecId));
-  }
+  });
   if (metadataSection) {
     auto bytes = loadSection(*metadataSection, "metadata");
     s->metadata_.assign(reinterpret_cast<const char*>(bytes.data()), bytes.size());

@@ -19,6 +19,11 @@
 //
 //   http_bench [--spec phantom:marschner-lobb:256x256x256:u8] [--brick 32]
 //              [--size 512] [--rtt 0,20,80] [--loaders 2,8] [--coalesce off,on]
+//              [--store FILE]
+//
+// --store serves an existing store (linked into nginx's root, not rebuilt)
+// instead of building --spec: the 32 GiB phantom takes minutes to build, so it
+// is built once with `volstream build` and measured as often as needed.
 //
 // Not a test; prints a table and a summary line.
 #include <arpa/inet.h>
@@ -327,11 +332,14 @@ int main(int argc, char** argv) {
   int brick = 32, size = 512;
   std::vector<int> rtts = {0, 20, 80}, loaderCounts = {2, 8};
   std::vector<bool> coalesceModes = {false, true};
+  std::string existingStore;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     const bool hasValue = i + 1 < argc;
     if (a == "--spec" && hasValue) {
       spec = argv[++i];
+    } else if (a == "--store" && hasValue) {
+      existingStore = argv[++i];
     } else if (a == "--brick" && hasValue) {
       brick = std::atoi(argv[++i]);
     } else if (a == "--size" && hasValue) {
@@ -347,7 +355,7 @@ int main(int argc, char** argv) {
     } else {
       std::fprintf(stderr,
                    "usage: http_bench [--spec PHANTOM] [--brick B] [--size PX] [--rtt 0,20,80] "
-                   "[--loaders 2,8] [--coalesce off,on]\n");
+                   "[--loaders 2,8] [--coalesce off,on] [--store FILE]\n");
       return 2;
     }
   }
@@ -367,7 +375,10 @@ int main(int argc, char** argv) {
 
     const auto codecs = volstream::codec::CodecRegistry::withBuiltins();
     const auto t0 = BenchClock::now();
-    {
+    if (!existingStore.empty()) {
+      std::filesystem::create_symlink(std::filesystem::absolute(existingStore), local);
+      spec = existingStore;
+    } else {
       auto source = bs::makePhantomSource(*bs::parsePhantomSpec(spec));
       bs::BuildOptions options;
       options.brickSize = std::uint32_t(brick);
