@@ -535,26 +535,29 @@ vec4 castRay(vec2 pixel) {
             gSegS = gSegSkip ? 0.0 : clamp(v * uTfMap.x + uTfMap.y, 0.0, 1.0);
           }
 #if VS_ADAPTIVE
-          while (ts < tFull) {
-            // Up to `stride` grid steps, each of whose samples lies before tFull.
-            int k = int(min(float(stride), ceil((tFull - ts) / h)));
-            if (k > 1 && ts + float(k - 1) * h >= tFull) --k;
-            k = max(k, 1);
-            const float tq = ts + float(k - 1) * h;
-            if (takeSample(oa + da * tq, tq, (tq - gSegT) / h, tfBase, texelWorld, oa, da, d)) {
-              done = true;
-              break;
+          // (A stride of 1 takes the fixed-step loop below: the same samples,
+          // no per-sample cost.)
+          if (stride > 1) {
+            while (ts < tFull) {
+              // Up to `stride` grid steps, each of whose samples lies before tFull.
+              int k = int(min(float(stride), ceil((tFull - ts) / h)));
+              if (k > 1 && ts + float(k - 1) * h >= tFull) --k;
+              k = max(k, 1);
+              const float tq = ts + float(k - 1) * h;
+              if (takeSample(oa + da * tq, tq, (tq - gSegT) / h, tfBase, texelWorld, oa, da, d)) {
+                done = true;
+                break;
+              }
+              ts += float(k) * h;
             }
-            ts += float(k) * h;
-          }
-#else
+          } else
+#endif
           for (; ts < tFull; ts += h) {
             if (takeSample(oa + da * ts, ts, (ts - gSegT) / h, tfBase, texelWorld, oa, da, d)) {
               done = true;
               break;
             }
           }
-#endif
           if (!done && ts < tEnd) {
             // The last segment ends at the volume exit (just inside it).
             const float tq = max(t1 - uEpsilon, gSegT);
@@ -564,23 +567,27 @@ vec4 castRay(vec2 pixel) {
           }
 #else
 #if VS_ADAPTIVE
-          while (ts < tFull) {
-            // One sample for up to `stride` grid intervals, each of whose
-            // samples lies before tFull, at their middle (the jittered first
-            // sample of the ray stays a single one).
-            const bool first = uJitter && ts - t0 < h;
-            int k = first ? 1 : int(min(float(stride), ceil((tFull - ts) / h)));
-            if (k > 1 && ts + float(k - 1) * h >= tFull) --k;
-            k = max(k, 1);
-            const float tq = ts + 0.5 * float(k - 1) * h;
-            const float fraction = first ? (ts - t0) / h + 0.5 : float(k);
-            if (takeSample(oa + da * tq, tq, fraction, tfBase, texelWorld, oa, da, d)) {
-              done = true;
-              break;
+          // (A stride of 1 takes the fixed-step loop below: the same samples,
+          // no per-sample cost.)
+          if (stride > 1) {
+            while (ts < tFull) {
+              // One sample for up to `stride` grid intervals, each of whose
+              // samples lies before tFull, at their middle (the jittered first
+              // sample of the ray stays a single one).
+              const bool first = uJitter && ts - t0 < h;
+              int k = first ? 1 : int(min(float(stride), ceil((tFull - ts) / h)));
+              if (k > 1 && ts + float(k - 1) * h >= tFull) --k;
+              k = max(k, 1);
+              const float tq = ts + 0.5 * float(k - 1) * h;
+              const float fraction = first ? (ts - t0) / h + 0.5 : float(k);
+              if (takeSample(oa + da * tq, tq, fraction, tfBase, texelWorld, oa, da, d)) {
+                done = true;
+                break;
+              }
+              ts += float(k) * h;
             }
-            ts += float(k) * h;
-          }
-#else
+          } else
+#endif
           for (; ts < tFull; ts += h) {
             // With jitter the ray's first sample also stands for [t0, ts - h/2].
             const float fraction = uJitter && ts - t0 < h ? (ts - t0) / h + 0.5 : 1.0;
@@ -589,7 +596,6 @@ vec4 castRay(vec2 pixel) {
               break;
             }
           }
-#endif
           if (!done && ts < tEnd) {
             // The last interval before the volume exit is cut short by it: its
             // sample moves to the middle of what is left and counts for less
