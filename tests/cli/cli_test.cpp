@@ -210,6 +210,35 @@ TEST(Cli, BuildInfoVerifyExtractRoundTrip) {
         ASSERT_EQ(std::memcmp(&part[n], &whole[((z * 38 + y) * 45 + x) * 2], 2), 0);
 }
 
+// Format version 2 (the default) lists only bricks that are not implicitly
+// empty; --format-version 1 writes the dense index, and both read the same.
+TEST(Cli, FormatVersion1WritesTheDenseIndexAndBothVersionsReadTheSameVoxels) {
+  volstream::testing::TestDir dir;
+  const std::string spec = "phantom:cloud:48x40x36:u8";
+  const std::string v1 = dir.file("v1.vbs"), v2 = dir.file("v2.vbs");
+  ASSERT_EQ(run("build " + spec + " --brick 8 -q -o " + v2, dir).status, 0);
+  ASSERT_EQ(run("build " + spec + " --brick 8 --format-version 1 -q -o " + v1, dir).status, 0);
+  const auto j1 = nlohmann::json::parse(run("info --json " + v1, dir).out);
+  const auto j2 = nlohmann::json::parse(run("info --json " + v2, dir).out);
+  EXPECT_EQ(j1["version"], 1);
+  EXPECT_EQ(j2["version"], 2);
+  const std::uint64_t total = j2["bricks_total"], stored = j2["bricks_stored"];
+  ASSERT_LT(stored, total) << "the test volume must have empty bricks";
+  EXPECT_EQ(j1["index_bytes"].get<std::uint64_t>(), 48 * total);
+  EXPECT_GE(j2["index_entries"].get<std::uint64_t>(), stored);
+  EXPECT_EQ(j2["index_bytes"].get<std::uint64_t>(),
+            8 * ((total + 63) / 64) + 48 * j2["index_entries"].get<std::uint64_t>());
+  EXPECT_EQ(j1["index_entries"], j2["index_entries"]);
+  EXPECT_LT(j2["stored_bytes"].get<std::uint64_t>(), j1["stored_bytes"].get<std::uint64_t>());
+  const std::string e1 = dir.file("e1.raw"), e2 = dir.file("e2.raw");
+  ASSERT_EQ(run("extract " + v1 + " --level 1 -o " + e1, dir).status, 0);
+  ASSERT_EQ(run("extract " + v2 + " --level 1 -o " + e2, dir).status, 0);
+  EXPECT_EQ(volstream::testing::readBytes(e1), volstream::testing::readBytes(e2));
+  RunResult bad = run("build " + spec + " --format-version 3 -q -o " + dir.file("v3.vbs"), dir);
+  EXPECT_NE(bad.status, 0);
+  EXPECT_NE(bad.err.find("--format-version"), std::string::npos) << bad.err;
+}
+
 // --psnr is the volume's: build prints what level 0 got, info shows each
 // level's PSNR, and the level-0 figure lies in [P, P + 0.5].
 TEST(Cli, BuildPsnrIsTheVolumesAndInfoReportsItPerLevel) {
