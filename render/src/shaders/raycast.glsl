@@ -535,29 +535,38 @@ vec4 castRay(vec2 pixel) {
             gSegS = gSegSkip ? 0.0 : clamp(v * uTfMap.x + uTfMap.y, 0.0, 1.0);
           }
 #if VS_ADAPTIVE
-          // (A stride of 1 takes the fixed-step loop below: the same samples,
-          // no per-sample cost.)
+          // One sample per group of `stride` grid steps (hs long), at its last
+          // grid point (tqOff into it); the group starting at or after
+          // tGroups is cut to the grid points left before tFull. A stride of
+          // 1 is the fixed-step loop exactly (hs = h, tqOff = 0).
+          float hs = h, tqOff = 0.0, tGroups = tFull;
           if (stride > 1) {
-            while (ts < tFull) {
-              // Up to `stride` grid steps, each of whose samples lies before tFull.
-              int k = int(min(float(stride), ceil((tFull - ts) / h)));
-              if (k > 1 && ts + float(k - 1) * h >= tFull) --k;
-              k = max(k, 1);
-              const float tq = ts + float(k - 1) * h;
-              if (takeSample(oa + da * tq, tq, (tq - gSegT) / h, tfBase, texelWorld, oa, da, d)) {
-                done = true;
-                break;
-              }
-              ts += float(k) * h;
+            hs = float(stride) * h;
+            tqOff = hs - h;
+            tGroups = tFull - tqOff;
+          }
+          for (; ts < tFull; ts += hs) {
+            if (ts >= tGroups) {
+              float r = clamp(ceil((tFull - ts) / h), 1.0, float(stride));
+              if (r > 1.0 && ts + (r - 1.0) * h >= tFull) r -= 1.0;
+              hs = r * h;
+              tqOff = hs - h;
+              tGroups = 1e30;
             }
-          } else
-#endif
+            const float tq = ts + tqOff;
+            if (takeSample(oa + da * tq, tq, (tq - gSegT) / h, tfBase, texelWorld, oa, da, d)) {
+              done = true;
+              break;
+            }
+          }
+#else
           for (; ts < tFull; ts += h) {
             if (takeSample(oa + da * ts, ts, (ts - gSegT) / h, tfBase, texelWorld, oa, da, d)) {
               done = true;
               break;
             }
           }
+#endif
           if (!done && ts < tEnd) {
             // The last segment ends at the volume exit (just inside it).
             const float tq = max(t1 - uEpsilon, gSegT);
@@ -567,27 +576,38 @@ vec4 castRay(vec2 pixel) {
           }
 #else
 #if VS_ADAPTIVE
-          // (A stride of 1 takes the fixed-step loop below: the same samples,
-          // no per-sample cost.)
+          // One sample per group of `stride` grid intervals (hs long), at its
+          // middle (tqOff into it), standing for `groupFraction` steps; the
+          // group starting at or after tGroups is cut to the grid samples left
+          // before tFull, and the jittered first sample of the ray stays a
+          // single one. A stride of 1 is the fixed-step loop exactly.
+          float hs = h, tqOff = 0.0, groupFraction = 1.0, tGroups = tFull;
           if (stride > 1) {
-            while (ts < tFull) {
-              // One sample for up to `stride` grid intervals, each of whose
-              // samples lies before tFull, at their middle (the jittered first
-              // sample of the ray stays a single one).
-              const bool first = uJitter && ts - t0 < h;
-              int k = first ? 1 : int(min(float(stride), ceil((tFull - ts) / h)));
-              if (k > 1 && ts + float(k - 1) * h >= tFull) --k;
-              k = max(k, 1);
-              const float tq = ts + 0.5 * float(k - 1) * h;
-              const float fraction = first ? (ts - t0) / h + 0.5 : float(k);
-              if (takeSample(oa + da * tq, tq, fraction, tfBase, texelWorld, oa, da, d)) {
-                done = true;
-                break;
-              }
-              ts += float(k) * h;
+            hs = float(stride) * h;
+            tqOff = 0.5 * (hs - h);
+            groupFraction = float(stride);
+            tGroups = tFull - (hs - h);
+          }
+          while (ts < tFull) {
+            // With jitter the ray's first sample also stands for [t0, ts - h/2].
+            const bool first = uJitter && ts - t0 < h;
+            if (!first && ts >= tGroups) {
+              float r = clamp(ceil((tFull - ts) / h), 1.0, float(stride));
+              if (r > 1.0 && ts + (r - 1.0) * h >= tFull) r -= 1.0;
+              hs = r * h;
+              tqOff = 0.5 * (hs - h);
+              groupFraction = r;
+              tGroups = 1e30;
             }
-          } else
-#endif
+            const float tq = first ? ts : ts + tqOff;
+            const float fraction = first ? (ts - t0) / h + 0.5 : groupFraction;
+            if (takeSample(oa + da * tq, tq, fraction, tfBase, texelWorld, oa, da, d)) {
+              done = true;
+              break;
+            }
+            ts += first ? h : hs;
+          }
+#else
           for (; ts < tFull; ts += h) {
             // With jitter the ray's first sample also stands for [t0, ts - h/2].
             const float fraction = uJitter && ts - t0 < h ? (ts - t0) / h + 0.5 : 1.0;
@@ -596,6 +616,7 @@ vec4 castRay(vec2 pixel) {
               break;
             }
           }
+#endif
           if (!done && ts < tEnd) {
             // The last interval before the volume exit is cut short by it: its
             // sample moves to the middle of what is left and counts for less
