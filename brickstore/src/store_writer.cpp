@@ -60,8 +60,8 @@ void StoreWriter::finish(const StoreHeader& header, const std::vector<LevelInfo>
   addSection(format::SectionType::kLevelTable, format::kSectionRequired,
              format::encodeLevelTable(levels));
   if (header.version == 1) {
-    // Version 1's dense index: an entry for every brick (kept for tests of
-    // the reader's backward compatibility).
+    // Version 1's dense index, an entry for every brick (`build
+    // --format-version 1`, for readers that predate version 2).
     std::vector<std::byte> index(entries_.size() * format::kBrickEntrySize);
     for (std::size_t n = 0; n < entries_.size(); ++n)
       format::encodeBrickEntry(
