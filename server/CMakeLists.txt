@@ -28,6 +28,8 @@ add_executable(volstream
   app/command_store.cpp
   app/command_render.cpp
   app/command_serve.cpp
+  app/command_bench.cpp
+  app/bench_plot.cpp
 )
 target_link_libraries(volstream PRIVATE volstream::server volstream::render volstream::brickstore
                       volstream::options CLI11::CLI11 fmt::fmt nlohmann_json::nlohmann_json

@@ -89,9 +89,9 @@ if(VS_BUILD_TESTS)
 
   if(VS_BUILD_SERVER)
     vs_add_test_binary(cli_tests LABEL cli
-      SOURCES cli/build_kill_test.cpp cli/cli_test.cpp cli/http_cli_test.cpp cli/nginx_proxy_test.cpp
-              cli/serve_cli_test.cpp
-      LIBS nlohmann_json::nlohmann_json)
+      SOURCES cli/bench_report_test.cpp cli/build_kill_test.cpp cli/cli_test.cpp
+              cli/http_cli_test.cpp cli/nginx_proxy_test.cpp cli/serve_cli_test.cpp
+      LIBS nlohmann_json::nlohmann_json PNG::PNG)
     add_dependencies(cli_tests volstream volstream-client)
     target_compile_definitions(cli_tests PRIVATE VS_CLI_PATH="$<TARGET_FILE:volstream>"
                                                  VS_CLIENT_PATH="$<TARGET_FILE:volstream-client>"

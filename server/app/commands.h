@@ -22,5 +22,6 @@ Command addVerifyCommand(CLI::App& app);
 Command addExtractCommand(CLI::App& app);
 Command addRenderCommand(CLI::App& app);
 Command addServeCommand(CLI::App& app);
+Command addBenchCommand(CLI::App& app);
 
 }  // namespace volstream::app

@@ -1,5 +1,5 @@
 // `volstream`: the one command-line tool (import-info, phantom, build, info,
-// verify, extract, render, serve).
+// verify, extract, render, serve, bench).
 #include <cstdio>
 #include <cstdlib>
 #include <exception>
@@ -40,6 +40,7 @@ int main(int argc, char** argv) {
       volstream::app::addBuildCommand(app),      volstream::app::addInfoCommand(app),
       volstream::app::addVerifyCommand(app),     volstream::app::addExtractCommand(app),
       volstream::app::addRenderCommand(app),     volstream::app::addServeCommand(app),
+      volstream::app::addBenchCommand(app),
   };
 
   try {
