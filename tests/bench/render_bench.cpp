@@ -247,10 +247,11 @@ struct Config {
   bool gradients = false;  // pre-computed gradients (shaded rows)
   std::string scaleTag;    // "1x", "8x", "64x" for the budget series
   double volumeOverBudget = 0;
-  bool preintegration = false;  // pre-integrated classification (ch. 22)
-  bool jitter = false;          // jittered ray starts (ch. 20)
-  int accumulate = 1;           // view 0: the mean of this many jittered frames
-  double errorBudget = -1;      // LOD: also refine while the stored error exceeds it
+  bool preintegration = false;    // pre-integrated classification (ch. 22)
+  bool jitter = false;            // jittered ray starts (ch. 20)
+  int accumulate = 1;             // view 0: the mean of this many jittered frames
+  double errorBudget = -1;        // LOD: also refine while the stored error exceeds it
+  double adaptiveTolerance = -1;  // >= 0: adaptive sampling at this tolerance (ch. 20)
 
   std::unique_ptr<vr::Renderer> renderer;
   Psnr psnr;
@@ -545,6 +546,16 @@ static int run(int argc, char** argv) {
         c->step = step, c->preintegration = true;
     }
     if (Config* c = addConfig(mri, "full res, 2 voxel step", all, 0, true, true)) c->step = 2.0;
+    // Adaptive sampling (per-sub-block strides) at three tolerances, post- and
+    // pre-integrated, beside the fixed 0.5 step of the first row.
+    for (double tolerance : {0.01, 0.05, 0.2}) {
+      if (Config* c =
+              addConfig(mri, fmt::format("full res, adaptive {:g}", tolerance), all, 0, true, true))
+        c->adaptiveTolerance = tolerance;
+      if (Config* c = addConfig(mri, fmt::format("full res, pre-int, adaptive {:g}", tolerance),
+                                all, 0, true, true))
+        c->adaptiveTolerance = tolerance, c->preintegration = true;
+    }
     // Jittered ray starts: one frame, and the mean of 8 (a still camera).
     for (double step : {1.0, 2.0})
       for (int n : {1, 8}) {
@@ -603,6 +614,10 @@ static int run(int argc, char** argv) {
     addConfig(f32, "f32 as R32F, full res", all, 0, true, true);
     if (Config* c = addConfig(f32, "f32 as R16F, full res", all, 0, true, true))
       c->halfFloat = true;
+    for (double tolerance : {0.01, 0.05, 0.2})
+      if (Config* c = addConfig(f32, fmt::format("f32 as R32F, full res, adaptive {:g}", tolerance),
+                                all, 0, true, true))
+        c->adaptiveTolerance = tolerance;
   }
   if (!cloudPath.empty()) {
     Dataset* cloud = addDataset("cloud", cloudPath, "cloud");
@@ -656,6 +671,8 @@ static int run(int argc, char** argv) {
     rs.preintegration = c.preintegration;
     rs.jitter = c.jitter;
     rs.errorBudget = c.errorBudget;
+    rs.adaptive = c.adaptiveTolerance >= 0;
+    if (rs.adaptive) rs.adaptiveTolerance = c.adaptiveTolerance;
     return rs;
   };
 
