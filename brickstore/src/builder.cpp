@@ -32,6 +32,7 @@
 #include <optional>
 #include <span>
 #include <thread>
+#include <type_traits>
 #include <vector>
 
 #include <fmt/format.h>
@@ -526,19 +527,45 @@ void Builder<T>::measureErrors(std::uint64_t slabSlices,
           const Dims& d = layout_.levelDims(L);
           const std::uint32_t nbx = layout_.bricksPerAxis(L)[0];
           const T* plane = rs.voxels.data() + (zL - std::uint64_t(rs.row) * B) * d.y * d.x;
+          const std::uint64_t span = std::uint64_t(B) << L;  // level-0 x per brick
           for (std::uint64_t y = yBegin; y < yEnd; ++y) {
             const std::uint64_t yL = y >> L;
             const T* dl = plane + yL * d.x;
             const T* src = v0 + y * desc.dims.x;
             const std::size_t rowBrick = std::size_t(yL / B) * nbx;
-            for (std::uint64_t x = 0; x < desc.dims.x; ++x) {
-              const T a = src[x], b = dl[x >> L];
-              if (!isFiniteValue(a) || !isFiniteValue(b)) continue;
-              const double e = std::abs(double(a) - double(b));
-              const std::size_t bi = rowBrick + std::size_t((x >> L) / B);
-              acc.maxAbs[bi] = std::max(acc.maxAbs[bi], e);
-              acc.sumSq[bi] += e * e;
-              ++acc.count[bi];
+            // One brick's stretch of the row at a time, summed in registers.
+            for (std::uint32_t bx = 0; bx < nbx; ++bx) {
+              const std::uint64_t xBegin = bx * span, xEnd = std::min(desc.dims.x, xBegin + span);
+              const std::size_t bi = rowBrick + bx;
+              if constexpr (std::is_floating_point_v<T>) {
+                double maxAbs = 0, sumSq = 0;
+                std::uint64_t count = 0;
+                for (std::uint64_t x = xBegin; x < xEnd; ++x) {
+                  const T a = src[x], b = dl[x >> L];
+                  if (!isFiniteValue(a) || !isFiniteValue(b)) continue;
+                  const double e = std::abs(double(a) - double(b));
+                  maxAbs = std::max(maxAbs, e);
+                  sumSq += e * e;
+                  ++count;
+                }
+                acc.maxAbs[bi] = std::max(acc.maxAbs[bi], maxAbs);
+                acc.sumSq[bi] += sumSq;
+                acc.count[bi] += count;
+              } else {
+                // Integer voxels: |a - b| <= 65535, so a stretch of at most
+                // 2^20 squares sums exactly in 64 bits (and in a double).
+                std::int64_t maxAbs = 0;
+                std::uint64_t sumSq = 0;
+                for (std::uint64_t x = xBegin; x < xEnd; ++x) {
+                  const std::int64_t e = std::int64_t(src[x]) - std::int64_t(dl[x >> L]);
+                  const std::int64_t m = e < 0 ? -e : e;
+                  maxAbs = std::max(maxAbs, m);
+                  sumSq += std::uint64_t(m * m);
+                }
+                acc.maxAbs[bi] = std::max(acc.maxAbs[bi], double(maxAbs));
+                acc.sumSq[bi] += double(sumSq);
+                acc.count[bi] += xEnd - xBegin;
+              }
             }
           }
         }
