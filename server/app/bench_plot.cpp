@@ -246,8 +246,8 @@ Canvas scatterPlot(const std::vector<PlotPoint>& points, const PlotLabels& label
     std::string label = points[i].label;
     for (std::size_t j = i + 1; j < points.size(); ++j)
       if (!labelled[j] && std::isfinite(points[j].x) && std::isfinite(points[j].y) &&
-          std::abs(px(points[j].x) - px(points[i].x)) <= 3 &&
-          std::abs(py(points[j].y) - py(points[i].y)) <= 3) {
+          std::abs(px(points[j].x) - px(points[i].x)) <= 8 &&
+          std::abs(py(points[j].y) - py(points[i].y)) <= 6) {
         label += "," + points[j].label;
         labelled[j] = true;
       }

@@ -18,6 +18,7 @@
 #include <limits>
 #include <memory>
 #include <optional>
+#include <thread>
 #include <vector>
 
 #include <fmt/format.h>
@@ -119,9 +120,10 @@ struct BenchRow {
   }
 };
 
-/// The settings grid: the default row first, then one knob changed per row.
-/// Error budgets are fractions of the store's value range (its stored errors
-/// are in store units).
+/// The settings grid: the baseline row first (full resolution, `base`'s step:
+/// the finest setting), then one knob changed per row, so that each row's
+/// error is that knob's. Error budgets are fractions of the store's value
+/// range (its stored errors are in store units).
 std::vector<BenchRow> settingsGrid(const render::RenderSettings& base, double valueRange,
                                    bool quick) {
   std::vector<BenchRow> rows;
@@ -132,10 +134,10 @@ std::vector<BenchRow> settingsGrid(const render::RenderSettings& base, double va
     change(r);
     rows.push_back(std::move(r));
   };
-  add(fmt::format("default: LOD {:g} px, step {:g}", base.lodTolerancePx, base.stepFactor),
-      [](BenchRow&) {});
-  for (double lod : quick ? std::vector<double>{0} : std::vector<double>{0, 2, 4})
-    add(fmt::format("LOD {:g} px{}", lod, lod == 0 ? " (full resolution)" : ""),
+  add(fmt::format("full resolution (LOD 0), step {:g}", base.stepFactor), [](BenchRow&) {});
+  const double renderDefault = render::RenderSettings{}.lodTolerancePx;
+  for (double lod : quick ? std::vector<double>{1} : std::vector<double>{1, 2, 4})
+    add(fmt::format("LOD {:g} px{}", lod, lod == renderDefault ? " (render's default)" : ""),
         [&](BenchRow& r) { r.settings.lodTolerancePx = lod; });
   for (double step : {1.0, 2.0})
     add(fmt::format("step {:g}", step), [&](BenchRow& r) { r.settings.stepFactor = step; });
@@ -163,7 +165,7 @@ std::vector<BenchRow> settingsGrid(const render::RenderSettings& base, double va
       r.settings.stepFactor = step;
     });
   if (valueRange > 0)
-    for (double f : quick ? std::vector<double>{0.01} : std::vector<double>{0.01, 0.0025})
+    for (double f : quick ? std::vector<double>{0.02} : std::vector<double>{0.05, 0.02})
       add(fmt::format("LOD 4 px, error budget {:.3g} ({:g}% of range)", f * valueRange, f * 100),
           [&](BenchRow& r) {
             r.settings.lodTolerancePx = 4;
@@ -267,21 +269,26 @@ Canvas sideBySide(const render::Image& image, const render::Image& reference,
   return c;
 }
 
-/// Renders every view of `row` from an empty GPU cache (each refined until
-/// complete, at most 16 passes), compares it with the reference, then times
-/// `reps` more orbits. Returns the worst view's image.
-render::Image measureRow(BenchRow& row, render::GlContext& context,
-                         const codec::CodecRegistry& codecs,
-                         const std::vector<render::Camera>& cameras,
-                         const render::TransferFunction& tf, References& references, int reps,
-                         std::uint64_t gpuBudget, ProgressBar& bar, std::uint64_t& viewsDone) {
+/// A GPU cache that holds every brick of `store` (or `gpuBudget` bytes).
+render::RendererOptions rendererOptions(const brickstore::Store& store, std::uint64_t gpuBudget) {
   render::RendererOptions ro;
-  ro.gpuBudgetBytes =
-      gpuBudget > 0 ? gpuBudget
-                    : (row.store->layout().totalBricks() + 1) * row.store->brickShape().byteSize();
+  ro.gpuBudgetBytes = gpuBudget > 0
+                          ? gpuBudget
+                          : (store.layout().totalBricks() + 1) * store.brickShape().byteSize();
   // Every view converges in one pass when its bricks fit the cache.
   ro.uploadBytesPerFrame = std::max(ro.uploadBytesPerFrame, ro.gpuBudgetBytes);
-  render::Renderer renderer(context, row.store, codecs, ro);
+  return ro;
+}
+
+/// Renders every view of `row` from an empty GPU cache (each refined until
+/// complete, at most 16 passes) and compares it with the reference. Returns
+/// the worst view's image.
+render::Image measureAccuracy(BenchRow& row, render::GlContext& context,
+                              const codec::CodecRegistry& codecs,
+                              const std::vector<render::Camera>& cameras,
+                              const render::TransferFunction& tf, References& references,
+                              std::uint64_t gpuBudget, ProgressBar& bar, std::uint64_t& viewsDone) {
+  render::Renderer renderer(context, row.store, codecs, rendererOptions(*row.store, gpuBudget));
   double squaredError = 0;
   render::Image worst;
   for (std::size_t v = 0; v < cameras.size(); ++v) {
@@ -315,13 +322,38 @@ render::Image measureRow(BenchRow& row, render::GlContext& context,
   // PSNR of all views' pixels together: the mean of the views' squared errors.
   row.psnr = squaredError > 0 ? 10.0 * std::log10(double(cameras.size()) / squaredError)
                               : std::numeric_limits<double>::infinity();
-  for (int r = 0; r < reps; ++r)
-    for (const auto& camera : cameras) {
-      const render::Frame f = renderer.render(camera, tf, row.settings);
-      row.ms.push_back(f.stats.ms);
-      row.samplesPerRay.push_back(f.stats.samplesPerRay);
-    }
   return worst;
+}
+
+/// Times `reps` orbits of every row with its bricks resident. The repetitions
+/// go round the rows (rep 1 of every row, then rep 2, ...), so that load from
+/// other processes spreads over all rows instead of spoiling a few; one
+/// renderer per store, and an untimed frame after each change of settings
+/// (tables and masks are rebuilt then).
+void measureSpeed(std::vector<BenchRow>& rows, render::GlContext& context,
+                  const codec::CodecRegistry& codecs, const std::vector<render::Camera>& cameras,
+                  const render::TransferFunction& tf, int reps, std::uint64_t gpuBudget,
+                  ProgressBar& bar, std::uint64_t& viewsDone) {
+  std::vector<std::pair<const brickstore::Store*, std::unique_ptr<render::Renderer>>> renderers;
+  auto rendererFor = [&](const BenchRow& row) -> render::Renderer& {
+    for (auto& [store, renderer] : renderers)
+      if (store == row.store.get()) return *renderer;
+    renderers.emplace_back(row.store.get(),
+                           std::make_unique<render::Renderer>(
+                               context, row.store, codecs, rendererOptions(*row.store, gpuBudget)));
+    return *renderers.back().second;
+  };
+  for (int r = 0; r < reps; ++r)
+    for (BenchRow& row : rows) {
+      render::Renderer& renderer = rendererFor(row);
+      renderer.render(cameras.back(), tf, row.settings);
+      for (const auto& camera : cameras) {
+        const render::Frame f = renderer.render(camera, tf, row.settings);
+        row.ms.push_back(f.stats.ms);
+        row.samplesPerRay.push_back(f.stats.samplesPerRay);
+      }
+      bar.update(viewsDone += cameras.size());
+    }
 }
 
 std::string formatDb(double v) {
@@ -352,6 +384,14 @@ void writeText(const fs::path& path, const std::string& text) {
     throw brickstore::Error(brickstore::Errc::kIo, fmt::format("{}: cannot write", path.string()));
 }
 
+/// The 1-minute load average (/proc/loadavg); NaN where there is none.
+double loadAverage() {
+  std::ifstream in("/proc/loadavg");
+  double load = std::numeric_limits<double>::quiet_NaN();
+  in >> load;
+  return load;
+}
+
 int runBench(const BenchArgs& args) {
   const auto platform = render::parseEglPlatform(args.eglPlatform);
   if (!platform || args.views < 1 || args.size < 8 || args.size > 4096 || args.reps < 1 ||
@@ -374,19 +414,26 @@ int runBench(const BenchArgs& args) {
   render::GlContext context(render::GlContextOptions{*platform, -1, false});
   render::RenderSettings base;
   base.width = base.height = args.size;
+  base.lodTolerancePx = 0;
   const int reps = args.quick ? std::min(args.reps, 2) : args.reps;
 
   std::string report = fmt::format(
       "# volstream bench report\n\n"
       "{} orbit views of {}x{} pixels per setting (orbitCamera, 20 degrees elevation), TF `{}`, "
-      "GL {} ({}). Each row changes one setting of the default. **frame ms**: median of {} "
-      "timed orbit(s) with the bricks resident; **samples/ray**: their mean; **MiB uploaded**: "
+      "GL {} ({}). Each row changes one setting of the first (full resolution, step {:g}). "
+      "**frame ms**: median of {} "
+      "timed orbit(s) with the bricks resident, taken in turn with the other rows; "
+      "**samples/ray**: their mean; **MiB uploaded**: "
       "from an empty GPU cache, all views; **PSNR** (all views' pixels together) and **max px "
       "err** against the CPU reference renderer (full resolution, step {:g} voxel, double "
       "precision) on premultiplied RGBA, peak 1. Rows marked * are on the Pareto front of frame "
-      "time against PSNR. Worst view: the frame, the reference and their difference x8.\n",
-      args.views, args.size, args.size, args.tf, context.renderer(), context.version(), reps,
-      args.referenceStep);
+      "time against PSNR. Worst view: the frame, the reference and their difference x8. Rows "
+      "with a mean of N jittered frames: the image is the mean, frame ms one frame's. Codec "
+      "rows: the store's level 0 rebuilt with that codec (ratio: level-0 bytes to store file "
+      "bytes), against the same reference.\n",
+      args.views, args.size, args.size, args.tf, context.renderer(), context.version(),
+      base.stepFactor, reps, args.referenceStep);
+  const double loadBefore = loadAverage();
 
   std::size_t rowCount = 0;
   double bestPsnr = -std::numeric_limits<double>::infinity(), bestMs = 0;
@@ -434,20 +481,23 @@ int runBench(const BenchArgs& args) {
     References references(*store, codecs, cameras, tf, args.size, args.referenceStep);
     fs::create_directories(out / name);
 
-    ProgressBar bar(fmt::format("{:<12}", name), rows.size() * cameras.size(), "views", 1.0);
+    ProgressBar bar(fmt::format("{:<12}", name),
+                    std::uint64_t(reps + 1) * rows.size() * cameras.size(), "views", 1.0);
     std::uint64_t viewsDone = 0;
     const std::uint64_t gpuBudget = std::uint64_t(args.gpuBudgetMb * 1048576.0);
     for (std::size_t i = 0; i < rows.size(); ++i) {
       BenchRow& row = rows[i];
-      const render::Image worst = measureRow(row, context, codecs, cameras, tf, references, reps,
-                                             gpuBudget, bar, viewsDone);
+      const render::Image worst =
+          measureAccuracy(row, context, codecs, cameras, tf, references, gpuBudget, bar, viewsDone);
       row.worstImage = fmt::format("{}/worst-{:02}.png", name, i + 1);
       writePng(sideBySide(
                    worst, references.get(std::size_t(row.worstView), row.settings.shading),
                    fmt::format("#{} {:.1f} DB", i + 1, row.diffs[std::size_t(row.worstView)].psnr)),
                (out / row.worstImage).string());
-      if (row.psnr > bestPsnr) bestPsnr = row.psnr, bestMs = row.medianMs(), bestLabel = row.label;
     }
+    measureSpeed(rows, context, codecs, cameras, tf, reps, gpuBudget, bar, viewsDone);
+    for (const BenchRow& row : rows)
+      if (row.psnr > bestPsnr) bestPsnr = row.psnr, bestMs = row.medianMs(), bestLabel = row.label;
     bar.finish();
 
     std::vector<PlotPoint> points;
@@ -467,6 +517,10 @@ int runBench(const BenchArgs& args) {
         formatBytes(double(store->fileSize())), markdownTable(rows, onFront), plot);
     rowCount += rows.size();
   }
+  report += fmt::format(
+      "\nLoad average (1 min) of the machine, {} cores: {:.2f} before, {:.2f} after; frame times "
+      "measured while other processes ran are noisy.\n",
+      std::thread::hardware_concurrency(), loadBefore, loadAverage());
   writeText(out / "report.md", report);
   const double seconds =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();

@@ -72,8 +72,8 @@ TEST(BenchReport, QuickReportHasARowPerSettingWithPlausibleErrorsAndAPlot) {
   EXPECT_NE(r.out.find("report.md"), std::string::npos) << r.out;
 
   const std::vector<ReportRow> rows = readRows(out + "/report.md");
-  // The quick grid: default, LOD 0, steps 1 and 2, pre-integration, jitter,
-  // shading, error budget, adaptive sampling.
+  // The quick grid: full resolution, LOD 1, steps 1 and 2, pre-integration,
+  // jitter, shading, error budget, adaptive sampling.
   ASSERT_EQ(rows.size(), 9u);
   const ReportRow* finest = nullptr;
   double bestPsnr = 0;
@@ -89,11 +89,11 @@ TEST(BenchReport, QuickReportHasARowPerSettingWithPlausibleErrorsAndAPlot) {
     EXPECT_GT(row.ms, 0.0);
     EXPECT_GE(row.maxError, 0.0);
     EXPECT_LE(row.maxError, 255.0);
-    if (row.label.rfind("default", 0) == 0) finest = &row;
+    if (row.label.rfind("full resolution", 0) == 0) finest = &row;
     if (row.label.find("shading") == std::string::npos) bestPsnr = std::max(bestPsnr, row.psnr);
   }
-  // The default row has the finest step (0.5): no other unshaded row is more
-  // than 1 dB closer to the reference.
+  // The first row has the finest step (0.5) at full resolution: no other
+  // unshaded row is more than 1 dB closer to the reference.
   ASSERT_NE(finest, nullptr);
   EXPECT_GE(finest->psnr, bestPsnr - 1.0);
   for (const ReportRow& row : rows) {
@@ -111,6 +111,34 @@ TEST(BenchReport, QuickReportHasARowPerSettingWithPlausibleErrorsAndAPlot) {
   EXPECT_TRUE(worst.ok);
   EXPECT_EQ(worst.width, 3u * 64u + 8u);
   EXPECT_TRUE(std::filesystem::exists(out + "/phantom/worst-09.png"));
+}
+
+// --codecs rebuilds the store's level 0 (decoded through the store) with each
+// codec: the lossless rebuilds render exactly what the store itself renders.
+TEST(BenchReport, CodecRowsRebuildLevelZeroAndLosslessOnesMatchTheStore) {
+  TestDir dir;
+  const std::string store = dir.file("c.vbs"), out = dir.file("report");
+  ASSERT_EQ(run("build phantom:shepp-logan:32x32x32 -q --brick 16 -o " + store, dir).status, 0);
+  const RunResult r = run(
+      "bench report " + store + " --quick --codecs --size 32 --views 1 --reps 1 -o " + out, dir);
+  ASSERT_EQ(r.status, 0) << r.err;
+  const std::vector<ReportRow> rows = readRows(out + "/report.md");
+  ASSERT_EQ(rows.size(), 9u + 7u);  // raw, zstd, wavelet x3, vq, zfp
+  const ReportRow& byDefault = rows[0];
+  int codecRows = 0;
+  for (const ReportRow& row : rows) {
+    if (row.label.rfind("codec ", 0) != 0) continue;
+    ++codecRows;
+    SCOPED_TRACE(row.label);
+    if (row.label.rfind("codec raw", 0) == 0 || row.label.rfind("codec zstd", 0) == 0)
+      EXPECT_DOUBLE_EQ(row.psnr, byDefault.psnr);
+    else
+      EXPECT_LE(row.psnr, byDefault.psnr + 1.0);  // lossy: not better than the original
+  }
+  EXPECT_EQ(codecRows, 7);
+  EXPECT_EQ(std::distance(std::filesystem::directory_iterator(out + "/stores"),
+                          std::filesystem::directory_iterator()),
+            7);
 }
 
 TEST(BenchReport, BadStorePathIsAOneLineError) {
