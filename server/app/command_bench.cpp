@@ -2,13 +2,13 @@
 //   [--tf PRESET|FILE] [--reference-step S] [--gpu-budget MB] [--codecs]
 //
 // Speed against error (issue 10 item 5): renders an orbit of N views of each
-// store for a grid of settings, one knob changed from the default per row (LOD
-// tolerance, step, pre-integration, jitter with accumulation, shading, error
-// budget, adaptive sampling; with --codecs the store's level 0 rebuilt with
-// each codec), measures each against the CPU reference renderer at full
-// resolution, and writes DIR/report.md (a table per store), a plot of frame
-// time against PSNR with the Pareto front per store, and each row's worst view
-// beside its reference.
+// store for a grid of settings, one knob changed per row from full resolution
+// at a 0.5-voxel step (LOD tolerance, step, pre-integration, jitter with
+// accumulation, shading, error budget, adaptive sampling; with --codecs the
+// store's level 0 rebuilt with each codec), measures each against the CPU
+// reference renderer at full resolution, and writes DIR/report.md (a table per
+// store), a plot of frame time against PSNR with the Pareto front per store,
+// and each row's worst view beside its reference.
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -450,8 +450,8 @@ int runBench(const BenchArgs& args) {
     std::vector<BenchRow> rows = settingsGrid(base, range, args.quick);
     for (auto& r : rows) r.store = store;
     if (args.codecs) {
-      // The store's level 0 rebuilt with each codec, rendered at the default
-      // settings against the same reference (the original store's level 0).
+      // The store's level 0 rebuilt with each codec, rendered with the first
+      // row's settings against the same reference (the original store's level 0).
       fs::create_directories(out / "stores");
       StoreLevelZeroSource source(*store, codecs);
       for (const CodecVariant& c : codecVariants(range)) {
@@ -558,7 +558,7 @@ Command addBenchCommand(CLI::App& app) {
   cmd->add_flag("--codecs", args->codecs,
                 "Also rebuild each store's level 0 with raw, zstd, wavelet at 3 error bounds "
                 "(0.2%, 1%, 4% of the value range), vq and zfp into DIR/stores/ and add a row "
-                "per codec at the default settings");
+                "per codec with the first row's settings (full resolution, step 0.5)");
   cmd->add_option("--tf", args->tf, "Transfer-function preset or JSON file (default grayscale)");
   cmd->add_option("--reference-step", args->referenceStep,
                   "CPU reference step in voxels (default 0.25)");
