@@ -126,6 +126,7 @@ struct FrameRenderer::Impl {
   std::vector<std::array<std::uint32_t, 4>> gpuStrides;  // parallel to gpuNodes
   GLuint strideBuffer = 0;
   std::uint64_t strideBufferBytes = 0;
+  bool castStrided = false;  // this frame strides some sub-block: the adaptive variant
 
   // GL objects of this view.
   GLuint tfTexture = 0, tfTableBuffer = 0, nodeBuffer = 0, counterBuffer = 0, lookupBuffer = 0,
@@ -675,7 +676,14 @@ struct FrameRenderer::Impl {
                            GL_DYNAMIC_STORAGE_BIT);
     }
     glNamedBufferSubData(nodeBuffer, 0, GLsizeiptr(nodeBytes), gpuNodes.data());
-    if (f.adaptive) {
+    // A frame in which every visible sub-block keeps the base step is cast by
+    // the fixed-step variant: the same samples, without the strided loop's
+    // per-sample cost (measured 11% on ch2better at tolerance 0.01, where
+    // nothing is strided).
+    castStrided = false;
+    for (std::size_t k = 1; k < stats.subBlocksByStride.size(); ++k)
+      castStrided = castStrided || stats.subBlocksByStride[k] > 0;
+    if (castStrided) {
       gpuStrides.resize(gpuNodes.size());  // (the placeholder node above)
       const std::uint64_t strideBytes = gpuStrides.size() * sizeof(gpuStrides[0]);
       if (strideBytes > strideBufferBytes) {
@@ -718,7 +726,7 @@ struct FrameRenderer::Impl {
     const CameraFrame& view = f.view;
     const bool preintegrated = s.preintegration && s.mode == RenderMode::kDvr;
     const GLuint program =
-        cache.variant(s.mode, s.shading || f.iso, preintegrated, f.adaptive, a, options.caster);
+        cache.variant(s.mode, s.shading || f.iso, preintegrated, castStrided, a, options.caster);
     auto uniform = [&](const char* name) { return glGetUniformLocation(program, name); };
     const GLuint zeros[2] = {0, 0};
     glNamedBufferSubData(counterBuffer, 0, sizeof(zeros), zeros);
@@ -789,7 +797,7 @@ struct FrameRenderer::Impl {
     glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 1, counterBuffer);
     glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 2, tfTableBuffer);
     glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 3, lookupBuffer);
-    if (f.adaptive) glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 4, strideBuffer);
+    if (castStrided) glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 4, strideBuffer);
     if (options.caster == RayCaster::kCompute) {
       glBindImageTexture(0, colour, 0, GL_FALSE, 0, GL_WRITE_ONLY, GL_RGBA32F);
       glDispatchCompute(GLuint((s.width + 7) / 8), GLuint((s.height + 7) / 8), 1);
