@@ -15,6 +15,11 @@ if(TARGET volstream::render)
   target_link_libraries(render_bench PRIVATE volstream::render volstream::brickstore volstream::options
                         fmt::fmt spdlog::spdlog nlohmann_json::nlohmann_json OpenImageIO::OpenImageIO)
 
+  # Adaptive sampling against the fixed step, frames paired (issue 10 item 2).
+  add_executable(adaptive_bench adaptive_bench.cpp)
+  target_link_libraries(adaptive_bench PRIVATE volstream::render volstream::brickstore
+                        volstream::codec fmt::fmt)
+
   # The streaming server end to end: an in-process Server on a loopback port,
   # N WebSocket clients speaking the protocol (latencies, fps, fairness, bytes),
   # and the frame encoders (libjpeg-turbo / libpng against OpenImageIO's).
