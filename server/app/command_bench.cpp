@@ -348,9 +348,16 @@ void measureSpeed(std::vector<BenchRow>& rows, render::GlContext& context,
       render::Renderer& renderer = rendererFor(row);
       renderer.render(cameras.back(), tf, row.settings);
       for (const auto& camera : cameras) {
-        const render::Frame f = renderer.render(camera, tf, row.settings);
-        row.ms.push_back(f.stats.ms);
-        row.samplesPerRay.push_back(f.stats.samplesPerRay);
+        // The time to the row's image: an accumulated image costs all its frames.
+        double ms = 0;
+        for (int i = 0; i < row.accumulate; ++i) {
+          render::RenderSettings s = row.settings;
+          if (row.accumulate > 1) s.jitterFrame = std::uint32_t(i);
+          const render::Frame f = renderer.render(camera, tf, s);
+          ms += f.stats.ms;
+          if (i == 0) row.samplesPerRay.push_back(f.stats.samplesPerRay);
+        }
+        row.ms.push_back(ms);
       }
       bar.update(viewsDone += cameras.size());
     }
@@ -428,7 +435,8 @@ int runBench(const BenchArgs& args) {
       "err** against the CPU reference renderer (full resolution, step {:g} voxel, double "
       "precision) on premultiplied RGBA, peak 1. Rows marked * are on the Pareto front of frame "
       "time against PSNR. Worst view: the frame, the reference and their difference x8. Rows "
-      "with a mean of N jittered frames: the image is the mean, frame ms one frame's. Codec "
+      "with a mean of N jittered frames: the image is the mean, and frame ms is the time of all "
+      "N frames (the time to that image). Codec "
       "rows: the store's level 0 rebuilt with that codec (ratio: level-0 bytes to store file "
       "bytes), against the same reference.\n",
       args.views, args.size, args.size, args.tf, context.renderer(), context.version(),
