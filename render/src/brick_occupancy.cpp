@@ -19,25 +19,28 @@ SubBlockGrid subBlockGrid(std::uint32_t brickSize) {
 
 namespace {
 
+// The stored index range [lo, hi] of sub-block s along one axis: the voxels a
+// trilinear sample inside it reads (the apron supplies the outer ones).
+std::pair<std::size_t, std::size_t> subBlockSpan(std::uint32_t s, std::uint32_t E, std::uint32_t A,
+                                                 const SubBlockGrid& grid) {
+  const std::int64_t lo = std::int64_t(A) + std::int64_t(s) * grid.edge - 1;
+  const std::int64_t hi = std::int64_t(A) + std::int64_t(s + 1) * grid.edge;
+  return {std::size_t(std::max<std::int64_t>(lo, 0)),
+          std::size_t(std::min<std::int64_t>(hi, std::int64_t(E) - 1))};
+}
+
 template <class T>
 void rangesOf(const std::byte* data, std::uint32_t E, std::uint32_t A, const SubBlockGrid& grid,
               std::vector<std::pair<float, float>>& out) {
   const std::size_t n = grid.perAxis;
-  // The stored index range [lo, hi] of sub-block s along one axis.
-  auto span = [&](std::uint32_t s) {
-    const std::int64_t lo = std::int64_t(A) + std::int64_t(s) * grid.edge - 1;
-    const std::int64_t hi = std::int64_t(A) + std::int64_t(s + 1) * grid.edge;
-    return std::pair<std::size_t, std::size_t>{std::size_t(std::max<std::int64_t>(lo, 0)),
-                                               std::size_t(std::min<std::int64_t>(hi, E - 1))};
-  };
   out.assign(n * n * n,
              {std::numeric_limits<float>::infinity(), -std::numeric_limits<float>::infinity()});
   for (std::uint32_t sz = 0; sz < n; ++sz)
     for (std::uint32_t sy = 0; sy < n; ++sy)
       for (std::uint32_t sx = 0; sx < n; ++sx) {
-        const auto [x0, x1] = span(sx);
-        const auto [y0, y1] = span(sy);
-        const auto [z0, z1] = span(sz);
+        const auto [x0, x1] = subBlockSpan(sx, E, A, grid);
+        const auto [y0, y1] = subBlockSpan(sy, E, A, grid);
+        const auto [z0, z1] = subBlockSpan(sz, E, A, grid);
         float lo = std::numeric_limits<float>::infinity();
         float hi = -lo;
         for (std::size_t z = z0; z <= z1; ++z)
@@ -55,16 +58,6 @@ void rangesOf(const std::byte* data, std::uint32_t E, std::uint32_t A, const Sub
           }
         out[(std::size_t(sz) * n + sy) * n + sx] = {lo, hi};
       }
-}
-
-// The stored index range [lo, hi] of sub-block s along one axis: the voxels a
-// trilinear sample inside it reads (the apron supplies the outer ones).
-std::pair<std::size_t, std::size_t> subBlockSpan(std::uint32_t s, std::uint32_t E, std::uint32_t A,
-                                                 const SubBlockGrid& grid) {
-  const std::int64_t lo = std::int64_t(A) + std::int64_t(s) * grid.edge - 1;
-  const std::int64_t hi = std::int64_t(A) + std::int64_t(s + 1) * grid.edge;
-  return {std::size_t(std::max<std::int64_t>(lo, 0)),
-          std::size_t(std::min<std::int64_t>(hi, std::int64_t(E) - 1))};
 }
 
 template <class T>
@@ -115,16 +108,9 @@ void subBlockVariation(std::span<const std::byte> brick, codec::VoxelType type,
   const std::size_t E = storedEdge;
   VS_CHECK(brick.size() == E * E * E * codec::bytesPerVoxel(type));
   VS_CHECK(grid.edge * grid.perAxis + 2 * apron == storedEdge);
-  switch (type) {
-    case codec::VoxelType::kU8:
-      return variationOf<std::uint8_t>(brick.data(), storedEdge, apron, grid, axisScale, out);
-    case codec::VoxelType::kU16:
-      return variationOf<std::uint16_t>(brick.data(), storedEdge, apron, grid, axisScale, out);
-    case codec::VoxelType::kI16:
-      return variationOf<std::int16_t>(brick.data(), storedEdge, apron, grid, axisScale, out);
-    case codec::VoxelType::kF32:
-      return variationOf<float>(brick.data(), storedEdge, apron, grid, axisScale, out);
-  }
+  codec::visitVoxelType(type, [&]<typename T>() {
+    variationOf<T>(brick.data(), storedEdge, apron, grid, axisScale, out);
+  });
 }
 
 void subBlockRanges(std::span<const std::byte> brick, codec::VoxelType type,
@@ -133,16 +119,8 @@ void subBlockRanges(std::span<const std::byte> brick, codec::VoxelType type,
   const std::size_t E = storedEdge;
   VS_CHECK(brick.size() == E * E * E * codec::bytesPerVoxel(type));
   VS_CHECK(grid.edge * grid.perAxis + 2 * apron == storedEdge);
-  switch (type) {
-    case codec::VoxelType::kU8:
-      return rangesOf<std::uint8_t>(brick.data(), storedEdge, apron, grid, out);
-    case codec::VoxelType::kU16:
-      return rangesOf<std::uint16_t>(brick.data(), storedEdge, apron, grid, out);
-    case codec::VoxelType::kI16:
-      return rangesOf<std::int16_t>(brick.data(), storedEdge, apron, grid, out);
-    case codec::VoxelType::kF32:
-      return rangesOf<float>(brick.data(), storedEdge, apron, grid, out);
-  }
+  codec::visitVoxelType(
+      type, [&]<typename T>() { rangesOf<T>(brick.data(), storedEdge, apron, grid, out); });
 }
 
 }  // namespace volstream::render

@@ -27,9 +27,11 @@
 namespace volstream::render {
 namespace {
 
+using testing::anyNonFinite;
 using testing::codecs;
 using testing::expectNoGlErrors;
 using testing::glContext;
+using testing::renderConverged;
 using volstream::testing::MemorySource;
 using volstream::testing::TestDir;
 
@@ -201,18 +203,6 @@ RenderSettings settings(bool adaptive, double tolerance = 0.01) {
   return s;
 }
 
-Frame converged(Renderer& r, const Camera& c, const TransferFunction& tf, const RenderSettings& s) {
-  Frame f = r.render(c, tf, s);
-  for (int i = 1; i < 64 && f.stats.completeness < 1.0; ++i) f = r.render(c, tf, s);
-  return f;
-}
-
-bool anyNan(const Image& image) {
-  for (float v : image.rgba)
-    if (!std::isfinite(v)) return true;
-  return false;
-}
-
 // 64^3: x < 32 a gentle ramp 60..70 along y (homogeneous under flatTf);
 // x >= 32 a ball of 200 (radius 10, centre (48, 32, 32)) in 60, a one-voxel
 // sharp boundary.
@@ -253,11 +243,14 @@ struct HalfAndHalf {
 TEST(AdaptiveSampling, FewerSamplesWhereHomogeneousAtTheSameAccuracy) {
   HalfAndHalf scene;
   const TransferFunction tf = flatTf();
-  const Frame leftFixed = converged(scene.renderer, HalfAndHalf::half(true), tf, settings(false));
-  const Frame leftAdaptive = converged(scene.renderer, HalfAndHalf::half(true), tf, settings(true));
-  const Frame rightFixed = converged(scene.renderer, HalfAndHalf::half(false), tf, settings(false));
+  const Frame leftFixed =
+      renderConverged(scene.renderer, HalfAndHalf::half(true), tf, settings(false));
+  const Frame leftAdaptive =
+      renderConverged(scene.renderer, HalfAndHalf::half(true), tf, settings(true));
+  const Frame rightFixed =
+      renderConverged(scene.renderer, HalfAndHalf::half(false), tf, settings(false));
   const Frame rightAdaptive =
-      converged(scene.renderer, HalfAndHalf::half(false), tf, settings(true));
+      renderConverged(scene.renderer, HalfAndHalf::half(false), tf, settings(true));
   std::printf(
       "  samples/ray: homogeneous half fixed %.1f adaptive %.1f; boundary half fixed %.1f "
       "adaptive %.1f;%s\n",
@@ -278,7 +271,7 @@ TEST(AdaptiveSampling, FewerSamplesWhereHomogeneousAtTheSameAccuracy) {
     const Image truth = scene.reference.render(camera, tf, rs);
     const Frame& fixed = left ? leftFixed : rightFixed;
     const Frame& adaptive = left ? leftAdaptive : rightAdaptive;
-    ASSERT_FALSE(anyNan(adaptive.image));
+    ASSERT_FALSE(anyNonFinite(adaptive.image));
     const ImageDiff dFixed = compareImages(fixed.image, truth);
     const ImageDiff dAdaptive = compareImages(adaptive.image, truth);
     std::printf("  %s half vs reference at 1/8 voxel: fixed %s | adaptive %s\n",
@@ -293,8 +286,8 @@ TEST(AdaptiveSampling, FewerSamplesWhereHomogeneousAtTheSameAccuracy) {
   // A perspective view of the whole volume, both halves and the ball.
   const Camera camera = HalfAndHalf::whole();
   const Image truth = scene.reference.render(camera, tf, rs);
-  const Frame fixed = converged(scene.renderer, camera, tf, settings(false));
-  const Frame adaptive = converged(scene.renderer, camera, tf, settings(true));
+  const Frame fixed = renderConverged(scene.renderer, camera, tf, settings(false));
+  const Frame adaptive = renderConverged(scene.renderer, camera, tf, settings(true));
   const ImageDiff dFixed = compareImages(fixed.image, truth);
   const ImageDiff dAdaptive = compareImages(adaptive.image, truth);
   std::printf("  whole volume: samples/ray fixed %.1f adaptive %.1f; fixed %s | adaptive %s\n",
@@ -314,8 +307,8 @@ TEST(AdaptiveSampling, ToleranceZeroIsTheFixedStepImage) {
       RenderSettings off = settings(false), zero = settings(true, 0.0);
       off.jitter = zero.jitter = jitter;
       off.preintegration = zero.preintegration = preintegration;
-      const Frame a = converged(scene.renderer, HalfAndHalf::whole(), tf, off);
-      const Frame b = converged(scene.renderer, HalfAndHalf::whole(), tf, zero);
+      const Frame a = renderConverged(scene.renderer, HalfAndHalf::whole(), tf, off);
+      const Frame b = renderConverged(scene.renderer, HalfAndHalf::whole(), tf, zero);
       EXPECT_EQ(compareImages(a.image, b.image).maxError, 0.0)
           << "jitter " << jitter << " pre-integration " << preintegration;
       EXPECT_EQ(a.stats.samples, b.stats.samples);
@@ -333,7 +326,7 @@ TEST(AdaptiveSampling, ToleranceZeroIsTheFixedStepImage) {
 TEST(AdaptiveSampling, TransferFunctionChangeRecomputesTheStrides) {
   HalfAndHalf scene;
   const Camera camera = HalfAndHalf::half(true);
-  const Frame flat = converged(scene.renderer, camera, flatTf(), settings(true));
+  const Frame flat = renderConverged(scene.renderer, camera, flatTf(), settings(true));
   EXPECT_GT(flat.stats.slotsStrided, 0u);
   const Frame again = scene.renderer.render(camera, flatTf(), settings(true));
   EXPECT_EQ(again.stats.slotsStrided, 0u);
@@ -372,9 +365,9 @@ TEST(AdaptiveSampling, CombinesWithPreintegrationAndJitter) {
     RenderSettings fixed = settings(false), adaptive = settings(true);
     fixed.preintegration = adaptive.preintegration = preintegration;
     fixed.jitter = adaptive.jitter = !preintegration;
-    const Frame a = converged(scene.renderer, camera, tf, fixed);
-    const Frame b = converged(scene.renderer, camera, tf, adaptive);
-    ASSERT_FALSE(anyNan(b.image));
+    const Frame a = renderConverged(scene.renderer, camera, tf, fixed);
+    const Frame b = renderConverged(scene.renderer, camera, tf, adaptive);
+    ASSERT_FALSE(anyNonFinite(b.image));
     const ImageDiff dFixed = compareImages(a.image, truth);
     const ImageDiff dAdaptive = compareImages(b.image, truth);
     std::printf("  %s: samples/ray fixed %.1f adaptive %.1f; fixed %s | adaptive %s\n",
@@ -405,8 +398,8 @@ TEST(AdaptiveSampling, SingleBrightVoxelDoesNotVanish) {
     for (std::size_t i = 3; i < image.rgba.size(); i += 4) m = std::max(m, image.rgba[i]);
     return m;
   };
-  const Frame fixed = converged(renderer, camera, tf, settings(false));
-  const Frame adaptive = converged(renderer, camera, tf, settings(true, 0.05));
+  const Frame fixed = renderConverged(renderer, camera, tf, settings(false));
+  const Frame adaptive = renderConverged(renderer, camera, tf, settings(true, 0.05));
   EXPECT_GT(peak(fixed.image), 0.1f);
   EXPECT_NEAR(peak(adaptive.image), peak(fixed.image), 1e-4f);
   expectNoGlErrors();

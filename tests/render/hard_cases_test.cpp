@@ -29,6 +29,7 @@ namespace {
 using testing::codecs;
 using testing::expectNoGlErrors;
 using testing::glContext;
+using testing::renderConverged;
 using volstream::testing::TestDir;
 
 constexpr int kSize = 48;
@@ -57,13 +58,6 @@ RenderSettings fullResolution() {
   s.lodTolerancePx = 0;
   s.errorBudget = -1;
   return s;
-}
-
-Frame renderConverged(Renderer& r, const Camera& c, const TransferFunction& tf,
-                      const RenderSettings& s) {
-  Frame f = r.render(c, tf, s);
-  for (int i = 1; i < 64 && f.stats.completeness < 1.0; ++i) f = r.render(c, tf, s);
-  return f;
 }
 
 std::size_t nonFinitePixels(const Image& image) {

@@ -2,6 +2,7 @@
 // output on, errors collected), and small phantom stores built per test.
 #pragma once
 
+#include <cmath>
 #include <memory>
 #include <string>
 
@@ -64,5 +65,21 @@ struct PhantomScene {
   Renderer renderer;
   const ReferenceRenderer reference;
 };
+
+/// Renders until every wanted brick is resident (a static view converges),
+/// at most `maxFrames` frames.
+inline Frame renderConverged(Renderer& r, const Camera& c, const TransferFunction& tf,
+                             const RenderSettings& s, int maxFrames = 64) {
+  Frame f = r.render(c, tf, s);
+  for (int i = 1; i < maxFrames && f.stats.completeness < 1.0; ++i) f = r.render(c, tf, s);
+  return f;
+}
+
+/// Whether any channel of any pixel is NaN or infinite.
+inline bool anyNonFinite(const Image& image) {
+  for (float v : image.rgba)
+    if (!std::isfinite(v)) return true;
+  return false;
+}
 
 }  // namespace volstream::render::testing

@@ -25,6 +25,7 @@ using testing::codecs;
 using testing::expectNoGlErrors;
 using testing::glContext;
 using testing::PhantomScene;
+using testing::renderConverged;
 using volstream::testing::TestDir;
 using namespace std::chrono_literals;
 
@@ -46,14 +47,6 @@ RenderSettings fullResolution(RenderMode mode = RenderMode::kDvr) {
   s.errorBudget = -1;
   s.ertThreshold = 1.0;
   return s;
-}
-
-// Renders until every wanted brick is resident (a static view converges).
-Frame renderConverged(Renderer& r, const Camera& c, const TransferFunction& tf,
-                      const RenderSettings& s, int maxFrames = 64) {
-  Frame f = r.render(c, tf, s);
-  for (int i = 1; i < maxFrames && f.stats.completeness < 1.0; ++i) f = r.render(c, tf, s);
-  return f;
 }
 
 TEST(Renderer, MatchesReferenceAtFullResolution) {

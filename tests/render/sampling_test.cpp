@@ -21,11 +21,13 @@
 namespace volstream::render {
 namespace {
 
+using testing::anyNonFinite;
 using testing::buildPhantomStore;
 using testing::codecs;
 using testing::expectNoGlErrors;
 using testing::glContext;
 using testing::PhantomScene;
+using testing::renderConverged;
 using volstream::testing::MemorySource;
 using volstream::testing::TestDir;
 
@@ -41,18 +43,6 @@ RenderSettings settings(double step, bool preintegration, bool jitter = false) {
   s.preintegration = preintegration;
   s.jitter = jitter;
   return s;
-}
-
-Frame converged(Renderer& r, const Camera& c, const TransferFunction& tf, const RenderSettings& s) {
-  Frame f = r.render(c, tf, s);
-  for (int i = 1; i < 64 && f.stats.completeness < 1.0; ++i) f = r.render(c, tf, s);
-  return f;
-}
-
-bool anyNan(const Image& image) {
-  for (float v : image.rgba)
-    if (!std::isfinite(v)) return true;
-  return false;
 }
 
 float maxAlpha(const Image& image) {
@@ -110,11 +100,11 @@ TEST(Preintegration, GpuMatchesThePreintegratedReferenceAndIsNoLessAccurate) {
   rsPre05.stepVoxels = 0.5;
   const ImageDiff dRefPre05 = compareImages(reference.render(camera, tf, rsPre05), truth);
 
-  const Frame pre1 = converged(renderer, camera, tf, settings(1.0, true));
-  const Frame post05 = converged(renderer, camera, tf, settings(0.5, false));
-  const Frame post1 = converged(renderer, camera, tf, settings(1.0, false));
-  const Frame pre05 = converged(renderer, camera, tf, settings(0.5, true));
-  ASSERT_FALSE(anyNan(pre1.image));
+  const Frame pre1 = renderConverged(renderer, camera, tf, settings(1.0, true));
+  const Frame post05 = renderConverged(renderer, camera, tf, settings(0.5, false));
+  const Frame post1 = renderConverged(renderer, camera, tf, settings(1.0, false));
+  const Frame pre05 = renderConverged(renderer, camera, tf, settings(0.5, true));
+  ASSERT_FALSE(anyNonFinite(pre1.image));
   const ImageDiff sameMethod = compareImages(pre1.image, refPre);
   const ImageDiff dPre1 = compareImages(pre1.image, truth);
   const ImageDiff dPost05 = compareImages(post05.image, truth);
@@ -140,19 +130,19 @@ TEST(Preintegration, GpuMatchesThePreintegratedReferenceAndIsNoLessAccurate) {
   // Shading and iso keep working with it.
   RenderSettings shaded = settings(1.0, true);
   shaded.shading = true;
-  const Frame shadedPre = converged(renderer, camera, tf, shaded);
+  const Frame shadedPre = renderConverged(renderer, camera, tf, shaded);
   ReferenceSettings rsShaded = rsPre;
   rsShaded.shading = true;
   const ImageDiff dShaded = compareImages(shadedPre.image, reference.render(camera, tf, rsShaded));
   std::printf("  shaded, GPU pre vs CPU pre at 1.0: %s\n", dShaded.toString().c_str());
-  EXPECT_FALSE(anyNan(shadedPre.image));
+  EXPECT_FALSE(anyNonFinite(shadedPre.image));
   EXPECT_GT(dShaded.psnr, 45.0);  // measured 48.3 dB (55.0 on the centre-sampled phantom)
   RenderSettings iso = settings(0.5, true);
   iso.mode = RenderMode::kIso;
   RenderSettings isoPost = iso;
   isoPost.preintegration = false;
-  const ImageDiff dIso = compareImages(converged(renderer, camera, tf, iso).image,
-                                       converged(renderer, camera, tf, isoPost).image);
+  const ImageDiff dIso = compareImages(renderConverged(renderer, camera, tf, iso).image,
+                                       renderConverged(renderer, camera, tf, isoPost).image);
   EXPECT_EQ(dIso.maxError, 0.0) << dIso.toString();  // iso ignores it
   expectNoGlErrors();
 }
@@ -167,19 +157,19 @@ TEST(Preintegration, ConstantVolumeEqualsPostClassificationWithAndWithoutJitter)
   const Camera camera = orbitCamera(worldBox(store->header()), 2, 8, 40, 20);
   const ReferenceRenderer reference(*store, codecs());
   const Image truth = reference.render(camera, tf, {kSize, kSize});
-  const Frame post = converged(renderer, camera, tf, settings(0.5, false));
+  const Frame post = renderConverged(renderer, camera, tf, settings(0.5, false));
   for (bool jitter : {false, true})
     for (double step : {0.5, 1.0, 2.0}) {
       RenderSettings s = settings(step, true, jitter);
       s.jitterFrame = 3;
-      const Frame pre = converged(renderer, camera, tf, s);
-      ASSERT_FALSE(anyNan(pre.image));
+      const Frame pre = renderConverged(renderer, camera, tf, s);
+      ASSERT_FALSE(anyNonFinite(pre.image));
       const ImageDiff d = compareImages(pre.image, post.image);
 
       EXPECT_LT(d.maxError, 2e-4) << step << " jitter " << jitter << ": " << d.toString();
       EXPECT_GT(compareImages(pre.image, truth).psnr, 60.0) << step;
       // Post-classification with jitter: the same integrated length too.
-      const Frame postJ = converged(renderer, camera, tf, settings(step, false, jitter));
+      const Frame postJ = renderConverged(renderer, camera, tf, settings(step, false, jitter));
       EXPECT_LT(compareImages(postJ.image, post.image).maxError, 2e-4) << step;
     }
   expectNoGlErrors();
@@ -216,9 +206,9 @@ TEST(Preintegration, StepOpaqueAndTinyStepTransferFunctionsStayFiniteAndAccurate
     ReferenceSettings rs{kSize, kSize};
     rs.stepVoxels = std::min(c.step, 0.125);
     const Image truth = reference.render(camera, c.tf, rs);
-    const Frame pre = converged(renderer, camera, c.tf, settings(c.step, true));
-    const Frame post = converged(renderer, camera, c.tf, settings(c.step, false));
-    ASSERT_FALSE(anyNan(pre.image)) << c.name;
+    const Frame pre = renderConverged(renderer, camera, c.tf, settings(c.step, true));
+    const Frame post = renderConverged(renderer, camera, c.tf, settings(c.step, false));
+    ASSERT_FALSE(anyNonFinite(pre.image)) << c.name;
     const ImageDiff dPre = compareImages(pre.image, truth),
                     dPost = compareImages(post.image, truth);
     std::printf("  %s, step %.4g: pre %s | post %s\n", c.name, c.step, dPre.toString().c_str(),
@@ -251,8 +241,8 @@ TEST(Preintegration, ThinSheetAndSingleVoxelDoNotVanish) {
     for (bool pre : {false, true})
       for (bool jitter : {false, true})
         for (double step : {0.5, 1.0}) {
-          const Frame f = converged(renderer, camera, tf, settings(step, pre, jitter));
-          ASSERT_FALSE(anyNan(f.image));
+          const Frame f = renderConverged(renderer, camera, tf, settings(step, pre, jitter));
+          ASSERT_FALSE(anyNonFinite(f.image));
           // At a 1-voxel step the single voxel (2 voxels wide after trilinear
           // reconstruction) is under-sampled: fainter, never gone (measured
           // >= 0.08 of ~0.9).
@@ -277,21 +267,21 @@ TEST(Jitter, StaysInsideTheVolumeAndLeapsAndAccumulatedFramesConverge) {
   const Image truth = reference.render(camera, tf, rs);
   for (bool pre : {false, true}) {
     const double step = 2.0;
-    const Frame plain = converged(renderer, camera, tf, settings(step, pre));
+    const Frame plain = renderConverged(renderer, camera, tf, settings(step, pre));
     FrameAccumulator acc;
     double onePsnr = 0;
     for (std::uint32_t i = 0; i < 8; ++i) {
       RenderSettings s = settings(step, pre, true);
       s.jitterFrame = i;
-      const Frame f = converged(renderer, camera, tf, s);
-      ASSERT_FALSE(anyNan(f.image));
+      const Frame f = renderConverged(renderer, camera, tf, s);
+      ASSERT_FALSE(anyNonFinite(f.image));
       EXPECT_LE(f.stats.samples, plain.stats.samples + plain.stats.rays) << i;
       EXPECT_EQ(f.stats.rays, plain.stats.rays);
       if (i == 0) {
         onePsnr = compareImages(f.image, truth).psnr;
         RenderSettings noEss = s;
         noEss.emptySpaceSkipping = false;
-        const Image all = converged(renderer, camera, tf, noEss).image;
+        const Image all = renderConverged(renderer, camera, tf, noEss).image;
         if (pre) {
           // A run after a leap starts at the leapt region's end, with the
           // value there (without leaping: the invisible sample before it):
