@@ -1,8 +1,9 @@
 // The streaming brick builder (course notes ch. 46 "Bricking" with overlap,
 // ch. 47 octree multi-resolution built bottom-up by merging 2x2x2 voxels).
 //
-// Three passes over the source, each slab by slab in ascending z (four for a
-// trainable codec):
+// Up to three passes over the source, each slab by slab in ascending z (four
+// for a trainable codec), the next slab read on its own thread while the
+// current one is processed:
 //   1. scan   - the volume minimum, the default background (skipped when the
 //               background is given or the source defines one);
 //   1b. train - only for a codec that needs training (vq, course ch. 48.3): a
@@ -14,11 +15,19 @@
 //               (with aprons, clamped at the volume border) as soon as the window
 //               holds it, and feeds 2x2x2 box-filtered slices to the next stage.
 //               Bricks are stats'ed, encoded in parallel and appended in order.
-//   3. errors - every level-0 voxel is compared with the decoded voxel of each
-//               level >= 1 that stands for it (brick rows are decoded from the
-//               temporary store), giving exact per-brick max and RMS errors.
-// Memory is bounded by the level windows (about 1.4 (B+2A+2) slices of level 0)
-// plus one source slab, independent of the volume's depth.
+//               For integer voxels and lossless codecs the build pass also
+//               measures the errors of levels >= 1 (a decoded brick is then the
+//               level's own voxels): each voxel of level L >= 1 carries the
+//               moments of the level-0 voxels it stands for (min, max, sum,
+//               sum of squares, merged 2x2x2 like the voxels), which give the
+//               exact max and squared error against it (see Footprint).
+//   3. errors - otherwise (f32, lossy codecs) every level-0 voxel is compared
+//               with the decoded voxel of each level >= 1 that stands for it
+//               (brick rows are decoded from the temporary store), giving exact
+//               per-brick max and RMS errors.
+// Memory is bounded by the level windows (about 1.4 (B+2A+2) slices of level 0,
+// plus three footprint slices per level when the errors are folded in) and two
+// source slabs, independent of the volume's depth.
 #include <volstream/brickstore/builder.h>
 
 #include <algorithm>
@@ -27,6 +36,7 @@
 #include <cmath>
 #include <cstring>
 #include <deque>
+#include <future>
 #include <limits>
 #include <memory>
 #include <optional>
@@ -89,9 +99,87 @@ T boxFilter(const T* const v[8]) {
   return fromDouble<T>(sum / n);
 }
 
+/// A free list of equally used byte buffers: the slices of the level windows
+/// come and go once per slice, and fresh allocations of that size cost page
+/// faults and zero-filling. Buffers are only acquired and released on the
+/// thread that drives the build.
+class BufferPool {
+ public:
+  using Buffer = std::shared_ptr<std::vector<std::byte>>;
+  /// A buffer of `size` bytes, contents unspecified; it returns to the pool
+  /// when its last owner lets go. The pool must outlive every buffer.
+  Buffer acquire(std::size_t size) {
+    std::unique_ptr<std::vector<std::byte>> v;
+    for (std::size_t n = free_.size(); n-- > 0;)
+      if (free_[n]->size() == size) {
+        v = std::move(free_[n]);
+        free_[n] = std::move(free_.back());
+        free_.pop_back();
+        break;
+      }
+    if (!v) v = std::make_unique<std::vector<std::byte>>(size);
+    return Buffer(v.release(), [this](std::vector<std::byte>* b) { free_.emplace_back(b); });
+  }
+
+ private:
+  std::vector<std::unique_ptr<std::vector<std::byte>>> free_;
+};
+
 struct Slice {
   std::uint64_t z = 0;
-  std::vector<std::byte> bytes;  // typed as T by the stage
+  BufferPool::Buffer bytes;  // typed as T by the stage; shared by the window and pendingEven
+  // Levels >= 1 when the errors are folded into the build: one Footprint per
+  // voxel (null otherwise).
+  BufferPool::Buffer footprint;
+};
+
+/// Reads a source slab by slab in ascending z, each next slab on its own
+/// thread while the caller works on the current one (two slab buffers).
+class SlabReader {
+ public:
+  SlabReader(VolumeSource& source, std::uint64_t slabSlices)
+      : source_(source), slabSlices_(slabSlices) {
+    for (auto& b : slabs_) b.resize(slabSlices * source.desc().sliceBytes());
+    start(0);
+  }
+  ~SlabReader() {
+    if (pending_.valid()) pending_.wait();  // the thread uses the buffers
+  }
+  SlabReader(const SlabReader&) = delete;
+  SlabReader& operator=(const SlabReader&) = delete;
+
+  /// The slab at z0 (the one after the previous call's), rethrowing what the
+  /// source threw; valid until the next call.
+  std::span<const std::byte> next(std::uint64_t z0) {
+    VS_CHECK_EQ(z0, nextZ_);
+    VS_CHECK(pending_.valid());
+    pending_.get();
+    const VolumeDesc& desc = source_.desc();
+    const std::uint64_t count = std::min(slabSlices_, desc.dims.z - z0);
+    const std::vector<std::byte>& slab = slabs_[current_];
+    current_ ^= 1;
+    start(z0 + count);
+    return std::span(slab.data(), count * desc.sliceBytes());
+  }
+
+ private:
+  void start(std::uint64_t z0) {
+    nextZ_ = z0;
+    const VolumeDesc& desc = source_.desc();
+    if (z0 >= desc.dims.z) return;
+    const std::uint64_t count = std::min(slabSlices_, desc.dims.z - z0);
+    std::vector<std::byte>& slab = slabs_[current_];
+    pending_ = std::async(std::launch::async, [this, z0, count, &slab] {
+      source_.readSlab(z0, count, std::span(slab.data(), count * source_.desc().sliceBytes()));
+    });
+  }
+
+  VolumeSource& source_;
+  std::uint64_t slabSlices_;
+  std::array<std::vector<std::byte>, 2> slabs_;
+  std::size_t current_ = 0;
+  std::uint64_t nextZ_ = 0;
+  std::future<void> pending_;
 };
 
 /// One of the build's brick encoders and its registry id. A build has one, or
@@ -111,16 +199,50 @@ struct BrickResult {
 template <typename T>
 class Builder {
  public:
+  /// With `foldErrors` (see canFoldErrors) the build pass also measures the
+  /// errors of levels >= 1 and measureErrors must not be called.
   Builder(VolumeSource& source, const OctreeLayout& layout, std::vector<BrickEncoder> encoders,
-          double background, detail::StoreWriter& writer, WorkerPool& pool)
+          double background, detail::StoreWriter& writer, WorkerPool& pool, bool foldErrors)
       : source_(source),
         layout_(layout),
         encoders_(std::move(encoders)),
         background_(fromDouble<T>(background)),
         writer_(writer),
         pool_(pool),
-        levelErrors_(std::size_t(layout.levelCount())) {
+        foldErrors_(foldErrors),
+        levelErrors_(std::size_t(layout.levelCount())),
+        errorRows_(std::size_t(layout.levelCount())) {
     for (int L = 0; L < layout.levelCount(); ++L) stages_.push_back(Stage{L, {}, 0, {}});
+  }
+
+  /// Whether the build pass can measure the errors of levels >= 1 itself: the
+  /// voxels are integers (so the moments are exact), every encoder is lossless
+  /// (so a decoded brick is the level's voxels), and no footprint's sum of
+  /// squares can overflow 64 bits.
+  static bool canFoldErrors(const OctreeLayout& layout, const std::vector<BrickEncoder>& encoders) {
+    if constexpr (std::is_floating_point_v<T>) {
+      return false;
+    } else {
+      for (const BrickEncoder& e : encoders)
+        if (!e.codec->lossless()) return false;
+      const int top = layout.levelCount() - 1;
+      const Dims& d = layout.dims();
+      const std::uint64_t step = std::uint64_t(1) << top;
+      const double footprint =
+          double(std::min(step, d.x)) * double(std::min(step, d.y)) * double(std::min(step, d.z));
+      const double peak = std::max(std::abs(double(std::numeric_limits<T>::lowest())),
+                                   double(std::numeric_limits<T>::max()));
+      return footprint * peak * peak < 0x1p63;
+    }
+  }
+
+  /// Bytes of the footprint slices a folded build holds: the pending even
+  /// slice, the current one and the next level's in the making, per level >= 1.
+  static std::uint64_t footprintBytes(const OctreeLayout& layout) {
+    std::uint64_t bytes = 0;
+    for (int L = 1; L < layout.levelCount(); ++L)
+      bytes += 3 * layout.levelDims(L).x * layout.levelDims(L).y * sizeof(Footprint);
+    return bytes;
   }
 
   /// Pass 2; also gathers the level-0 value range for the header.
@@ -128,20 +250,25 @@ class Builder {
              const std::atomic<bool>* cancel) {
     const VolumeDesc& desc = source_.desc();
     const std::uint64_t sliceBytes = desc.sliceBytes();
-    std::vector<std::byte> slab(slabSlices * sliceBytes);
+    SlabReader reader(source_, slabSlices);
     for (std::uint64_t z0 = 0; z0 < desc.dims.z; z0 += slabSlices) {
       if (cancel && cancel->load()) throw Error(Errc::kCancelled, "build cancelled");
-      const std::uint64_t count = std::min(slabSlices, desc.dims.z - z0);
-      source_.readSlab(z0, count, std::span(slab.data(), count * sliceBytes));
+      const std::span<const std::byte> slab = reader.next(z0);
+      const std::uint64_t count = slab.size() / sliceBytes;
       for (std::uint64_t s = 0; s < count; ++s) {
-        Slice slice{z0 + s,
-                    std::vector<std::byte>(slab.begin() + std::ptrdiff_t(s * sliceBytes),
-                                           slab.begin() + std::ptrdiff_t((s + 1) * sliceBytes))};
+        Slice slice{z0 + s, buffers_.acquire(sliceBytes), nullptr};
+        std::memcpy(slice.bytes->data(), slab.data() + s * sliceBytes, sliceBytes);
         accumulateHeaderStats(slice);
         push(0, std::move(slice));
       }
       if (progress) progress((z0 + count) * desc.sliceVoxels());
     }
+    if (foldErrors_)
+      for (int L = 1; L < layout_.levelCount(); ++L) {
+        const ErrorRow& er = errorRows_[std::size_t(L)];
+        levelErrors_[std::size_t(L)].rmsError =
+            er.levelCount ? float(std::sqrt(er.levelSumSq / double(er.levelCount))) : 0.f;
+      }
   }
 
   /// Pass 3: exact errors of levels >= 1 against the level-0 voxels.
@@ -171,9 +298,45 @@ class Builder {
     Slice pendingEven;  // slice 2s awaiting 2s+1 for the next level
   };
 
+  /// The moments of the level-0 voxels a voxel of level L >= 1 stands for (its
+  /// footprint: the p with p >> L equal to its position, FORMAT.md "Brick
+  /// entry"). For any value b they give the footprint's error sums exactly:
+  ///   max |a - b| = max(hi - b, b - lo),
+  ///   sum (a - b)^2 = sumSq - 2 b sum + n b^2   (n: the footprint's size),
+  /// so the error of a level-L voxel needs neither the level-0 voxels (gone
+  /// from the window long before the coarse brick is cut) nor a second pass.
+  struct Footprint {
+    T lo, hi;
+    std::int64_t sum;
+    std::uint64_t sumSq;
+  };
+
+  /// A level's error sums for the bricks of the row being measured; exact
+  /// integers, so the order in which threads add to them does not matter.
+  struct ErrorRow {
+    std::vector<std::int64_t> maxAbs;
+    std::vector<unsigned __int128> sumSq;
+    std::vector<std::uint64_t> count;
+    double levelSumSq = 0;  // over the flushed bricks, in index order
+    std::uint64_t levelCount = 0;
+  };
+
   void accumulateHeaderStats(const Slice& slice) {
-    const T* v = reinterpret_cast<const T*>(slice.bytes.data());
-    const std::size_t n = slice.bytes.size() / sizeof(T);
+    const T* v = reinterpret_cast<const T*>(slice.bytes->data());
+    const std::size_t n = slice.bytes->size() / sizeof(T);
+    if constexpr (!std::is_floating_point_v<T>) {
+      // Every integer is finite: a plain min/max the compiler vectorises.
+      if (n == 0) return;
+      T lo = v[0], hi = v[0];
+      for (std::size_t i = 1; i < n; ++i) {
+        lo = std::min(lo, v[i]);
+        hi = std::max(hi, v[i]);
+      }
+      min_ = std::min(min_, double(lo));
+      max_ = std::max(max_, double(hi));
+      finiteCount_ += n;
+      return;
+    }
     for (std::size_t i = 0; i < n; ++i) {
       if constexpr (std::is_floating_point_v<T>) {
         if (std::isnan(v[i])) {
@@ -194,14 +357,19 @@ class Builder {
   void push(int level, Slice&& slice) {
     Stage& st = stages_[std::size_t(level)];
     const Dims& d = layout_.levelDims(level);
+    // Before the row is cut (emitRow keeps these errors): its errors are
+    // complete with the row's last slice, which comes no later than the cut.
+    if (foldErrors_ && level >= 1) accumulateErrors(level, slice);
     if (level + 1 < layout_.levelCount()) {
       if (slice.z % 2 == 0) {
-        st.pendingEven = Slice{slice.z, slice.bytes};
-        if (slice.z + 1 == d.z) push(level + 1, downsample(level, st.pendingEven, st.pendingEven));
+        st.pendingEven = slice;
+        if (slice.z + 1 == d.z) push(level + 1, downsample(level, st.pendingEven, nullptr));
       } else {
-        push(level + 1, downsample(level, st.pendingEven, slice));
+        push(level + 1, downsample(level, st.pendingEven, &slice));
+        st.pendingEven = {};
       }
     }
+    slice.footprint.reset();  // only the next level needs it
     st.window.push_back(std::move(slice));
     const std::uint32_t B = layout_.brickSize(), A = layout_.apron();
     const std::uint32_t rows = layout_.bricksPerAxis(level)[2];
@@ -217,24 +385,159 @@ class Builder {
     }
   }
 
-  Slice downsample(int level, const Slice& even, const Slice& odd) {
+  /// The next level's slice from slices 2s and 2s+1 of this one (`odd` null:
+  /// the last plane, averaged with itself), in parallel over rows; with folded
+  /// errors also its footprints, merged from the distinct voxels only.
+  Slice downsample(int level, const Slice& even, const Slice* odd) {
     const Dims& d = layout_.levelDims(level);
     const Dims& dn = layout_.levelDims(level + 1);
-    Slice out{even.z / 2, std::vector<std::byte>(dn.x * dn.y * sizeof(T))};
-    const T* a = reinterpret_cast<const T*>(even.bytes.data());
-    const T* b = reinterpret_cast<const T*>(odd.bytes.data());
-    T* o = reinterpret_cast<T*>(out.bytes.data());
-    for (std::uint64_t y = 0; y < dn.y; ++y) {
-      const std::uint64_t y0 = 2 * y, y1 = std::min(2 * y + 1, d.y - 1);
-      for (std::uint64_t x = 0; x < dn.x; ++x) {
-        const std::uint64_t x0 = 2 * x, x1 = std::min(2 * x + 1, d.x - 1);
-        const T* v[8] = {a + y0 * d.x + x0, a + y0 * d.x + x1, a + y1 * d.x + x0,
-                         a + y1 * d.x + x1, b + y0 * d.x + x0, b + y0 * d.x + x1,
-                         b + y1 * d.x + x0, b + y1 * d.x + x1};
-        o[y * dn.x + x] = boxFilter<T>(v);
+    Slice out{even.z / 2, buffers_.acquire(dn.x * dn.y * sizeof(T)), nullptr};
+    if (foldErrors_) out.footprint = buffers_.acquire(dn.x * dn.y * sizeof(Footprint));
+    const T* a = reinterpret_cast<const T*>(even.bytes->data());
+    const T* b = reinterpret_cast<const T*>((odd ? *odd : even).bytes->data());
+    T* o = reinterpret_cast<T*>(out.bytes->data());
+    pool_.parallelChunks(dn.y, kRowsPerTask, [&](std::size_t yBegin, std::size_t yEnd) {
+      for (std::uint64_t y = yBegin; y < yEnd; ++y) {
+        const std::uint64_t y0 = 2 * y, y1 = std::min(2 * y + 1, d.y - 1);
+        const T *a0 = a + y0 * d.x, *a1 = a + y1 * d.x, *b0 = b + y0 * d.x, *b1 = b + y1 * d.x;
+        T* dst = o + y * dn.x;
+        for (std::uint64_t x = 0; x < dn.x; ++x) {
+          const std::uint64_t x0 = 2 * x, x1 = std::min(2 * x + 1, d.x - 1);
+          if constexpr (std::is_floating_point_v<T>) {
+            const T* v[8] = {a0 + x0, a0 + x1, a1 + x0, a1 + x1,
+                             b0 + x0, b0 + x1, b1 + x0, b1 + x1};
+            dst[x] = boxFilter<T>(v);
+          } else {
+            // boxFilter for integers, without the doubles: the sum of 8 is
+            // exact and rounding sum / 8 half away from zero is (|sum| + 4) / 8.
+            const std::int64_t sum =
+                std::int64_t(a0[x0]) + a0[x1] + a1[x0] + a1[x1] + b0[x0] + b0[x1] + b1[x0] + b1[x1];
+            dst[x] = T(sum >= 0 ? (sum + 4) >> 3 : -((-sum + 4) >> 3));
+          }
+        }
+        if (foldErrors_) mergeFootprints(level, even, odd, y, out);
+      }
+    });
+    return out;
+  }
+
+  /// Row y of the footprints of `out` (level + 1): from the level-0 voxels of
+  /// `even` and `odd` when level is 0, else from their footprints. Clamped
+  /// duplicates at an odd border are counted once.
+  void mergeFootprints(int level, const Slice& even, const Slice* odd, std::uint64_t y,
+                       Slice& out) const {
+    if constexpr (!std::is_floating_point_v<T>) {
+      const Dims& d = layout_.levelDims(level);
+      const Dims& dn = layout_.levelDims(level + 1);
+      Footprint* dst = reinterpret_cast<Footprint*>(out.footprint->data()) + y * dn.x;
+      const bool twoY = 2 * y + 1 < d.y;
+      const std::uint64_t rows[2] = {2 * y * d.x, (2 * y + 1) * d.x};
+      const Slice* planes[2] = {&even, odd};
+      const int nPlanes = odd ? 2 : 1, nRows = twoY ? 2 : 1;
+      if (level == 0) {
+        for (std::uint64_t x = 0; x < dn.x; ++x) {
+          const bool twoX = 2 * x + 1 < d.x;
+          T lo = std::numeric_limits<T>::max(), hi = std::numeric_limits<T>::lowest();
+          std::int64_t sum = 0;
+          std::uint64_t sumSq = 0;
+          for (int p = 0; p < nPlanes; ++p)
+            for (int r = 0; r < nRows; ++r) {
+              const T* v = reinterpret_cast<const T*>(planes[p]->bytes->data()) + rows[r] + 2 * x;
+              for (int c = 0; c < (twoX ? 2 : 1); ++c) {
+                lo = std::min(lo, v[c]);
+                hi = std::max(hi, v[c]);
+                sum += v[c];
+                sumSq += std::uint64_t(std::int64_t(v[c]) * v[c]);
+              }
+            }
+          dst[x] = {lo, hi, sum, sumSq};
+        }
+      } else {
+        for (std::uint64_t x = 0; x < dn.x; ++x) {
+          const bool twoX = 2 * x + 1 < d.x;
+          Footprint f{std::numeric_limits<T>::max(), std::numeric_limits<T>::lowest(), 0, 0};
+          for (int p = 0; p < nPlanes; ++p)
+            for (int r = 0; r < nRows; ++r) {
+              const Footprint* v =
+                  reinterpret_cast<const Footprint*>(planes[p]->footprint->data()) + rows[r] +
+                  2 * x;
+              for (int c = 0; c < (twoX ? 2 : 1); ++c) {
+                f.lo = std::min(f.lo, v[c].lo);
+                f.hi = std::max(f.hi, v[c].hi);
+                f.sum += v[c].sum;
+                f.sumSq += v[c].sumSq;
+              }
+            }
+          dst[x] = f;
+        }
       }
     }
-    return out;
+  }
+
+  /// Adds level-L slice `slice`'s voxels against their footprints to the
+  /// error sums of its brick row, in parallel over brick rows j (each task
+  /// owns its bricks), and flushes the row after its last slice.
+  void accumulateErrors(int level, const Slice& slice) {
+    if constexpr (!std::is_floating_point_v<T>) {
+      const Dims& d = layout_.levelDims(level);
+      const Dims& d0 = layout_.dims();
+      const std::uint32_t B = layout_.brickSize();
+      const auto& nb = layout_.bricksPerAxis(level);
+      const std::uint64_t step = std::uint64_t(1) << level;  // level-0 voxels per axis
+      ErrorRow& er = errorRows_[std::size_t(level)];
+      const std::uint32_t k = std::uint32_t(slice.z / B);
+      if (slice.z % B == 0) {
+        const std::size_t bricks = std::size_t(nb[0]) * nb[1];
+        er.maxAbs.assign(bricks, 0);
+        er.sumSq.assign(bricks, 0);
+        er.count.assign(bricks, 0);
+      }
+      const std::uint64_t cz = std::min(step, d0.z - slice.z * step);
+      const T* values = reinterpret_cast<const T*>(slice.bytes->data());
+      const Footprint* prints = reinterpret_cast<const Footprint*>(slice.footprint->data());
+      pool_.parallelFor(nb[1], [&](std::size_t j) {
+        const std::uint64_t yEnd = std::min<std::uint64_t>((j + 1) * B, d.y);
+        for (std::uint64_t y = j * B; y < yEnd; ++y) {
+          const std::uint64_t cyz = std::min(step, d0.y - y * step) * cz;
+          const T* v = values + y * d.x;
+          const Footprint* f = prints + y * d.x;
+          for (std::uint32_t i = 0; i < nb[0]; ++i) {
+            const std::uint64_t xBegin = std::uint64_t(i) * B;
+            const std::uint64_t xEnd = std::min<std::uint64_t>(xBegin + B, d.x);
+            std::int64_t maxAbs = 0;
+            __int128 sumSq = 0;
+            std::uint64_t count = 0;
+            for (std::uint64_t x = xBegin; x < xEnd; ++x) {
+              const std::int64_t b = v[x];
+              const std::int64_t n = std::int64_t(std::min(step, d0.x - x * step) * cyz);
+              maxAbs = std::max({maxAbs, std::int64_t(f[x].hi) - b, b - std::int64_t(f[x].lo)});
+              sumSq += __int128(f[x].sumSq) - __int128(2 * b) * f[x].sum + __int128(n * b) * b;
+              count += std::uint64_t(n);
+            }
+            const std::size_t bi = j * nb[0] + i;
+            er.maxAbs[bi] = std::max(er.maxAbs[bi], maxAbs);
+            er.sumSq[bi] += (unsigned __int128)(sumSq);
+            er.count[bi] += count;
+          }
+        }
+      });
+      if (slice.z + 1 == std::min<std::uint64_t>(std::uint64_t(k + 1) * B, d.z)) {
+        // The row is complete: its bricks' errors, and the level's sums in
+        // brick index order (as the error pass adds them).
+        std::vector<BrickInfo>& entries = writer_.entries();
+        LevelInfo& le = levelErrors_[std::size_t(level)];
+        for (std::size_t bi = 0; bi < er.maxAbs.size(); ++bi) {
+          BrickInfo& info = entries[layout_.linearIndex(
+              {std::uint32_t(level), std::uint32_t(bi % nb[0]), std::uint32_t(bi / nb[0]), k})];
+          const double sumSq = double(er.sumSq[bi]);
+          info.maxError = float(double(er.maxAbs[bi]));
+          info.rmsError = er.count[bi] ? float(std::sqrt(sumSq / double(er.count[bi]))) : 0.f;
+          le.maxError = std::max(le.maxError, info.maxError);
+          er.levelSumSq += sumSq;
+          er.levelCount += er.count[bi];
+        }
+      }
+    }
   }
 
   void emitRow(int level, std::uint32_t k) {
@@ -251,6 +554,10 @@ class Builder {
     for (std::size_t n = 0; n < count; ++n) {
       const BrickKey key{std::uint32_t(level), std::uint32_t(n % nb[0]), std::uint32_t(n / nb[0]),
                          k};
+      if (foldErrors_ && level >= 1) {  // measured by accumulateErrors already
+        results[n].info.maxError = writer_.entry(key).maxError;
+        results[n].info.rmsError = writer_.entry(key).rmsError;
+      }
       writer_.entry(key) = results[n].info;
       if (!results[n].payload.empty()) writer_.writePayload(key, results[n].payload);
       if (level == 0) {
@@ -283,7 +590,7 @@ class Builder {
     for (std::uint32_t w = 0; w < n; ++w) {
       const std::uint64_t z = clampTo(std::int64_t(key.k) * B - A + w, d.z);
       VS_CHECK_GE(z, windowZ0);
-      const T* slice = reinterpret_cast<const T*>(st.window.at(z - windowZ0).bytes.data());
+      const T* slice = reinterpret_cast<const T*>(st.window.at(z - windowZ0).bytes->data());
       for (std::uint32_t v = 0; v < n; ++v) {
         const T* row = slice + clampTo(std::int64_t(key.j) * B - A + v, d.y) * d.x;
         T* dst = out + (std::size_t(w) * n + v) * n;
@@ -396,8 +703,12 @@ class Builder {
   T background_;
   detail::StoreWriter& writer_;
   WorkerPool& pool_;
+  bool foldErrors_;
+  BufferPool buffers_;  // before stages_: it outlives their slices
   std::vector<Stage> stages_;
   std::vector<LevelInfo> levelErrors_;
+  std::vector<ErrorRow> errorRows_;  // per level, when the errors are folded in
+  static constexpr std::size_t kRowsPerTask = 8;
   double min_ = std::numeric_limits<double>::infinity();
   double max_ = -std::numeric_limits<double>::infinity();
   std::uint64_t finiteCount_ = 0, nanCount_ = 0, infCount_ = 0;
@@ -505,11 +816,11 @@ void Builder<T>::measureErrors(std::uint64_t slabSlices,
   };
 
   const VolumeDesc& desc = source_.desc();
-  std::vector<std::byte> slab(slabSlices * desc.sliceBytes());
+  SlabReader reader(source_, slabSlices);
   for (std::uint64_t z0 = 0; z0 < desc.dims.z; z0 += slabSlices) {
     if (cancel && cancel->load()) throw Error(Errc::kCancelled, "build cancelled");
-    const std::uint64_t count = std::min(slabSlices, desc.dims.z - z0);
-    source_.readSlab(z0, count, std::span(slab.data(), count * desc.sliceBytes()));
+    const std::span<const std::byte> slab = reader.next(z0);
+    const std::uint64_t count = slab.size() / desc.sliceBytes();
     for (std::uint64_t s = 0; s < count; ++s) {
       const std::uint64_t z = z0 + s;
       const T* v0 = reinterpret_cast<const T*>(slab.data() + s * desc.sliceBytes());
@@ -752,16 +1063,28 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
   const std::uint64_t rowBytes = std::uint64_t(layout.bricksPerAxis(0)[0]) *
                                  layout.bricksPerAxis(0)[1] * layout.storedVoxels() *
                                  codec::bytesPerVoxel(desc.type);
-  const std::uint64_t fixedBytes = levelBytes + rowBytes +
+  // Whether the build pass measures the errors itself (Builder::canFoldErrors);
+  // a codec's losslessness does not change with training.
+  bool foldErrors = false;
+  std::uint64_t footprintBytes = 0;
+  if (options.measureErrors && layout.levelCount() > 1)
+    codec::visitVoxelType(desc.type, [&]<typename T>() {
+      std::vector<BrickEncoder> plain;
+      for (const Encoder& e : encoders) plain.push_back({e.codec.get(), e.entry->numericId});
+      foldErrors = Builder<T>::canFoldErrors(layout, plain);
+      if (foldErrors) footprintBytes = Builder<T>::footprintBytes(layout);
+    });
+  const std::uint64_t fixedBytes = levelBytes + footprintBytes + rowBytes +
                                    std::uint64_t(threads) * 3 * layout.storedVoxels() * 4 +
                                    layout.totalBricks() * sizeof(BrickInfo);
-  if (fixedBytes + sliceBytes > options.memoryLimitBytes)
+  // Two slabs: the one being processed and the next, read meanwhile.
+  if (fixedBytes + 2 * sliceBytes > options.memoryLimitBytes)
     throw Error(Errc::kInvalidArgument,
                 fmt::format("--memory-limit {} MB is too small for {} slices of {} with brick {}: "
                             "the pipeline needs at least {} MB",
                             options.memoryLimitBytes >> 20, desc.dims.toString(),
                             codec::toString(desc.type), layout.brickSize(),
-                            ((fixedBytes + sliceBytes) >> 20) + 1));
+                            ((fixedBytes + 2 * sliceBytes) >> 20) + 1));
   const std::uint64_t slabSlices = std::clamp<std::uint64_t>(
       (options.memoryLimitBytes - fixedBytes) / 4 / std::max<std::uint64_t>(sliceBytes, 1), 1,
       std::min<std::uint64_t>(64, desc.dims.z));
@@ -840,14 +1163,16 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
   codec::visitVoxelType(desc.type, [&]<typename T>() {
     std::vector<BrickEncoder> brickEncoders;
     for (const Encoder& e : encoders) brickEncoders.push_back({e.codec.get(), e.entry->numericId});
-    Builder<T> b(source, layout, std::move(brickEncoders), background, writer, pool);
+    Builder<T> b(source, layout, std::move(brickEncoders), background, writer, pool, foldErrors);
     b.build(
         slabSlices,
         [&](std::uint64_t done) {
           if (progress) progress({"build", done, total});
         },
         cancel);
-    if (options.measureErrors) {
+    if (foldErrors) {
+      // Measured by the build pass.
+    } else if (options.measureErrors) {
       b.measureErrors(
           slabSlices,
           [&](std::uint64_t done) {
@@ -887,7 +1212,7 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
     (e.empty() ? summary.bricksEmpty : summary.bricksStored)++;
   summary.levels = layout.levelCount();
   summary.seconds = std::chrono::duration<double>(Clock::now() - start).count();
-  summary.pipelineBytes = fixedBytes + slabSlices * sliceBytes;
+  summary.pipelineBytes = fixedBytes + 2 * slabSlices * sliceBytes;
   summary.background = header.background;
   return summary;
 }

@@ -3,9 +3,13 @@
 // a cold and a warm page cache, and peak RSS as a function of depth. Not a test.
 //
 //   build_bench [--edge N] [--mri PATH] [--skip-depth] [--huge SPEC] [--dir DIR]
+//               [--rows raw,zstd-1,zstd-9] [--threads N] [--repeat N] [--skip-mri]
+//               [--skip-latency]
 //
-// Each build runs in a child process so that its peak RSS (wait4 ru_maxrss) is
-// its own; the baseline RSS of an idle child (shared libraries) is printed too.
+// Each build runs in a child process so that its peak RSS (wait4 ru_maxrss) and
+// user CPU time are its own; the baseline RSS of an idle child (shared
+// libraries) is printed too. With --repeat N each row is built N times and the
+// median wall time (with that run's CPU time and RSS) is printed.
 #include <fcntl.h>
 #include <sys/resource.h>
 #include <sys/wait.h>
@@ -40,10 +44,11 @@ double since(Clock::time_point t) {
 struct ChildResult {
   double seconds = 0;
   double peakRssMb = 0;
+  double userSeconds = 0;  ///< user CPU time of the child, all its threads
   bool ok = false;
 };
 
-// Runs fn() in a forked child; returns its wall time and peak RSS.
+// Runs fn() in a forked child; returns its wall time, peak RSS and CPU time.
 template <typename F>
 ChildResult inChild(F&& fn) {
   const auto t = Clock::now();
@@ -60,7 +65,24 @@ ChildResult inChild(F&& fn) {
   int status = 0;
   rusage ru{};
   ::wait4(pid, &status, 0, &ru);
-  return {since(t), double(ru.ru_maxrss) / 1024.0, WIFEXITED(status) && WEXITSTATUS(status) == 0};
+  return {since(t), double(ru.ru_maxrss) / 1024.0,
+          double(ru.ru_utime.tv_sec) + double(ru.ru_utime.tv_usec) * 1e-6,
+          WIFEXITED(status) && WEXITSTATUS(status) == 0};
+}
+
+/// What to build and how often.
+struct BenchConfig {
+  std::vector<std::string> rows = {"raw", "zstd-1", "zstd-9"};
+  int threads = 0;  ///< BuildOptions::threads (0: all cores)
+  int repeat = 1;
+  bool latency = true;
+};
+
+// The run of median wall time among `runs` (all of which succeeded).
+ChildResult median(std::vector<ChildResult> runs) {
+  std::sort(runs.begin(), runs.end(),
+            [](const ChildResult& a, const ChildResult& b) { return a.seconds < b.seconds; });
+  return runs[runs.size() / 2];
 }
 
 double readOnceSeconds(const std::string& input) {
@@ -104,46 +126,67 @@ Latency randomReadLatency(const std::string& path, bool cold, int samples) {
   return {us[us.size() / 2], us[std::min(us.size() - 1, us.size() * 99 / 100)]};
 }
 
-void benchInput(const std::string& input, const fs::path& dir) {
+void benchInput(const std::string& input, const fs::path& dir, const BenchConfig& config) {
   const auto registry = bs::ImporterRegistry::withBuiltins();
   const std::uint64_t bytes = registry.open(input)->desc().totalBytes();
   readOnceSeconds(input);  // warm the page cache for file inputs
   const double floorS = readOnceSeconds(input);
   fmt::print("\n{}: {:.0f} MB; reading it once (the I/O floor) takes {:.2f} s = {:.0f} MB/s\n",
              input, double(bytes) / 1e6, floorS, double(bytes) / 1e6 / floorS);
-  fmt::print("{:<10} {:>8} {:>9} {:>10} {:>10} {:>10} {:>8} {:>10} {:>10} {:>10} {:>10}\n", "codec",
-             "build s", "MB/s", "x floor", "peak RSS", "store MB", "ratio", "cold p50", "cold p99",
-             "warm p50", "warm p99");
+  fmt::print("threads: {}; {} run(s) per row, median wall time\n",
+             config.threads > 0 ? fmt::format("{}", config.threads) : std::string("all cores"),
+             config.repeat);
+  fmt::print("{:<10} {:>8} {:>9} {:>10} {:>8} {:>10} {:>10} {:>8} {:>10} {:>10} {:>10} {:>10}\n",
+             "codec", "build s", "MB/s", "x floor", "user s", "peak RSS", "store MB", "ratio",
+             "cold p50", "cold p99", "warm p50", "warm p99");
   struct Setting {
-    const char* name;
+    const char* row;   // --rows name
+    const char* name;  // as printed
     const char* codec;
     const char* level;
   };
-  for (const Setting& s : {Setting{"raw", "raw", nullptr}, Setting{"zstd -1", "zstd", "1"},
-                           Setting{"zstd -9", "zstd", "9"}}) {
+  for (const Setting& s :
+       {Setting{"raw", "raw", "raw", nullptr}, Setting{"zstd-1", "zstd -1", "zstd", "1"},
+        Setting{"zstd-9", "zstd -9", "zstd", "9"}}) {
+    if (std::find(config.rows.begin(), config.rows.end(), s.row) == config.rows.end()) continue;
     const std::string out = (dir / "bench.vbs").string();
-    const ChildResult r = inChild([&] {
-      auto src = bs::ImporterRegistry::withBuiltins().open(input);
-      bs::BuildOptions o;
-      o.codec = s.codec;
-      if (s.level) o.codecParams["level"] = s.level;
-      bs::buildStore(*src, out, o, volstream::codec::CodecRegistry::withBuiltins());
-    });
-    if (!r.ok) {
+    std::vector<ChildResult> runs;
+    for (int rep = 0; rep < std::max(1, config.repeat); ++rep) {
+      runs.push_back(inChild([&] {
+        auto src = bs::ImporterRegistry::withBuiltins().open(input);
+        bs::BuildOptions o;
+        o.codec = s.codec;
+        o.threads = config.threads;
+        if (s.level) o.codecParams["level"] = s.level;
+        bs::buildStore(*src, out, o, volstream::codec::CodecRegistry::withBuiltins());
+      }));
+      if (!runs.back().ok) break;
+    }
+    if (!runs.back().ok) {
       fmt::print("{:<10} build failed\n", s.name);
       continue;
     }
+    const ChildResult r = median(runs);
     const double storeMb = double(fs::file_size(out)) / 1e6;
-    const Latency cold = randomReadLatency(out, true, 300);
-    const Latency warm = randomReadLatency(out, false, 3000);
+    const Latency cold = config.latency ? randomReadLatency(out, true, 300) : Latency{};
+    const Latency warm = config.latency ? randomReadLatency(out, false, 3000) : Latency{};
     fmt::print(
-        "{:<10} {:>8.2f} {:>9.1f} {:>10.2f} {:>7.0f} MB {:>10.1f} {:>7.2f}: {:>7.0f} us {:>7.0f} "
-        "us "
-        "{:>7.0f} us {:>7.0f} us\n",
-        s.name, r.seconds, double(bytes) / 1e6 / r.seconds, r.seconds / floorS, r.peakRssMb,
-        storeMb, double(bytes) / 1e6 / storeMb, cold.p50Us, cold.p99Us, warm.p50Us, warm.p99Us);
+        "{:<10} {:>8.2f} {:>9.1f} {:>10.2f} {:>8.2f} {:>7.0f} MB {:>10.1f} {:>7.2f}: {:>7.0f} us "
+        "{:>7.0f} us {:>7.0f} us {:>7.0f} us\n",
+        s.name, r.seconds, double(bytes) / 1e6 / r.seconds, r.seconds / floorS, r.userSeconds,
+        r.peakRssMb, storeMb, double(bytes) / 1e6 / storeMb, cold.p50Us, cold.p99Us, warm.p50Us,
+        warm.p99Us);
     fs::remove(out);
   }
+}
+
+std::vector<std::string> splitList(const std::string& list) {
+  std::vector<std::string> out;
+  std::size_t begin = 0;
+  for (std::size_t comma; (comma = list.find(',', begin)) != std::string::npos; begin = comma + 1)
+    out.push_back(list.substr(begin, comma - begin));
+  out.push_back(list.substr(begin));
+  return out;
 }
 
 }  // namespace
@@ -152,7 +195,8 @@ int main(int argc, char** argv) {
   std::uint64_t edge = 1024;
   std::string mri = "/usr/share/mricron/templates/ch2better.nii.gz";
   std::string huge;
-  bool depth = true;
+  bool depth = true, withMri = true;
+  BenchConfig config;
   fs::path dir = fs::temp_directory_path() / "volstream-build-bench";
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
@@ -166,10 +210,21 @@ int main(int argc, char** argv) {
       depth = false;
     else if (a == "--dir" && i + 1 < argc)
       dir = argv[++i];
+    else if (a == "--rows" && i + 1 < argc)
+      config.rows = splitList(argv[++i]);
+    else if (a == "--threads" && i + 1 < argc)
+      config.threads = std::stoi(argv[++i]);
+    else if (a == "--repeat" && i + 1 < argc)
+      config.repeat = std::stoi(argv[++i]);
+    else if (a == "--skip-mri")
+      withMri = false;
+    else if (a == "--skip-latency")
+      config.latency = false;
     else {
-      fmt::print(
-          stderr,
-          "usage: build_bench [--edge N] [--mri PATH] [--skip-depth] [--huge SPEC] [--dir DIR]\n");
+      fmt::print(stderr,
+                 "usage: build_bench [--edge N] [--mri PATH] [--skip-depth] [--huge SPEC] [--dir "
+                 "DIR] [--rows raw,zstd-1,zstd-9] [--threads N] [--repeat N] [--skip-mri] "
+                 "[--skip-latency]\n");
       return 2;
     }
   }
@@ -178,8 +233,8 @@ int main(int argc, char** argv) {
   fmt::print("build_bench: {} threads; idle child peak RSS {:.0f} MB (shared libraries)\n",
              std::thread::hardware_concurrency(), idle.peakRssMb);
 
-  benchInput(fmt::format("phantom:shepp-logan:{0}x{0}x{0}:u16", edge), dir);
-  if (fs::exists(mri)) benchInput(mri, dir);
+  benchInput(fmt::format("phantom:shepp-logan:{0}x{0}x{0}:u16", edge), dir, config);
+  if (withMri && fs::exists(mri)) benchInput(mri, dir, config);
 
   if (depth) {
     fmt::print("\npeak RSS against depth (zstd, brick 32, memory limit 1024 MB)\n");

@@ -257,7 +257,110 @@ TEST(Builder, ReadsTheSourceOncePerPassInAscendingSlabs) {
   o.brickSize = 8;
   o.memoryLimitBytes = 64ull << 20;
   buildStore(src, dir.file("a.vbs"), o, codec::CodecRegistry::withBuiltins());
-  EXPECT_GE(src.reads, 3);  // scan, build, errors
+  // Scan and build: integer voxels with a lossless codec have their errors
+  // measured by the build pass (one slab holds all 40 slices).
+  EXPECT_EQ(src.reads, 2);
+  src.reads = 0;
+  o.codec = "wavelet";
+  o.codecParams = {{"max_error", "2"}};
+  buildStore(src, dir.file("b.vbs"), o, codec::CodecRegistry::withBuiltins());
+  EXPECT_EQ(src.reads, 3);  // scan, build, errors: a lossy codec's decoded bricks
+}
+
+// The errors the build pass folds in (integers, lossless codec) against the
+// separate error pass (the wavelet codec at max_error 0.5, lossless on integers
+// but not declared so) and against sums written out here: equal bit for bit.
+template <typename T>
+void expectFoldedErrorsEqualTheErrorPass(Dims dims, std::uint32_t brick) {
+  testing::TestDir dir;
+  const Volume<T> vol = makeVolume<T>(dims, 7);
+  auto build = [&](const std::string& codecName, const codec::CodecParams& params,
+                   const std::string& name) {
+    testing::MemorySource<T> src(vol.dims, typeFor(T{}), vol.v);
+    BuildOptions o;
+    o.brickSize = brick;
+    o.codec = codecName;
+    o.codecParams = params;
+    o.threads = 2;
+    buildStore(src, dir.file(name), o, codec::CodecRegistry::withBuiltins());
+    return Store::open(dir.file(name));
+  };
+  const auto folded = build("zstd", {}, "folded.vbs");
+  const auto pass = build("wavelet", {{"max_error", "0.5"}}, "pass.vbs");
+  const OctreeLayout& layout = folded->layout();
+  ASSERT_GT(layout.levelCount(), 2);
+  ASSERT_EQ(pass->level(0).maxError, 0.f);  // so its levels are zstd's too
+  std::vector<Volume<T>> pyramid{vol};
+  for (int L = 1; L < layout.levelCount(); ++L) pyramid.push_back(halve(pyramid.back()));
+  for (std::uint64_t idx = layout.firstIndexOfLevel(1); idx < layout.totalBricks(); ++idx) {
+    const BrickKey key = layout.keyAt(idx);
+    const BrickInfo& a = folded->info(idx);
+    const BrickInfo& b = pass->info(idx);
+    EXPECT_EQ(a.maxError, b.maxError) << key.toString();
+    EXPECT_EQ(a.rmsError, b.rmsError) << key.toString();
+    // Integer squares: the double sum is exact at this size.
+    const VoxelBox fp = layout.footprint(key);
+    const Volume<T>& lv = pyramid[key.level];
+    double maxAbs = 0, sumSq = 0;
+    std::uint64_t m = 0;
+    for (std::uint64_t z = fp.lo[2]; z < fp.hi[2]; ++z)
+      for (std::uint64_t y = fp.lo[1]; y < fp.hi[1]; ++y)
+        for (std::uint64_t x = fp.lo[0]; x < fp.hi[0]; ++x) {
+          const double e = std::abs(double(vol.at(x, y, z)) -
+                                    double(lv.at(x >> key.level, y >> key.level, z >> key.level)));
+          maxAbs = std::max(maxAbs, e);
+          sumSq += e * e;
+          ++m;
+        }
+    EXPECT_EQ(a.maxError, float(maxAbs)) << key.toString();
+    EXPECT_EQ(a.rmsError, float(std::sqrt(sumSq / double(m)))) << key.toString();
+  }
+  for (int L = 1; L < layout.levelCount(); ++L) {
+    EXPECT_EQ(folded->level(L).maxError, pass->level(L).maxError) << "level " << L;
+    EXPECT_EQ(folded->level(L).rmsError, pass->level(L).rmsError) << "level " << L;
+  }
+}
+
+TEST(Builder, FoldedErrorsEqualTheErrorPassForU16) {
+  expectFoldedErrorsEqualTheErrorPass<std::uint16_t>({37, 29, 45}, 4);
+}
+TEST(Builder, FoldedErrorsEqualTheErrorPassForI16) {
+  expectFoldedErrorsEqualTheErrorPass<std::int16_t>({33, 40, 17}, 4);
+}
+TEST(Builder, FoldedErrorsEqualTheErrorPassForU8) {
+  expectFoldedErrorsEqualTheErrorPass<std::uint8_t>({50, 21, 31}, 8);
+}
+
+TEST(Builder, IsDeterministicAcrossThreadCountsForEachTypeAndCodec) {
+  testing::TestDir dir;
+  struct Case {
+    PhantomKind kind;
+    VoxelType type;
+    const char* codec;
+    const char* param;
+    const char* value;
+  };
+  for (const Case& c :
+       {Case{PhantomKind::kSheppLogan, VoxelType::kU8, "zstd", "level", "1"},
+        Case{PhantomKind::kSheppLogan, VoxelType::kI16, "zstd", "level", "1"},
+        Case{PhantomKind::kMarschnerLobb, VoxelType::kF32, "zstd", "level", "1"},
+        Case{PhantomKind::kSheppLogan, VoxelType::kU16, "wavelet", "max_error", "3"},
+        Case{PhantomKind::kMarschnerLobb, VoxelType::kF32, "wavelet", "max_error", "0.01"}}) {
+    auto build = [&](int threads) {
+      auto src = makePhantomSource({c.kind, {41, 36, 50}, c.type});
+      BuildOptions o;
+      o.brickSize = 8;
+      o.threads = threads;
+      o.codec = c.codec;
+      o.codecParams = {{c.param, c.value}};
+      const std::string path = dir.file("t" + std::to_string(threads) + ".vbs");
+      buildStore(*src, path, o, codec::CodecRegistry::withBuiltins());
+      return testing::readBytes(path);
+    };
+    const auto one = build(1);
+    EXPECT_EQ(one, build(2)) << c.codec << " " << codec::toString(c.type);
+    EXPECT_EQ(one, build(4)) << c.codec << " " << codec::toString(c.type);
+  }
 }
 
 TEST(Builder, IsDeterministicAcrossThreadCounts) {
