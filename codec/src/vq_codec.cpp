@@ -35,6 +35,7 @@
 #include <volstream/codec/check.h>
 #include <volstream/codec/codec.h>
 #include <volstream/codec/errc.h>
+#include <volstream/codec/vq.h>
 #include <volstream/codec/worker_pool.h>
 
 #include "params.h"
@@ -490,6 +491,11 @@ struct Layout {
     bodySize = index64Offset + pad4(blocks * index64Width);
   }
 
+  VqBodyLayout toPublic() const {
+    return {nbx,         nby,          nbz,          blocks,        meanWidth,
+            index8Width, index64Width, index8Offset, index64Offset, bodySize};
+  }
+
   std::uint8_t flags() const {
     return std::uint8_t((meanWidth == 2 ? kFlagWideMeans : 0) |
                         (index8Width == 2 ? kFlagWideIndex8 : 0) |
@@ -701,9 +707,26 @@ class VqCodec final : public Codec {
     return payload;
   }
 
+ public:
+  /// Codebooks and the unpacked arrays of a payload (vq.h); nullopt untrained.
+  std::optional<VqCodebooks> codebooks() const {
+    if (!books_) return std::nullopt;
+    return VqCodebooks{books_->size8, books_->size64, books_->cb8, books_->cb64};
+  }
+
+  std::error_code unpack(const BrickShape& shape, std::span<const std::byte> payload,
+                         VqBrickArrays& arrays) const {
+    if (!books_) return Errc::kMissingCodecState;
+    return visitVoxelType(shape.type,
+                          [&]<typename T>() { return unpackTyped<T>(shape, payload, arrays); });
+  }
+
+ private:
+  /// Checks a payload and entropy-decodes its body: every field is checked
+  /// before any output is written (decodeTyped and the GPU decoder share it).
   template <typename T>
-  std::error_code decodeTyped(const BrickShape& shape, std::span<const std::byte> payload,
-                              std::span<std::byte> out) const {
+  std::error_code unpackTyped(const BrickShape& shape, std::span<const std::byte> payload,
+                              VqBrickArrays& arrays) const {
     const Codebooks& b = *books_;
     const Layout lay(shape, b);
     const std::size_t count = shape.voxelCount();
@@ -747,7 +770,6 @@ class VqCodec final : public Codec {
       body = stored;
     }
 
-    // Every field is checked before any output is written.
     auto zeroPadded = [&](std::size_t from, std::size_t to) {
       for (std::size_t i = from; i < to; ++i)
         if (body[i] != std::byte{0}) return false;
@@ -772,6 +794,27 @@ class VqCodec final : public Codec {
         return Errc::kBadPayloadHeader;
       previousEnd = start + length;
     }
+    arrays.layout = lay.toPublic();
+    arrays.base = base;
+    arrays.step = step;
+    arrays.lo = lo;
+    arrays.hi = hi;
+    arrays.runCount = runCount;
+    arrays.body = body;
+    return {};
+  }
+
+  template <typename T>
+  std::error_code decodeTyped(const BrickShape& shape, std::span<const std::byte> payload,
+                              std::span<std::byte> out) const {
+    const Codebooks& b = *books_;
+    const Layout lay(shape, b);
+    VqBrickArrays arrays;
+    if (const std::error_code ec = unpackTyped<T>(shape, payload, arrays)) return ec;
+    const std::uint32_t runCount = arrays.runCount;
+    const float base = arrays.base, step = arrays.step, lo = arrays.lo, hi = arrays.hi;
+    const std::byte* runs = payload.data() + kHeaderSize;
+    const std::span<const std::byte> body = arrays.body;
 
     // Reconstruction: mean + 8-vector[octant] + 64-vector[voxel], clamped.
     T* dst = reinterpret_cast<T*>(out.data());
@@ -864,3 +907,27 @@ CodecRegistry::Entry vqCodecEntry() {
 }
 
 }  // namespace volstream::codec::detail
+
+namespace volstream::codec {
+
+VqBodyLayout vqBodyLayout(const BrickShape& shape, const VqCodebooks& books) {
+  detail::Codebooks sizes;
+  sizes.size8 = books.size8;
+  sizes.size64 = books.size64;
+  return detail::Layout(shape, sizes).toPublic();
+}
+
+std::optional<VqCodebooks> vqCodebooks(const Codec& codec) {
+  const auto* vq = dynamic_cast<const detail::VqCodec*>(&codec);
+  if (!vq) return std::nullopt;
+  return vq->codebooks();
+}
+
+std::error_code vqUnpack(const Codec& codec, const BrickShape& shape,
+                         std::span<const std::byte> payload, VqBrickArrays& out) {
+  const auto* vq = dynamic_cast<const detail::VqCodec*>(&codec);
+  if (!vq) return Errc::kMissingCodecState;
+  return vq->unpack(shape, payload, out);
+}
+
+}  // namespace volstream::codec
