@@ -9,6 +9,7 @@ set(VS_RENDER_SHADERS
   ${CMAKE_CURRENT_SOURCE_DIR}/src/shaders/raycast.glsl
   ${CMAKE_CURRENT_SOURCE_DIR}/src/shaders/raycast.frag.glsl
   ${CMAKE_CURRENT_SOURCE_DIR}/src/shaders/raycast.comp.glsl
+  ${CMAKE_CURRENT_SOURCE_DIR}/src/shaders/vq_decode.comp.glsl
 )
 set(VS_RENDER_TF_PRESETS
   ${PROJECT_SOURCE_DIR}/config/tf/bone.json
@@ -53,6 +54,7 @@ add_library(volstream_render
   src/render_settings.cpp
   src/renderer.cpp
   src/transfer_function.cpp
+  src/vq_gpu_decoder.cpp
   ${_vs_shaders_cpp}
   ${_vs_presets_cpp}
 )

@@ -34,7 +34,7 @@ std::string FrameStats::toString() const {
       "frame {}: {:.1f} ms (select {:.2f}, page {:.2f}, classify {:.2f}, cast {:.2f}, read-back "
       "{:.2f}), drawn{} ({} empty skipped), uploaded {} bricks / {:.2f} MiB, hit rate {:.3f}, "
       "completeness {:.3f} ({}/{}, {} pending), samples/ray {:.1f}, resident {}/{}, evictions {}, "
-      "classified {}, load errors {}{}{}{}{}{}",
+      "classified {}, load errors {}{}{}{}{}{}{}",
       frame, ms, selectMs, pageMs, classifyMs, castMs, readbackMs, levels, emptyNodes, uploads,
       double(bytesUploaded) / (1024.0 * 1024.0), cacheHitRate, completeness, bricksResident,
       bricksWanted, pendingBricks, samplesPerRay, residentSlots, slotCount, evictions,
@@ -45,7 +45,11 @@ std::string FrameStats::toString() const {
       preintegrationTablesBuilt > 0 ? fmt::format(", pre-integration tables built {} ({:.1f} ms)",
                                                   preintegrationTablesBuilt, preintegrationMs)
                                     : "",
-      adaptiveSummary());
+      adaptiveSummary(),
+      gpuDecodes + vqCpuFallbacks > 0
+          ? fmt::format(", GPU-decoded {} ({} from the pool, {:.2f} ms), CPU-decoded vq {}",
+                        gpuDecodes, poolHits, gpuDecodeMs, vqCpuFallbacks)
+          : "");
 }
 
 std::string FrameStats::adaptiveSummary() const {
@@ -324,6 +328,8 @@ struct FrameRenderer::Impl {
       if (const auto slot = pages.acquire(pageKey(node.key))) {
         d.source = node.key;
         d.slot = *slot;
+        // Its compressed form stays as recently used as its decoded one.
+        if (atlas().pool) atlas().pool->pages().touch(pageKey(node.key));
       } else {
         missing.push_back(draws.size());
       }
@@ -819,6 +825,7 @@ struct FrameRenderer::Impl {
     // after it.
     Atlas& a = atlas();
     a.pageTable.beginFrame();
+    if (a.pool) a.pool->pages().beginFrame();
     const PageTableCounters before = a.pageTable.counters();
     FrameStats stats;
     stats.frame = frame;

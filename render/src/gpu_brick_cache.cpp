@@ -12,6 +12,7 @@
 #include <spdlog/spdlog.h>
 
 #include <volstream/codec/check.h>
+#include <volstream/codec/vq.h>
 #include <volstream/render/brick_gradients.h>
 #include <volstream/render/errc.h>
 
@@ -119,13 +120,37 @@ StoreId GpuBrickCache::Impl::addStore(std::shared_ptr<const brickstore::Store> s
     if (stores[id]->store == store) return StoreId(id);
   const auto& layout = store->layout();
   const AtlasShape shape{store->header().type, layout.storedEdge(), layout.brickSize()};
+  // Deferred filtering: a store with vq bricks that the GPU decodes exactly.
+  const codec::Codec* vqCodec = nullptr;
+  std::uint8_t vqCodecId = 0;
+  std::optional<codec::VqCodebooks> vqBooks;
+  if (const auto* vqEntry = codecs.find("vq");
+      vqEntry && !store->codecState(vqEntry->numericId).empty()) {
+    vqCodecId = vqEntry->numericId;
+    vqCodec = store->decoder(vqCodecId, codecs);
+    if (vqCodec) vqBooks = codec::vqCodebooks(*vqCodec);
+  }
+  const bool wantsPool = options.gpuVqDecode.value_or(true) && vqBooks &&
+                         detail::gpuDecodable(shape.type) && !options.precomputedGradients;
+  const std::size_t poolSlotBytes =
+      wantsPool ? detail::kPoolSlotHeaderBytes +
+                      codec::vqBodyLayout(store->brickShape(), *vqBooks).bodySize
+                : 0;
+  std::unique_ptr<detail::VqCodebookBuffer> books;
+  if (wantsPool) books = std::make_unique<detail::VqCodebookBuffer>(*vqBooks);
   auto found = std::find_if(atlases.begin(), atlases.end(),
                             [&](const auto& a) { return a->shape == shape; });
   std::size_t atlasIndex = std::size_t(found - atlases.begin());
+  const bool existingAtlas = found != atlases.end();
   if (found == atlases.end()) {
     // A new shape: every shape gets an equal share of the budget. Check all
     // shares before changing anything.
     std::unique_ptr<Atlas> fresh = describeAtlas(shape, options);
+    if (books) {
+      fresh->poolWanted = true;
+      fresh->poolSlotBytes = poolSlotBytes;
+      fresh->poolCodebookBytes = books->bytes();
+    }
     const std::uint64_t share = options.gpuBudgetBytes / (atlases.size() + 1);
     if (share < fresh->slotBytes)
       throw Error(Errc::kInvalidArgument,
@@ -155,8 +180,24 @@ StoreId GpuBrickCache::Impl::addStore(std::shared_ptr<const brickstore::Store> s
     atlasIndex = atlases.size() - 1;
     ensurePbo();  // large enough for the new shape's uploads
   }
+  if (existingAtlas && books) {
+    // An atlas that exists: its pool (decided by its first store) takes this
+    // store's bricks if they fit its slots, and is re-created to count the
+    // codebooks (its bricks load again on demand).
+    Atlas& a = *atlases[atlasIndex];
+    if (a.poolWanted && poolSlotBytes <= a.poolSlotBytes) {
+      a.poolCodebookBytes += books->bytes();
+      allocatePool(a);
+    }
+    if (!a.pool || poolSlotBytes > a.poolSlotBytes) books.reset();
+  }
+  if (books && !atlases[atlasIndex]->pool) books.reset();  // the share held no pool
   auto entry = std::make_unique<StoreEntry>();
   entry->store = store;
+  entry->vqCodec = vqCodec;
+  entry->vqCodecId = vqCodecId;
+  entry->vqBooks = std::move(books);
+  if (entry->vqBooks) entry->vqLayout = codec::vqBodyLayout(store->brickShape(), *vqBooks);
   entry->selector = std::make_unique<LodSelector>(*store);
   entry->shape = shape;
   entry->atlas = atlasIndex;
@@ -211,6 +252,18 @@ bool glCanHold3d(const detail::TexelFormat& texel, std::uint64_t w, std::uint64_
 
 void GpuBrickCache::Impl::allocateAtlas(Atlas& atlas, std::uint64_t budget) {
   const std::uint32_t edge = atlas.shape.edge;
+  atlas.poolBudget = 0;
+  if (atlas.poolWanted) {
+    // Deferred filtering: the pool's part of the share, when both parts hold
+    // at least one brick (else the atlas gets the whole share).
+    const double fraction = std::clamp(options.vqPoolFraction, 0.0, 1.0);
+    const auto poolBudget = std::uint64_t(double(budget) * fraction);
+    if (budget - poolBudget >= atlas.slotBytes &&
+        poolBudget >= atlas.poolCodebookBytes + atlas.poolSlotBytes) {
+      atlas.poolBudget = poolBudget;
+      budget -= poolBudget;
+    }
+  }
   const std::uint64_t budgetSlots = budget / atlas.slotBytes;
   VS_CHECK_GE(budgetSlots, 1u);
   const std::uint64_t perAxis =
@@ -274,9 +327,28 @@ void GpuBrickCache::Impl::allocateAtlas(Atlas& atlas, std::uint64_t budget) {
   spdlog::info("GPU brick atlas: {} slots ({}x{}x{}) of {}, {:.1f} MiB of a {:.1f} MiB share",
                slots, nx, ny, nz, describeShape(atlas.shape), double(atlas.bytes()) / 1048576.0,
                double(budget) / 1048576.0);
+  allocatePool(atlas);
+}
+
+void GpuBrickCache::Impl::allocatePool(Atlas& atlas) {
+  atlas.pool.reset();
+  if (!atlas.poolWanted || atlas.poolSlotBytes == 0 ||
+      atlas.poolBudget < atlas.poolCodebookBytes + atlas.poolSlotBytes)
+    return;
+  const std::uint64_t slots = std::min<std::uint64_t>(
+      (atlas.poolBudget - atlas.poolCodebookBytes) / atlas.poolSlotBytes, 1u << 30);
+  atlas.pool = std::make_unique<detail::CompressedPool>(atlas.poolSlotBytes, std::uint32_t(slots),
+                                                        atlas.subBlocks.count());
+  spdlog::info(
+      "GPU compressed pool (deferred filtering) of {}: {} slots of {} bytes + {:.1f} MiB "
+      "codebooks, {:.1f} MiB",
+      describeShape(atlas.shape), slots, atlas.poolSlotBytes,
+      double(atlas.poolCodebookBytes) / 1048576.0,
+      double(atlas.pool->bytes() + atlas.poolCodebookBytes) / 1048576.0);
 }
 
 void GpuBrickCache::Impl::releaseAtlas(Atlas& atlas) {
+  atlas.pool.reset();
   const GLuint textures[] = {atlas.texture, atlas.gradients};
   glDeleteTextures(2, textures);
   atlas.texture = atlas.gradients = 0;
@@ -396,18 +468,85 @@ void GpuBrickCache::Impl::uploadBrick(const StoreEntry& entry, Atlas& atlas, std
   }
   stats.uploadMs +=
       std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
-  subBlockRanges(voxels, header.type, edge, entry.store->layout().apron(), atlas.subBlocks,
-                 rangeScratch);
+  brickMetadata(entry, atlas, voxels);
   std::copy(rangeScratch.begin(), rangeScratch.end(),
             atlas.slotRanges.begin() + std::ptrdiff_t(slot) * atlas.subBlocks.count());
+  std::copy(variationScratch.begin(), variationScratch.end(),
+            atlas.slotVariation.begin() + std::ptrdiff_t(slot) * atlas.subBlocks.count());
+  atlas.slotUpload[slot] = ++uploadSerial;
+}
+
+void GpuBrickCache::Impl::brickMetadata(const StoreEntry& entry, const Atlas& atlas,
+                                        std::span<const std::byte> voxels) {
+  const auto& header = entry.store->header();
+  const std::uint32_t edge = atlas.shape.edge;
+  subBlockRanges(voxels, header.type, edge, entry.store->layout().apron(), atlas.subBlocks,
+                 rangeScratch);
   const double minSpacing = referenceStep(header);
   subBlockVariation(voxels, header.type, edge, entry.store->layout().apron(), atlas.subBlocks,
                     {minSpacing / header.spacing[0], minSpacing / header.spacing[1],
                      minSpacing / header.spacing[2]},
                     variationScratch);
+}
+
+std::optional<std::uint32_t> GpuBrickCache::Impl::enterPool(StoreEntry& entry, Atlas& atlas,
+                                                            const PageKey& page, bool empty,
+                                                            std::span<const std::byte> payload,
+                                                            std::span<const std::byte> voxels,
+                                                            FrameStats& stats) {
+  codec::VqBrickArrays arrays;
+  if (empty) {
+    // An empty brick (constant at the background, an integer here) as vq
+    // arrays: mean 0 * step over base = background, entry 0 (zeros) of both
+    // codebooks, range [background, background]: exactly the background.
+    const auto background = float(entry.store->header().background);
+    arrays.layout = entry.vqLayout;
+    arrays.base = arrays.lo = arrays.hi = background;
+    zeroBody.resize(entry.vqLayout.bodySize);
+    arrays.body = zeroBody;
+  } else if (codec::vqUnpack(*entry.vqCodec, entry.store->brickShape(), payload, arrays) ||
+             arrays.runCount != 0 ||
+             detail::kPoolSlotHeaderBytes + arrays.body.size() > atlas.pool->slotBytes()) {
+    // The payload decoded on the CPU already, so it unpacks; NaN/Inf runs
+    // (f32) are not the GPU decoder's.
+    ++vqCpuFallbacks;
+    ++stats.vqCpuFallbacks;
+    return std::nullopt;
+  }
+  const auto insertion = atlas.pool->pages().insert(page);
+  if (!insertion) return std::nullopt;  // every pool slot pinned by this frame
+  const auto start = std::chrono::steady_clock::now();
+  const std::size_t bytes = atlas.pool->upload(insertion->slot, arrays);
+  stats.uploadMs +=
+      std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+  stats.bytesUploaded += bytes;
+  ++stats.poolUploads;
+  ++poolUploads;
+  poolUploadBytes += bytes;
+  brickMetadata(entry, atlas, voxels);
+  std::copy(rangeScratch.begin(), rangeScratch.end(), atlas.pool->ranges(insertion->slot));
   std::copy(variationScratch.begin(), variationScratch.end(),
-            atlas.slotVariation.begin() + std::ptrdiff_t(slot) * atlas.subBlocks.count());
+            atlas.pool->variation(insertion->slot));
+  return insertion->slot;
+}
+
+void GpuBrickCache::Impl::decodeFromPool(const StoreEntry& entry, Atlas& atlas,
+                                         std::uint32_t poolSlot, std::uint32_t slot,
+                                         FrameStats& stats) {
+  const auto start = std::chrono::steady_clock::now();
+  const std::uint32_t edge = atlas.shape.edge;
+  vqDecoder.decode(atlas.shape.type, *atlas.pool, poolSlot, *entry.vqBooks, atlas.texture,
+                   atlas.slotOrigin(slot), {edge, edge, edge});
+  const std::size_t n = atlas.subBlocks.count();
+  std::copy_n(atlas.pool->ranges(poolSlot), n,
+              atlas.slotRanges.begin() + std::ptrdiff_t(slot) * std::ptrdiff_t(n));
+  std::copy_n(atlas.pool->variation(poolSlot), n,
+              atlas.slotVariation.begin() + std::ptrdiff_t(slot) * std::ptrdiff_t(n));
   atlas.slotUpload[slot] = ++uploadSerial;
+  ++gpuDecodes;
+  ++stats.gpuDecodes;
+  stats.gpuDecodeMs +=
+      std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
 }
 
 void GpuBrickCache::Impl::waitForPbo() {
@@ -439,6 +578,19 @@ std::optional<std::uint32_t> GpuBrickCache::Impl::load(StoreId id, const BrickKe
   Atlas& atlas = *atlases[entry.atlas];
   const PageKey page{id, key};
   if (entry.failed.count(key)) return std::nullopt;  // waiting for its retry
+  // Deferred filtering (ch. 52): a brick whose compressed form is in the pool
+  // is decoded from it on the GPU, without a read or an upload.
+  const bool pooled = entry.usesPool() && atlas.pool != nullptr;
+  if (pooled) {
+    if (const auto poolSlot = atlas.pool->pages().acquire(page)) {
+      const auto insertion = atlas.pageTable.insert(page);
+      if (!insertion) return std::nullopt;
+      ++poolHits;
+      ++stats.poolHits;
+      decodeFromPool(entry, atlas, *poolSlot, insertion->slot, stats);
+      return insertion->slot;
+    }
+  }
   const bool retry = entry.failed.failedBefore(key);
   if (retry) {
     // A CPU cache's prefetch skips a brick whose last load failed; only
@@ -446,16 +598,41 @@ std::optional<std::uint32_t> GpuBrickCache::Impl::load(StoreId id, const BrickKe
     ++entry.loadRetries;
     wait = true;
   }
+  const brickstore::BrickInfo* info = entry.store->find(key);
+  // Empty bricks go through the pool too (slices and views without empty-space
+  // culling draw them): as constant vq arrays, without a payload.
+  const bool emptyBrick = pooled && info && info->empty();
+  const bool vqBrick = pooled && info && (emptyBrick || info->codecId == entry.vqCodecId);
+  // The compressed form of a vq brick into the pool, then decoded from there
+  // into `slot`; false when it must be uploaded decoded instead.
+  auto throughPool = [&](std::uint32_t slot, std::span<const std::byte> voxels) {
+    const auto poolSlot = enterPool(entry, atlas, page, emptyBrick, payloadScratch, voxels, stats);
+    if (!poolSlot) return false;
+    decodeFromPool(entry, atlas, *poolSlot, slot, stats);
+    return true;
+  };
   if (!entry.cpuCache) {
     const auto insertion = atlas.pageTable.insert(page);
     if (!insertion) return std::nullopt;
     const std::span<std::byte> voxels{scratch.data(), entry.store->brickShape().byteSize()};
-    if (const std::error_code ec = entry.store->readBrick(key, codecs, voxels)) {
+    ++bricksRead;
+    ++stats.bricksRead;
+    std::error_code ec;
+    if (vqBrick && !emptyBrick) {
+      // One read: the payload is decoded on the CPU for the slot's sub-block
+      // ranges (and as the fallback) and its arrays go to the pool.
+      ec = entry.store->readPayload(key, payloadScratch);
+      if (!ec) ec = entry.vqCodec->decode(entry.store->brickShape(), payloadScratch, voxels);
+    } else {
+      ec = entry.store->readBrick(key, codecs, voxels);
+    }
+    if (ec) {
       atlas.pageTable.erase(page);
       markFailed(entry, key, ec, stats);
       return std::nullopt;
     }
     if (retry) entry.failed.erase(key);
+    if (vqBrick && throughPool(insertion->slot, voxels)) return insertion->slot;
     uploadBrick(entry, atlas, insertion->slot, voxels, stats);
     stats.bytesUploaded += atlas.uploadUnitBytes;
     return insertion->slot;
@@ -477,6 +654,14 @@ std::optional<std::uint32_t> GpuBrickCache::Impl::load(StoreId id, const BrickKe
   }
   const auto insertion = atlas.pageTable.insert(page);
   if (!insertion) return std::nullopt;
+  ++bricksRead;
+  ++stats.bricksRead;
+  // The CPU cache holds decoded bricks: the pool's arrays need the payload
+  // too, one more (small) read on this thread; if it fails, the decoded brick
+  // is uploaded as it is.
+  if (vqBrick && (emptyBrick || !entry.store->readPayload(key, payloadScratch)) &&
+      throughPool(insertion->slot, brick.voxels()))
+    return insertion->slot;
   uploadBrick(entry, atlas, insertion->slot, brick.voxels(), stats);
   stats.bytesUploaded += atlas.uploadUnitBytes;
   return insertion->slot;
@@ -525,6 +710,26 @@ GpuCacheCounters GpuBrickCache::counters() const {
     c.atlasBytes += atlas->bytes();
   }
   c.atlases = std::uint32_t(impl_->atlases.size());
+  for (const auto& atlas : impl_->atlases) {
+    std::uint64_t resident = atlas->pageTable.counters().resident;
+    if (atlas->pool) {
+      const PageTable& pool = atlas->pool->pages();
+      c.poolBytes += atlas->pool->bytes() + atlas->poolCodebookBytes;
+      c.poolSlots += pool.slotCount();
+      c.poolResident += pool.counters().resident;
+      // Distinct bricks: those in the pool, and decoded ones that are not.
+      resident = pool.counters().resident;
+      for (std::uint32_t s = 0; s < atlas->pageTable.slotCount(); ++s)
+        if (const auto& key = atlas->pageTable.keyAt(s); key && !pool.find(*key)) ++resident;
+    }
+    c.gpuResidentBricks += resident;
+  }
+  c.gpuDecodes = impl_->gpuDecodes;
+  c.poolHits = impl_->poolHits;
+  c.poolUploads = impl_->poolUploads;
+  c.poolUploadBytes = impl_->poolUploadBytes;
+  c.vqCpuFallbacks = impl_->vqCpuFallbacks;
+  c.bricksRead = impl_->bricksRead;
   for (const auto& entry : impl_->stores) {
     if (!entry->cpuCache) continue;
     const brickstore::BrickCacheCounters b = entry->cpuCache->counters();
@@ -565,6 +770,41 @@ const brickstore::BrickCache* GpuBrickCache::cpuCache(StoreId id) const {
 
 const GpuCacheOptions& GpuBrickCache::options() const {
   return impl_->options;
+}
+
+bool GpuBrickCache::gpuVqDecode(StoreId id) const {
+  const StoreEntry& entry = impl_->storeEntry(id);
+  return entry.usesPool() && impl_->atlases[entry.atlas]->pool != nullptr;
+}
+
+std::optional<std::vector<std::byte>> GpuBrickCache::readBackSlot(StoreId id,
+                                                                  const BrickKey& key) const {
+  const StoreEntry& entry = impl_->storeEntry(id);
+  const Atlas& atlas = *impl_->atlases[entry.atlas];
+  const auto slot = atlas.pageTable.find(PageKey{id, key});
+  if (!slot) return std::nullopt;
+  const std::uint32_t edge = atlas.shape.edge;
+  const auto o = atlas.slotOrigin(*slot);
+  const std::size_t bytes = entry.store->brickShape().byteSize();
+  std::vector<std::byte> out(bytes);
+  if (atlas.packedGradients) {
+    // R of RGBA8 texels is the voxel.
+    std::vector<std::byte> texels(4 * bytes);
+    glGetTextureSubImage(atlas.texture, 0, GLint(o[0]), GLint(o[1]), GLint(o[2]), GLsizei(edge),
+                         GLsizei(edge), GLsizei(edge), GL_RGBA, GL_UNSIGNED_BYTE,
+                         GLsizei(texels.size()), texels.data());
+    for (std::size_t i = 0; i < bytes; ++i) out[i] = texels[4 * i];
+    return out;
+  }
+  if (atlas.texel.gpuBytes != codec::bytesPerVoxel(atlas.shape.type)) return std::nullopt;  // R16F
+  GLint packAlignment = 4;
+  glGetIntegerv(GL_PACK_ALIGNMENT, &packAlignment);
+  glPixelStorei(GL_PACK_ALIGNMENT, 1);
+  glGetTextureSubImage(atlas.texture, 0, GLint(o[0]), GLint(o[1]), GLint(o[2]), GLsizei(edge),
+                       GLsizei(edge), GLsizei(edge), atlas.texel.format, atlas.texel.type,
+                       GLsizei(out.size()), out.data());
+  glPixelStorei(GL_PACK_ALIGNMENT, packAlignment);
+  return out;
 }
 
 }  // namespace volstream::render

@@ -30,6 +30,8 @@
 #include <volstream/render/page_table.h>
 #include <volstream/render/render_settings.h>
 
+#include "vq_gpu_decoder.h"
+
 namespace volstream::render {
 
 namespace detail {
@@ -73,6 +75,15 @@ struct Atlas {
   // Changes when the atlas is re-created (a budget re-partition): per-slot
   // state of the views is stale then.
   std::uint64_t epoch = 0;
+  // Deferred filtering: the compressed pool of this atlas's vq stores (null
+  // when none of them decodes on the GPU, or the share is too small), decided
+  // by the atlas's first store. poolSlotBytes: header + that store's body;
+  // poolCodebookBytes: the codebooks of the stores using the pool, which the
+  // pool's budget (poolBudget) holds besides its slots.
+  bool poolWanted = false;
+  std::size_t poolSlotBytes = 0;
+  std::uint64_t poolCodebookBytes = 0, poolBudget = 0;
+  std::unique_ptr<CompressedPool> pool;
 
   std::uint64_t bytes() const { return std::uint64_t(pageTable.slotCount()) * slotBytes; }
   std::array<std::uint32_t, 3> slotOrigin(std::uint32_t slot) const {
@@ -134,6 +145,13 @@ struct StoreEntry {
   std::uint64_t totalLoadErrors = 0;
   std::uint64_t loadRetries = 0;                     // loads of bricks that had failed before
   std::unique_ptr<brickstore::BrickCache> cpuCache;  // decoded bricks between store and GPU
+  // Deferred filtering: the store's vq decoder and numeric id, and its
+  // codebooks on the GPU when its bricks go through the atlas's pool.
+  const codec::Codec* vqCodec = nullptr;
+  std::uint8_t vqCodecId = 0;
+  std::unique_ptr<VqCodebookBuffer> vqBooks;
+  codec::VqBodyLayout vqLayout;  // of every vq brick of the store
+  bool usesPool() const { return vqBooks != nullptr; }
 };
 
 }  // namespace detail
@@ -167,6 +185,11 @@ struct GpuBrickCache::Impl {
   std::vector<std::byte> packScratch;        // RGBA8 value + gradient texels of one brick
   std::vector<std::pair<float, float>> rangeScratch;
   std::vector<float> variationScratch;
+  std::vector<std::byte> payloadScratch;  // one compressed brick (the pool's path)
+  detail::VqGpuDecoder vqDecoder;
+  // Deferred filtering counters (GpuCacheCounters).
+  std::uint64_t gpuDecodes = 0, poolHits = 0, poolUploads = 0, poolUploadBytes = 0;
+  std::uint64_t vqCpuFallbacks = 0, bricksRead = 0;
 
   std::mutex arrivedMutex;
   std::function<void()> arrived;  // setBrickArrivedCallback
@@ -182,6 +205,9 @@ struct GpuBrickCache::Impl {
   // geometry is already set). Throws nothing; the budget was checked.
   void allocateAtlas(detail::Atlas& atlas, std::uint64_t budget);
   void releaseAtlas(detail::Atlas& atlas);
+  // (Re-)creates `atlas`'s compressed pool for atlas.poolBudget minus its
+  // codebooks; none when that holds no slot.
+  void allocatePool(detail::Atlas& atlas);
   void ensurePbo();
   void resplitCpuBudget();
 
@@ -200,6 +226,22 @@ struct GpuBrickCache::Impl {
                                     bool wait);
   void uploadBrick(const detail::StoreEntry& entry, detail::Atlas& atlas, std::uint32_t slot,
                    std::span<const std::byte> voxels, FrameStats& stats);
+  // Sub-block ranges and variation of a decoded brick into rangeScratch and
+  // variationScratch (what a slot keeps beside its texels).
+  void brickMetadata(const detail::StoreEntry& entry, const detail::Atlas& atlas,
+                     std::span<const std::byte> voxels);
+  // Deferred filtering: puts the compressed form of `page` (its checked vq
+  // `payload`, or none for an empty brick, and its decoded `voxels`) into the
+  // atlas's pool; the pool slot, or nullopt when the brick must be uploaded
+  // decoded instead (counted).
+  std::optional<std::uint32_t> enterPool(detail::StoreEntry& entry, detail::Atlas& atlas,
+                                         const PageKey& page, bool empty,
+                                         std::span<const std::byte> payload,
+                                         std::span<const std::byte> voxels, FrameStats& stats);
+  std::vector<std::byte> zeroBody;  // the body of an empty brick: every index and mean 0
+  // Decodes pool slot `poolSlot` into atlas slot `slot` on the GPU.
+  void decodeFromPool(const detail::StoreEntry& entry, detail::Atlas& atlas, std::uint32_t poolSlot,
+                      std::uint32_t slot, FrameStats& stats);
   void markFailed(detail::StoreEntry& entry, const brickstore::BrickKey& key, std::error_code ec,
                   FrameStats& stats);
   // Fences this frame's uploads from the PBO ring (the next frame's first

@@ -11,6 +11,8 @@ GpuCacheOptions RendererOptions::cacheOptions() const {
   o.precomputedGradients = precomputedGradients;
   o.cpuCacheBytes = cpuCacheBytes;
   o.loaderThreads = loaderThreads;
+  o.gpuVqDecode = gpuVqDecode;
+  o.vqPoolFraction = vqPoolFraction;
   return o;
 }
 

@@ -117,6 +117,15 @@ struct FrameStats {
   std::uint32_t holes = 0;  ///< wanted nodes with no resident brick at any level (root unreadable)
   std::uint32_t requested = 0;  ///< bricks handed to the CPU cache's loaders (0 without one)
   double uploadMs = 0;          ///< of pageMs: time in texture uploads (PBO copies included)
+  /// Deferred filtering (GpuCacheOptions::gpuVqDecode): bricks decoded on the
+  /// GPU into their slots this frame, of those the ones decoded from the pool
+  /// without a read, compressed bricks uploaded into the pool, vq bricks the
+  /// GPU could not decode (uploaded decoded), bricks read from the store or a
+  /// CPU cache, and the time of the decodes (of pageMs: CPU time issuing
+  /// them, which on llvmpipe includes running them).
+  std::uint32_t gpuDecodes = 0, poolHits = 0, poolUploads = 0, vqCpuFallbacks = 0;
+  std::uint32_t bricksRead = 0;
+  double gpuDecodeMs = 0;
   /// Of classifyMs: pre-integration tables built this frame, and their time.
   std::uint32_t preintegrationTablesBuilt = 0;
   double preintegrationMs = 0;

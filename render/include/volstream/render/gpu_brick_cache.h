@@ -13,6 +13,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include <volstream/brickstore/brick_cache.h>
 #include <volstream/brickstore/store.h>
@@ -57,6 +58,20 @@ struct GpuCacheOptions {
   std::uint64_t cpuCacheBytes = 0;
   /// Loader threads of each store's CPU cache.
   int loaderThreads = 2;
+  /// Deferred filtering of VQ bricks (course notes ch. 52): the atlas of a
+  /// store with vq bricks gives vqPoolFraction of its budget share to a
+  /// compressed pool on the GPU (the store's codebooks and, per brick, its
+  /// entropy-decoded index and mean arrays); a brick whose compressed form is
+  /// in the pool is decoded into its atlas slot by a compute shader, without
+  /// reading the store or uploading its voxels. A brick enters the pool when
+  /// it is first read (its compressed arrays are uploaded, then decoded on the
+  /// GPU). nullopt: on for u8, u16 and i16 stores with vq bricks. Off (or
+  /// f32, pre-computed gradients, bricks with NaN/Inf runs): vq bricks are
+  /// decoded on the CPU and uploaded decoded.
+  std::optional<bool> gpuVqDecode;
+  /// Share of a pooled atlas's budget that its compressed pool gets (the rest
+  /// holds decoded slots); 0 < fraction < 1.
+  double vqPoolFraction = 0.25;
 };
 
 /// Identifies a store registered with a GpuBrickCache (dense, from 0).
@@ -67,6 +82,18 @@ struct GpuCacheCounters {
   std::uint64_t residentSlots = 0, slotCount = 0;                  ///< all atlases, now
   std::uint64_t atlasBytes = 0;                                    ///< all atlases
   std::uint32_t atlases = 0;                                       ///< atlases of distinct shapes
+  /// Deferred filtering (GpuCacheOptions::gpuVqDecode), all atlases: pool
+  /// bytes (slots and codebooks, within the budget), its slots, the bricks in
+  /// it, distinct bricks resident on the GPU in either form, and since the
+  /// cache was made: bricks decoded on the GPU (from the pool), of those the
+  /// ones that found their compressed form already in the pool (no read, no
+  /// upload), compressed bricks uploaded into the pool and their bytes, and
+  /// vq bricks the GPU could not decode (decoded on the CPU and uploaded).
+  std::uint64_t poolBytes = 0, poolSlots = 0, poolResident = 0, gpuResidentBricks = 0;
+  std::uint64_t gpuDecodes = 0, poolHits = 0, poolUploads = 0, poolUploadBytes = 0;
+  std::uint64_t vqCpuFallbacks = 0;
+  /// Bricks load() read from the store or took from a CPU cache, ever.
+  std::uint64_t bricksRead = 0;
   /// The CPU caches' counters, summed over the stores (zero without CPU caches).
   brickstore::BrickCacheCounters cpu;
   /// "atlases 1, resident 12/64 slots (1.2 MiB), hits 40 misses 3 uploads 15 evictions 0; cpu ...".
@@ -126,6 +153,14 @@ class GpuBrickCache {
   /// (cpuCacheBytes == 0). Thread-safe object.
   const brickstore::BrickCache* cpuCache(StoreId id) const;
   const GpuCacheOptions& options() const;
+  /// Whether bricks of `id` are decoded on the GPU from a compressed pool.
+  bool gpuVqDecode(StoreId id) const;
+  /// The voxels of `key`'s atlas slot read back from the GPU
+  /// (glGetTextureSubImage; brickShape().byteSize() bytes as the store's
+  /// decoder writes them, so tests and diagnostics can compare the two);
+  /// nullopt when the brick is not resident. Waits for the GPU.
+  std::optional<std::vector<std::byte>> readBackSlot(StoreId id,
+                                                     const brickstore::BrickKey& key) const;
 
   struct Impl;  // render/src/gpu_brick_cache_impl.h, used by FrameRenderer
 

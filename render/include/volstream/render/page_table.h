@@ -70,6 +70,8 @@ class PageTable {
   /// The slot of `key` if resident; changes nothing.
   std::optional<std::uint32_t> find(const PageKey& key) const;
   bool pinned(const PageKey& key) const;
+  /// The brick in `slot` (< slotCount()), if any.
+  const std::optional<PageKey>& keyAt(std::uint32_t slot) const { return slots_.at(slot).key; }
 
   struct Insertion {
     std::uint32_t slot = 0;

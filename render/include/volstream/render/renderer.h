@@ -61,6 +61,10 @@ struct RendererOptions {
   /// root when nothing at all is resident): the nearest resident ancestor
   /// stands in and completeness reports the rest.
   bool waitForBricks = true;
+  /// Deferred filtering of VQ bricks: GpuCacheOptions::gpuVqDecode (nullopt:
+  /// on for u8/u16/i16 vq stores) and the compressed pool's budget share.
+  std::optional<bool> gpuVqDecode;
+  double vqPoolFraction = GpuCacheOptions{}.vqPoolFraction;
 
   /// The two halves these options configure.
   GpuCacheOptions cacheOptions() const;
