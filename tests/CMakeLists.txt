@@ -122,6 +122,7 @@ if(VS_BUILD_TESTS)
         render/renderer_test.cpp
         render/sampling_test.cpp
         render/transfer_function_test.cpp
+        render/vq_gpu_decode_test.cpp
       LIBS volstream::render volstream::brickstore volstream::codec OpenGL::OpenGL)
     # Private headers of render (shader building) are tested directly.
     target_include_directories(render_tests PRIVATE ${PROJECT_SOURCE_DIR}/render/src)
