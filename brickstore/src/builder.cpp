@@ -139,7 +139,8 @@ class SlabReader {
  public:
   SlabReader(VolumeSource& source, std::uint64_t slabSlices)
       : source_(source), slabSlices_(slabSlices) {
-    for (auto& b : slabs_) b.resize(slabSlices * source.desc().sliceBytes());
+    // Uninitialised: readSlab writes every byte before it is read.
+    for (auto& b : slabs_) b.reset(new std::byte[slabSlices * source.desc().sliceBytes()]);
     start(0);
   }
   ~SlabReader() {
@@ -156,10 +157,10 @@ class SlabReader {
     pending_.get();
     const VolumeDesc& desc = source_.desc();
     const std::uint64_t count = std::min(slabSlices_, desc.dims.z - z0);
-    const std::vector<std::byte>& slab = slabs_[current_];
+    const std::byte* slab = slabs_[current_].get();
     current_ ^= 1;
     start(z0 + count);
-    return std::span(slab.data(), count * desc.sliceBytes());
+    return std::span(slab, count * desc.sliceBytes());
   }
 
  private:
@@ -168,15 +169,15 @@ class SlabReader {
     const VolumeDesc& desc = source_.desc();
     if (z0 >= desc.dims.z) return;
     const std::uint64_t count = std::min(slabSlices_, desc.dims.z - z0);
-    std::vector<std::byte>& slab = slabs_[current_];
-    pending_ = std::async(std::launch::async, [this, z0, count, &slab] {
-      source_.readSlab(z0, count, std::span(slab.data(), count * source_.desc().sliceBytes()));
+    std::byte* slab = slabs_[current_].get();
+    pending_ = std::async(std::launch::async, [this, z0, count, slab] {
+      source_.readSlab(z0, count, std::span(slab, count * source_.desc().sliceBytes()));
     });
   }
 
   VolumeSource& source_;
   std::uint64_t slabSlices_;
-  std::array<std::vector<std::byte>, 2> slabs_;
+  std::array<std::unique_ptr<std::byte[]>, 2> slabs_;
   std::size_t current_ = 0;
   std::uint64_t nextZ_ = 0;
   std::future<void> pending_;
@@ -575,7 +576,11 @@ class Builder {
     const std::int64_t B = layout_.brickSize(), A = layout_.apron();
     const std::uint32_t n = layout_.storedEdge();
     const codec::BrickShape shape{codec::VoxelType(typeOf()), n, n, n};
-    std::vector<std::byte> bytes(shape.byteSize());
+    // Every stored voxel is written below: a per-thread scratch brick saves an
+    // allocation and a zero-fill per brick.
+    thread_local std::vector<std::byte> scratch;
+    if (scratch.size() != shape.byteSize()) scratch.resize(shape.byteSize());
+    const std::span<std::byte> bytes(scratch);
     T* out = reinterpret_cast<T*>(bytes.data());
     auto clampTo = [](std::int64_t v, std::uint64_t size) {
       return std::uint64_t(std::clamp<std::int64_t>(v, 0, std::int64_t(size) - 1));
@@ -606,34 +611,54 @@ class Builder {
     // Range over every stored voxel (what a sampler may touch), mean over the
     // interior voxels inside the volume.
     const std::size_t count = shape.voxelCount();
+    T lo = std::numeric_limits<T>::max(), hi = std::numeric_limits<T>::lowest();
+    auto findRange = [&] {
+      for (std::size_t i = 0; i < count; ++i) {
+        if (!isFiniteValue(out[i])) continue;
+        lo = std::min(lo, out[i]);
+        hi = std::max(hi, out[i]);
+      }
+    };
     bool allBackground = true;
-    for (std::size_t i = 0; i < count; ++i)
-      allBackground &= std::memcmp(&out[i], &background_, sizeof(T)) == 0;
+    if constexpr (std::is_floating_point_v<T>) {
+      for (std::size_t i = 0; i < count; ++i)
+        allBackground &= std::memcmp(&out[i], &background_, sizeof(T)) == 0;
+      if (!allBackground) findRange();
+    } else {
+      // Integers: every voxel equals the background exactly when the range
+      // is that one value.
+      findRange();
+      allBackground = lo == hi && lo == background_;
+    }
     if (allBackground) {
       info.codecId = kEmptyCodecId;
       info.min = info.max = info.mean = float(background_);
       return r;
     }
-    T lo = std::numeric_limits<T>::max(), hi = std::numeric_limits<T>::lowest();
-    for (std::size_t i = 0; i < count; ++i) {
-      if (!isFiniteValue(out[i])) continue;
-      lo = std::min(lo, out[i]);
-      hi = std::max(hi, out[i]);
-    }
     const bool anyFinite = lo <= hi;
     double sum = 0;
     std::uint64_t finite = 0;
     const VoxelBox interior = layout_.interiorBox(key);
+    const std::uint64_t width = interior.hi[0] - interior.lo[0];
     for (std::uint64_t z = interior.lo[2]; z < interior.hi[2]; ++z)
       for (std::uint64_t y = interior.lo[1]; y < interior.hi[1]; ++y) {
         const T* src = out + ((z - interior.lo[2] + A) * n + (y - interior.lo[1] + A)) * n + A;
-        double rowSum = 0;
-        for (std::uint64_t x = 0; x < interior.hi[0] - interior.lo[0]; ++x)
-          if (isFiniteValue(src[x])) {
-            rowSum += double(src[x]);
-            ++finite;
-          }
-        sum += rowSum;
+        if constexpr (std::is_floating_point_v<T>) {
+          double rowSum = 0;
+          for (std::uint64_t x = 0; x < width; ++x)
+            if (isFiniteValue(src[x])) {
+              rowSum += double(src[x]);
+              ++finite;
+            }
+          sum += rowSum;
+        } else {
+          // The double sums of integers below 2^53 are exact: an integer sum
+          // gives the same value.
+          std::int64_t rowSum = 0;
+          for (std::uint64_t x = 0; x < width; ++x) rowSum += src[x];
+          sum += double(rowSum);
+          finite += width;
+        }
       }
     info.min = anyFinite ? float(lo) : 0.f;
     info.max = anyFinite ? float(hi) : 0.f;
@@ -663,7 +688,7 @@ class Builder {
 
   // Level 0 of a lossy codec: error of the decoded interior against the input.
   void measureCodecError(const BrickKey& key, const codec::Codec& codec,
-                         const codec::BrickShape& shape, const std::vector<std::byte>& original,
+                         const codec::BrickShape& shape, std::span<const std::byte> original,
                          BrickResult& r) const {
     std::vector<std::byte> decoded(shape.byteSize());
     if (auto ec = codec.decode(shape, r.payload, decoded))
