@@ -13,6 +13,10 @@ if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE RelWithDebInfo CACHE STRING "Build type" FORCE)
 endif()
 
+# Shared libraries: the formats module (brickstore/format_module.h), loaded with
+# dlopen, must share one copy of brickstore and codec with the program.
+set(BUILD_SHARED_LIBS ON)
+
 list(APPEND CMAKE_MODULE_PATH "${CMAKE_CURRENT_SOURCE_DIR}/cmake")
 include(VolstreamWarnings)
 include(VolstreamDependencies)

@@ -42,7 +42,8 @@ vs_require(CURL libcurl4-openssl-dev)
 
 if(VS_BUILD_SERVER)
   vs_require(Boost libboost-dev 1.74 CONFIG)
-  # Frame encoding (server): JPEG through libjpeg-turbo, PNG through libpng.
+  # Frame encoding (server): JPEG through libjpeg-turbo; PNG frames and image
+  # files (render) through libpng.
   pkg_check_modules(TURBOJPEG QUIET IMPORTED_TARGET libturbojpeg)
   if(NOT TURBOJPEG_FOUND)
     message(FATAL_ERROR "volstream: libturbojpeg not found: install the Debian package 'libturbojpeg0-dev'")

@@ -1,6 +1,7 @@
 # volstream::render — EGL context, GPU brick cache (atlas + page table), LOD
 # selection and culling, the GLSL ray caster, transfer functions and the CPU
-# reference renderer. Uses brickstore, codec, EGL/GL, spdlog, fmt, nlohmann_json.
+# reference renderer, PNG output. Uses brickstore, codec, EGL/GL, libpng, spdlog, fmt,
+# nlohmann_json; never OpenImageIO or OpenVDB.
 
 # Shaders and transfer-function presets are embedded at build time; each
 # generated source depends on every file it embeds and on the script.
@@ -49,6 +50,7 @@ add_library(volstream_render
   src/image.cpp
   src/lod_selection.cpp
   src/page_table.cpp
+  src/png.cpp
   src/preintegration.cpp
   src/reference_renderer.cpp
   src/render_settings.cpp
@@ -66,4 +68,4 @@ target_compile_definitions(volstream_render PRIVATE GL_GLEXT_PROTOTYPES=1)
 target_link_libraries(volstream_render
   PUBLIC volstream::brickstore volstream::codec
   PRIVATE volstream::options OpenGL::OpenGL OpenGL::EGL fmt::fmt spdlog::spdlog
-          nlohmann_json::nlohmann_json Threads::Threads)
+          nlohmann_json::nlohmann_json Threads::Threads PNG::PNG)

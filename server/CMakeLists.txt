@@ -17,7 +17,7 @@ target_compile_definitions(volstream_server PRIVATE VS_VERSION="${PROJECT_VERSIO
 target_link_libraries(volstream_server
   PUBLIC volstream::render volstream::brickstore volstream::protocol
   PRIVATE volstream::options Boost::headers Threads::Threads fmt::fmt spdlog::spdlog
-          PkgConfig::TURBOJPEG PNG::PNG)
+          PkgConfig::TURBOJPEG)
 
 add_executable(volstream
   app/main.cpp
@@ -31,8 +31,12 @@ add_executable(volstream
   app/command_bench.cpp
   app/bench_plot.cpp
 )
+# OpenImageIO and OpenVDB are not linked: the formats module is loaded when an
+# input or output needs it (brickstore/format_module.h), so `render` and
+# `serve` start without mapping them.
 target_link_libraries(volstream PRIVATE volstream::server volstream::render volstream::brickstore
                       volstream::options CLI11::CLI11 fmt::fmt nlohmann_json::nlohmann_json
-                      OpenImageIO::OpenImageIO spdlog::spdlog)
+                      spdlog::spdlog)
+add_dependencies(volstream volstream_formats)
 target_compile_definitions(volstream PRIVATE VS_VERSION="${PROJECT_VERSION}"
                            VS_WEB_ROOT="${PROJECT_SOURCE_DIR}/client/web")

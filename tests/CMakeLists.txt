@@ -71,7 +71,8 @@ if(VS_BUILD_TESTS)
       brickstore/volume_source_test.cpp
       brickstore/volume_stats_test.cpp
       brickstore/vq_store_test.cpp
-    LIBS volstream::brickstore OpenVDB::openvdb OpenImageIO::OpenImageIO ZLIB::ZLIB)
+    LIBS volstream::brickstore volstream::formats OpenVDB::openvdb OpenImageIO::OpenImageIO
+         ZLIB::ZLIB)
   # Private headers of brickstore (format parsers) are tested directly.
   target_include_directories(brickstore_tests PRIVATE ${PROJECT_SOURCE_DIR}/brickstore/src)
 
@@ -90,11 +91,15 @@ if(VS_BUILD_TESTS)
   if(VS_BUILD_SERVER)
     vs_add_test_binary(cli_tests LABEL cli
       SOURCES cli/bench_report_test.cpp cli/build_kill_test.cpp cli/cli_test.cpp
-              cli/http_cli_test.cpp cli/nginx_proxy_test.cpp cli/serve_cli_test.cpp
+              cli/formats_module_test.cpp cli/http_cli_test.cpp cli/nginx_proxy_test.cpp
+              cli/serve_cli_test.cpp
       LIBS nlohmann_json::nlohmann_json PNG::PNG)
-    add_dependencies(cli_tests volstream volstream-client)
+    add_dependencies(cli_tests volstream volstream-client volstream_formats)
     target_compile_definitions(cli_tests PRIVATE VS_CLI_PATH="$<TARGET_FILE:volstream>"
                                                  VS_CLIENT_PATH="$<TARGET_FILE:volstream-client>"
+                                                 VS_RENDER_LIBRARY="$<TARGET_FILE:volstream_render>"
+                                                 VS_SERVER_LIBRARY="$<TARGET_FILE:volstream_server>"
+                                                 VS_FORMATS_MODULE="$<TARGET_FILE:volstream_formats>"
                                                  VS_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
     # The streaming server over real loopback sockets (render thread on llvmpipe).

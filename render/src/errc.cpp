@@ -28,6 +28,8 @@ class Category final : public std::error_category {
         return "images differ in size";
       case Errc::kOverLimit:
         return "over a limit of the GL implementation or of memory";
+      case Errc::kImageWrite:
+        return "image could not be written";
     }
     return "unknown render error";
   }

@@ -5,10 +5,9 @@
 #include <cstdlib>
 #include <limits>
 
-#include <OpenImageIO/imageio.h>
 #include <fmt/format.h>
 
-#include <volstream/brickstore/errc.h>
+#include <volstream/render/png.h>
 
 namespace volstream::app {
 namespace {
@@ -261,15 +260,8 @@ Canvas scatterPlot(const std::vector<PlotPoint>& points, const PlotLabels& label
 }
 
 void writePng(const Canvas& canvas, const std::string& path) {
-  auto out = OIIO::ImageOutput::create(path);
-  OIIO::ImageSpec spec(canvas.width, canvas.height, 4, OIIO::TypeDesc::UINT8);
-  // Straight alpha (every pixel here is opaque anyway): no un-premultiplying.
-  spec.attribute("oiio:UnassociatedAlpha", 1);
-  if (!out || !out->open(path, spec) ||
-      !out->write_image(OIIO::TypeDesc::UINT8, canvas.rgba.data()) || !out->close())
-    throw brickstore::Error(
-        brickstore::Errc::kIo,
-        fmt::format("{}: cannot write PNG ({})", path, out ? out->geterror() : OIIO::geterror()));
+  // Straight alpha (every pixel here is opaque anyway).
+  render::writePngFile(path, canvas.rgba, canvas.width, canvas.height, 4);
 }
 
 }  // namespace volstream::app

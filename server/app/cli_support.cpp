@@ -2,8 +2,11 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <cstdio>
 #include <fstream>
+#include <iterator>
+#include <sstream>
 
 #include <fmt/format.h>
 
@@ -147,6 +150,24 @@ std::uint64_t peakRssBytes() {
   while (std::getline(status, line))
     if (line.rfind("VmHWM:", 0) == 0) return std::stoull(line.substr(6)) * 1024;
   return 0;
+}
+
+double processAgeSeconds() {
+  // Field 22 of /proc/self/stat is the start time in clock ticks since boot;
+  // the command name (field 2) is in parentheses and may hold spaces.
+  std::ifstream statFile("/proc/self/stat");
+  std::string stat((std::istreambuf_iterator<char>(statFile)), std::istreambuf_iterator<char>());
+  std::ifstream uptimeFile("/proc/uptime");
+  double uptime = 0;
+  const std::size_t close = stat.rfind(')');
+  if (!(uptimeFile >> uptime) || close == std::string::npos) return 0;
+  std::istringstream fields(stat.substr(close + 2));
+  std::string field;
+  for (int i = 3; i < 22 && fields >> field; ++i) {
+  }
+  unsigned long long startTicks = 0;
+  if (!(fields >> startTicks)) return 0;
+  return std::max(0.0, uptime - double(startTicks) / double(sysconf(_SC_CLK_TCK)));
 }
 
 }  // namespace volstream::app

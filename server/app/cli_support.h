@@ -3,8 +3,8 @@
 #pragma once
 
 #include <chrono>
-#include <optional>
 #include <cstdint>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -68,5 +68,8 @@ class ProgressBar {
 std::string formatBytes(double bytes);
 /// Peak resident set size of this process in bytes (VmHWM).
 std::uint64_t peakRssBytes();
+/// Seconds since this process started (exec, loading its libraries and their
+/// initialisers included), at the 10 ms resolution of /proc; 0 if unknown.
+double processAgeSeconds();
 
 }  // namespace volstream::app

@@ -12,6 +12,8 @@
 // max pixel error against the CPU reference renderer.
 #include <algorithm>
 #include <array>
+#include <cctype>
+#include <chrono>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -20,17 +22,18 @@
 #include <optional>
 #include <vector>
 
-#include <OpenImageIO/imageio.h>
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 #include <nlohmann/json.hpp>
 
 #include <volstream/brickstore/errc.h>
+#include <volstream/brickstore/format_module.h>
 #include <volstream/brickstore/store.h>
 #include <volstream/codec/codec.h>
 #include <volstream/render/camera.h>
 #include <volstream/render/errc.h>
 #include <volstream/render/gl_context.h>
+#include <volstream/render/png.h>
 #include <volstream/render/reference_renderer.h>
 #include <volstream/render/renderer.h>
 #include <volstream/render/transfer_function.h>
@@ -62,6 +65,7 @@ struct RenderArgs {
   int loaders = 2;
   bool noWait = false;
   std::string pbo = "auto";
+  std::string gpuVqDecode = "auto";
   bool half = false;
   bool precomputedGradients = false;
   bool reference = false;
@@ -84,20 +88,16 @@ nlohmann::json number(double v) {
   return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json();
 }
 
-// PNG/EXR through OpenImageIO. The image is premultiplied (associated alpha),
-// which is what OIIO expects; its PNG writer un-premultiplies.
+// PNG through libpng (straight alpha, as PNG holds it); EXR and other formats
+// through the formats module's OpenImageIO writer, loaded only for them.
 void writeImage(const render::Image& image, const std::string& path) {
-  auto out = OIIO::ImageOutput::create(path);
-  if (!out)
-    throw brickstore::Error(
-        brickstore::Errc::kIo,
-        fmt::format("{}: no image writer for this extension ({})", path, OIIO::geterror()));
-  const bool isFloat = path.ends_with(".exr");
-  OIIO::ImageSpec spec(image.width, image.height, 4,
-                       isFloat ? OIIO::TypeDesc::HALF : OIIO::TypeDesc::UINT8);
-  if (!out->open(path, spec) || !out->write_image(OIIO::TypeDesc::FLOAT, image.rgba.data()) ||
-      !out->close())
-    throw brickstore::Error(brickstore::Errc::kIo, fmt::format("{}: {}", path, out->geterror()));
+  std::string ext = std::filesystem::path(path).extension().string();
+  std::transform(ext.begin(), ext.end(), ext.begin(),
+                 [](unsigned char c) { return char(std::tolower(c)); });
+  if (ext == ".png")
+    render::writePngFile(path, render::toStraightRgba8(image), image.width, image.height, 4);
+  else
+    brickstore::formatModule().writeImage(path, image.width, image.height, image.rgba.data());
 }
 
 int runRender(const RenderArgs& args) {
@@ -119,7 +119,18 @@ int runRender(const RenderArgs& args) {
   if (!args.camera.empty() && args.orbit > 0)
     throw render::Error(render::Errc::kInvalidArgument, "--camera and --orbit exclude each other");
 
+  // Where the start-up goes, printed last: the process before this point
+  // (exec, libraries, their initialisers, options), then each stage.
+  const double processS = processAgeSeconds();
+  auto stageStart = std::chrono::steady_clock::now();
+  auto stageSeconds = [&stageStart] {
+    const auto now = std::chrono::steady_clock::now();
+    const double s = std::chrono::duration<double>(now - stageStart).count();
+    stageStart = now;
+    return s;
+  };
   const auto store = brickstore::Store::open(args.store);
+  const double storeOpenS = stageSeconds();
   const auto codecs = codec::CodecRegistry::withBuiltins();
   const auto presets = render::TransferFunctionPresets::builtin();
   const render::TransferFunction tf = render::loadTransferFunction(args.tf, presets);
@@ -136,7 +147,9 @@ int runRender(const RenderArgs& args) {
   if (orbit) std::filesystem::create_directories(args.output);
 
   spdlog::set_level(spdlog::level::warn);  // the GL renderer line goes to our own output
+  stageSeconds();                          // cameras and transfer function: not start-up
   render::GlContext context(render::GlContextOptions{*platform, -1, false});
+  const double contextS = stageSeconds();
   fmt::print("GL        {} | {} | EGL {}\n", context.renderer(), context.version(),
              context.platformDescription());
   render::RendererOptions options;
@@ -147,9 +160,11 @@ int runRender(const RenderArgs& args) {
   options.loaderThreads = args.loaders;
   options.waitForBricks = !args.noWait;
   if (args.pbo != "auto") options.pboUploads = args.pbo == "on";
+  if (args.gpuVqDecode != "auto") options.gpuVqDecode = args.gpuVqDecode == "on";
   options.halfFloatAtlas = args.half;
   options.precomputedGradients = args.precomputedGradients;
   render::Renderer renderer(context, store, codecs, options);
+  const double rendererS = stageSeconds();
   fmt::print("store     {} {} {}, {} levels; GPU cache {} slots ({})\n", args.store,
              store->header().dims.toString(), codec::toString(store->header().type),
              store->layout().levelCount(), renderer.slotCount(),
@@ -197,6 +212,8 @@ int runRender(const RenderArgs& args) {
   };
 
   nlohmann::json records = nlohmann::json::array();
+  double firstImageS = 0;  // from the renderer's creation to the first image written
+  stageSeconds();
   for (std::size_t v = 0; v < cameras.size(); ++v) {
     // One frame per orbit view; a single view is refined until every wanted
     // brick is resident (or --max-passes), each pass printed.
@@ -222,7 +239,14 @@ int runRender(const RenderArgs& args) {
                           {"load_errors", s.loadErrors},
                           {"upload_ms", s.uploadMs},
                           {"preintegration_ms", s.preintegrationMs},
-                          {"requested", s.requested}};
+                          {"requested", s.requested},
+                          {"bricks_read", s.bricksRead},
+                          {"gpu_decodes", s.gpuDecodes},
+                          {"gpu_decodes_from_pool", s.poolHits},
+                          {"pool_uploads", s.poolUploads},
+                          {"gpu_decode_ms", s.gpuDecodeMs},
+                          {"vq_cpu_fallbacks", s.vqCpuFallbacks},
+                          {"pool_bytes", renderer.cache().counters().poolBytes}};
       const bool last = orbit || s.completeness >= 1.0 || pass + 1 == passes;
       if (reference && last) compareWithReference(frame.image, cameras[v], line, r);
       fmt::print("{}\n", line);
@@ -256,6 +280,7 @@ int runRender(const RenderArgs& args) {
     const std::array<float, 4> background{args.background[0], args.background[1],
                                           args.background[2], args.background[3]};
     writeImage(render::compositeOver(frame.image, background), path);
+    if (v == 0) firstImageS = stageSeconds();
     if (!args.referenceOut.empty() && v + 1 == cameras.size())
       writeImage(render::compositeOver(referenceImage, background), args.referenceOut);
   }
@@ -268,6 +293,13 @@ int runRender(const RenderArgs& args) {
   }
   fmt::print("wrote {}{}\n", args.output,
              orbit ? fmt::format(" ({} frames)", cameras.size()) : std::string());
+  fmt::print(
+      "start-up  {:.0f} ms to the first image: process {:.0f} (exec, libraries, options), store "
+      "open {:.0f}, EGL context {:.0f}, renderer {:.0f}, first image {:.0f} (frames{} and writing "
+      "it)\n",
+      1e3 * (processS + storeOpenS + contextS + rendererS + firstImageS), 1e3 * processS,
+      1e3 * storeOpenS, 1e3 * contextS, 1e3 * rendererS, 1e3 * firstImageS,
+      reference ? ", reference" : "");
   return 0;
 }
 
@@ -305,6 +337,10 @@ Command addRenderCommand(CLI::App& app) {
                 "--cpu-cache)");
   cmd->add_option("--pbo", args->pbo,
                   "Upload through a PBO ring: on | off | auto (default auto: off on llvmpipe)")
+      ->check(CLI::IsMember({"on", "off", "auto"}));
+  cmd->add_option("--gpu-vq-decode", args->gpuVqDecode,
+                  "VQ bricks stay compressed on the GPU and are decoded there (deferred "
+                  "filtering): on | off | auto (default auto: on for u8/u16/i16 vq stores)")
       ->check(CLI::IsMember({"on", "off", "auto"}));
   cmd->add_flag("--half", args->half, "f32 stores: R16F atlas texels instead of R32F");
   cmd->add_flag("--precomputed-gradients", args->precomputedGradients,

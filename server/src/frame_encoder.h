@@ -23,7 +23,7 @@ class FrameEncoder {
   std::vector<std::uint8_t> jpeg(std::span<const std::uint8_t> rgba, int width, int height,
                                  int quality);
   /// 8-bit RGB PNG, zlib level 1 with the "sub" filter (the fast end: frames
-  /// are sent once). Throws std::runtime_error with libpng's message.
+  /// are sent once; render::encodePng). Throws render::Error (a std::runtime_error).
   std::vector<std::uint8_t> png(std::span<const std::uint8_t> rgba, int width, int height);
 
  private:

@@ -13,7 +13,7 @@ target_link_libraries(codec_rd PRIVATE volstream::brickstore volstream::codec vo
 if(TARGET volstream::render)
   add_executable(render_bench render_bench.cpp)
   target_link_libraries(render_bench PRIVATE volstream::render volstream::brickstore volstream::options
-                        fmt::fmt spdlog::spdlog nlohmann_json::nlohmann_json OpenImageIO::OpenImageIO)
+                        fmt::fmt spdlog::spdlog nlohmann_json::nlohmann_json)
 
   # Adaptive sampling against the fixed step, frames paired (issue 10 item 2).
   add_executable(adaptive_bench adaptive_bench.cpp)

@@ -47,7 +47,6 @@
 #include <thread>
 #include <vector>
 
-#include <OpenImageIO/imageio.h>
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 #include <nlohmann/json.hpp>
@@ -56,6 +55,7 @@
 #include <volstream/codec/codec.h>
 #include <volstream/render/camera.h>
 #include <volstream/render/gl_context.h>
+#include <volstream/render/png.h>
 #include <volstream/render/preintegration.h>
 #include <volstream/render/reference_renderer.h>
 #include <volstream/render/render_settings.h>
@@ -154,11 +154,7 @@ std::optional<Rgb8> readNpy(const fs::path& path) {
 }
 
 void writePng(const Rgb8& img, const fs::path& path) {
-  auto out = OIIO::ImageOutput::create(path.string());
-  OIIO::ImageSpec spec(img.width, img.height, 3, OIIO::TypeDesc::UINT8);
-  if (!out || !out->open(path.string(), spec) ||
-      !out->write_image(OIIO::TypeDesc::UINT8, img.rgb.data()) || !out->close())
-    throw std::runtime_error(path.string() + ": cannot write PNG");
+  vr::writePngFile(path.string(), img.rgb, img.width, img.height, 3);
 }
 
 struct Psnr {

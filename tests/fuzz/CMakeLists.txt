@@ -47,6 +47,6 @@ vs_add_fuzz_target(codec_decode_fuzz SOURCES codec_decode_fuzz.cpp LIBS volstrea
 vs_add_fuzz_target(store_open_fuzz SOURCES store_open_fuzz.cpp LIBS volstream::brickstore)
 vs_add_fuzz_target(store_read_fuzz SOURCES store_read_fuzz.cpp LIBS volstream::brickstore
                    CORPUS store_open_fuzz)
-vs_add_fuzz_target(vdb_header_fuzz SOURCES vdb_header_fuzz.cpp LIBS volstream::brickstore)
+vs_add_fuzz_target(vdb_header_fuzz SOURCES vdb_header_fuzz.cpp LIBS volstream::formats)
 vs_add_fuzz_target(phantom_spec_fuzz SOURCES phantom_spec_fuzz.cpp LIBS volstream::brickstore)
 vs_add_fuzz_target(protocol_parse_fuzz SOURCES protocol_parse_fuzz.cpp LIBS volstream::protocol)

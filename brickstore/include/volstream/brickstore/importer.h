@@ -16,11 +16,11 @@ enum class Endian { kLittle, kBig };
 
 /// What the command line may say about an input beyond its path.
 struct ImportOptions {
-  std::optional<Dims> dims;                    ///< raw: required unless a sidecar gives it
-  std::optional<VoxelType> type;               ///< raw: required unless a sidecar gives it
-  Endian endian = Endian::kLittle;             ///< raw
+  std::optional<Dims> dims;                      ///< raw: required unless a sidecar gives it
+  std::optional<VoxelType> type;                 ///< raw: required unless a sidecar gives it
+  Endian endian = Endian::kLittle;               ///< raw
   std::optional<std::array<double, 3>> spacing;  ///< overrides what the file says
-  std::uint64_t headerBytes = 0;               ///< raw: bytes to skip at the start
+  std::uint64_t headerBytes = 0;                 ///< raw: bytes to skip at the start
 };
 
 /// One volume format. Implementations are stateless; open() returns a source.
@@ -40,7 +40,8 @@ class Importer {
 /// and throw it away.
 class ImporterRegistry {
  public:
-  /// A registry holding every built-in importer: phantom, nifti, vdb, image-stack, raw.
+  /// A registry holding every built-in importer: phantom, nifti, vdb, image-stack,
+  /// raw (vdb and image-stack as stand-ins that load the formats module).
   static ImporterRegistry withBuiltins();
 
   void add(std::unique_ptr<Importer> importer);
@@ -60,6 +61,9 @@ class ImporterRegistry {
 std::unique_ptr<Importer> makePhantomImporter();
 std::unique_ptr<Importer> makeRawImporter();
 std::unique_ptr<Importer> makeNiftiImporter();
+// These two are defined in the formats module (libvolstream_formats.so,
+// format_module.h): link volstream::formats to call them, or let
+// withBuiltins() load the module on first use.
 std::unique_ptr<Importer> makeVdbImporter();
 std::unique_ptr<Importer> makeImageStackImporter();
 

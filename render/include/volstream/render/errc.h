@@ -21,6 +21,7 @@ enum class Errc : int {
   kGlError = 8,              ///< the GL reported an error (debug output or glGetError)
   kImageMismatch = 9,        ///< two images compared have different sizes
   kOverLimit = 10,           ///< a size or budget the GL implementation or memory cannot hold
+  kImageWrite = 11,          ///< an image could not be encoded or its file written
 };
 
 /// The category behind Errc; name() is "volstream.render".
