@@ -107,7 +107,8 @@ void VqGpuDecoder::decode(codec::VoxelType type, const CompressedPool& pool, std
                         : type == codec::VoxelType::kU16 ? GL_R16UI
                                                          : GL_R16I;
   glBindImageTexture(0, atlasTexture, 0, GL_TRUE, 0, GL_WRITE_ONLY, format);
-  glDispatchCompute(lay.nbx, lay.nby, lay.nbz);
+  // Work groups of 8^3 voxels (vq_decode.comp.glsl).
+  glDispatchCompute((lay.nbx + 1) / 2, (lay.nby + 1) / 2, (lay.nbz + 1) / 2);
   glMemoryBarrier(GL_TEXTURE_FETCH_BARRIER_BIT | GL_TEXTURE_UPDATE_BARRIER_BIT |
                   GL_SHADER_IMAGE_ACCESS_BARRIER_BIT);
   glBindImageTexture(0, 0, 0, GL_FALSE, 0, GL_WRITE_ONLY, format);

@@ -1,9 +1,11 @@
 // Deferred filtering, first half (course notes ch. 52): reconstructs one VQ
 // brick from its entropy-decoded arrays in the compressed pool into its atlas
 // slot; the ray caster then filters the slot with hardware trilinear
-// interpolation like any other. One work group per 4^3 block, one invocation
-// per voxel. The arithmetic is the CPU decoder's, operation for operation
-// (codec/src/vq_codec.cpp decodeTyped, codec/vq.h VqBrickArrays), so the slot
+// interpolation like any other. One invocation per voxel, work groups of
+// 2^3 blocks (8^3 voxels: on llvmpipe 1.0-1.2 ms per 36^3 brick against 2.2
+// ms with one 4^3 block per group). The arithmetic is the CPU decoder's,
+// operation for operation (codec/src/vq_codec.cpp decodeTyped, codec/vq.h
+// VqBrickArrays), so the slot
 // equals Codec::decode's output bit for bit: `precise` forbids fused
 // multiply-adds and re-association, min/max clamp finite values as fmin/fmax
 // do, and rounding is half away from zero as std::round.
@@ -12,7 +14,7 @@
 // 1 u16 (r16ui of R16), 2 i16 (r16i of R16_SNORM): same-size image formats,
 // so the integer written is the texel's bits.
 
-layout(local_size_x = 4, local_size_y = 4, local_size_z = 4) in;
+layout(local_size_x = 8, local_size_y = 8, local_size_z = 8) in;
 
 // Pool slot: words 0..3 base, step, lo, hi (f32 bits), then the body bytes
 // (means at 0, 8-vector indices at uOffsets.x, 64-vector indices at uOffsets.y).
@@ -49,10 +51,10 @@ uint bodyUnsigned(uint offset, uint width) {
 }
 
 void main() {
-  const uvec3 block = gl_WorkGroupID;
-  const uvec3 local = gl_LocalInvocationID;
-  const uvec3 voxel = block * 4u + local;
-  if (any(greaterThanEqual(voxel, uExtent))) return;  // padding of an edge block
+  const uvec3 voxel = gl_GlobalInvocationID;
+  if (any(greaterThanEqual(voxel, uExtent))) return;  // outside the brick
+  const uvec3 block = voxel / 4u;
+  const uvec3 local = voxel % 4u;
   const uint n = (block.z * uBlocks.y + block.y) * uBlocks.x + block.x;
   const float base = uintBitsToFloat(poolWords[uSlotWord]);
   const float step = uintBitsToFloat(poolWords[uSlotWord + 1u]);
