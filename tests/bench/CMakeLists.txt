@@ -20,6 +20,14 @@ if(TARGET volstream::render)
   target_link_libraries(adaptive_bench PRIVATE volstream::render volstream::brickstore
                         volstream::codec fmt::fmt)
 
+  # Deferred filtering of VQ bricks on the GPU, wavelet decoding on the loader
+  # threads (issue 10 item 4). Uses render's private decoder classes directly.
+  add_executable(vq_gpu_bench vq_gpu_bench.cpp)
+  target_link_libraries(vq_gpu_bench PRIVATE volstream::render volstream::brickstore
+                        volstream::codec OpenGL::OpenGL fmt::fmt)
+  target_include_directories(vq_gpu_bench PRIVATE ${PROJECT_SOURCE_DIR}/render/src)
+  target_compile_definitions(vq_gpu_bench PRIVATE GL_GLEXT_PROTOTYPES=1)
+
   # The streaming server end to end: an in-process Server on a loopback port,
   # N WebSocket clients speaking the protocol (latencies, fps, fairness, bytes),
   # and the frame encoders (libjpeg-turbo / libpng against OpenImageIO's).
