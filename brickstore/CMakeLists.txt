@@ -36,14 +36,14 @@ target_link_libraries(volstream_brickstore
 set_source_files_properties(src/format_module.cpp PROPERTIES COMPILE_DEFINITIONS
   "VS_FORMATS_MODULE_PATH=\"$<TARGET_FILE:volstream_formats>\"")
 
-# volstream::formats — the formats module: the OpenVDB and TIFF/PNG-stack
-# importers and image output through OpenImageIO. The importer registry and the
-# CLI load it with dlopen on first use (format_module.h); tests and benchmarks
-# that call its importers directly link it.
+# volstream::formats (formats/) — the formats module: the OpenVDB and
+# TIFF/PNG-stack importers and image output through OpenImageIO. The importer
+# registry and the CLI load it with dlopen on first use (format_module.h);
+# tests and benchmarks that call its importers directly link it.
 add_library(volstream_formats SHARED
-  src/formats_module_entry.cpp
-  src/image_stack_importer.cpp
-  src/vdb_importer.cpp
+  formats/image_stack_importer.cpp
+  formats/module_entry.cpp
+  formats/vdb_importer.cpp
 )
 add_library(volstream::formats ALIAS volstream_formats)
 target_include_directories(volstream_formats PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)

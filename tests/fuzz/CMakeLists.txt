@@ -16,7 +16,7 @@ function(vs_add_fuzz_target name)
   target_link_libraries(${name} PRIVATE ${ARG_LIBS} volstream::options)
   target_link_options(${name} PRIVATE -fsanitize=fuzzer)
   target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR}/brickstore/src
-                             ${CMAKE_CURRENT_SOURCE_DIR})
+                             ${PROJECT_SOURCE_DIR}/brickstore/formats ${CMAKE_CURRENT_SOURCE_DIR})
   # The seed corpus: corpus/NAME, or another target's (CORPUS NAME2).
   if(NOT ARG_CORPUS)
     set(ARG_CORPUS ${name})
