@@ -673,6 +673,11 @@ class Builder {
       }
     }
     info.codecId = chosen->id;
+    // Encoders return their worst-case capacity (the zstd bound: the whole
+    // brick); a row holds its payloads until they are written, so keep only
+    // what they use. This also hands the large buffer straight back to this
+    // thread's allocator for the next brick instead of freeing a row of them.
+    r.payload.shrink_to_fit();
     if (key.level == 0 && !chosen->codec->lossless())
       measureCodecError(key, *chosen->codec, shape, bytes, r);
     return r;
@@ -1110,9 +1115,11 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
                             options.memoryLimitBytes >> 20, desc.dims.toString(),
                             codec::toString(desc.type), layout.brickSize(),
                             ((fixedBytes + 2 * sliceBytes) >> 20) + 1));
+  // The two slabs of the read-ahead together take what one slab of up to 64
+  // slices took before it.
   const std::uint64_t slabSlices = std::clamp<std::uint64_t>(
-      (options.memoryLimitBytes - fixedBytes) / 4 / std::max<std::uint64_t>(sliceBytes, 1), 1,
-      std::min<std::uint64_t>(64, desc.dims.z));
+      (options.memoryLimitBytes - fixedBytes) / 8 / std::max<std::uint64_t>(sliceBytes, 1), 1,
+      std::min<std::uint64_t>(32, desc.dims.z));
 
   // Pass 1: the background.
   double background = 0;

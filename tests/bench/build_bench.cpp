@@ -247,8 +247,9 @@ int main(int argc, char** argv) {
                        volstream::codec::CodecRegistry::withBuiltins());
       });
       if (first == 0) first = r.peakRssMb;
-      fmt::print("  {:<32} {:6.1f} s  peak RSS {:5.0f} MB  ({:.2f}x the 512-deep build)\n", spec,
-                 r.seconds, r.peakRssMb, r.peakRssMb / first);
+      fmt::print(
+          "  {:<32} {:6.1f} s  user {:6.1f} s  peak RSS {:5.0f} MB  ({:.2f}x the 512-deep build)\n",
+          spec, r.seconds, r.userSeconds, r.peakRssMb, r.peakRssMb / first);
     }
     fs::remove(dir / "depth.vbs");
   }
@@ -266,8 +267,9 @@ int main(int argc, char** argv) {
       bs::buildStore(*src, out, o, volstream::codec::CodecRegistry::withBuiltins());
     });
     const auto bytes = bs::ImporterRegistry::withBuiltins().open(huge)->desc().totalBytes();
-    fmt::print("  {:.0f} s, peak RSS {:.0f} MB, input {:.1f} GB, store {:.1f} MB\n", r.seconds,
-               r.peakRssMb, double(bytes) / 1e9, r.ok ? double(fs::file_size(out)) / 1e6 : 0.0);
+    fmt::print("  {:.0f} s, user {:.0f} s, peak RSS {:.0f} MB, input {:.1f} GB, store {:.1f} MB\n",
+               r.seconds, r.userSeconds, r.peakRssMb, double(bytes) / 1e9,
+               r.ok ? double(fs::file_size(out)) / 1e6 : 0.0);
   }
   fs::remove_all(dir);
   return 0;

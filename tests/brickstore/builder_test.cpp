@@ -251,14 +251,14 @@ TEST(Builder, RoundTripsBrick32WithApron4) {
 
 TEST(Builder, ReadsTheSourceOncePerPassInAscendingSlabs) {
   testing::TestDir dir;
-  const auto vol = makeVolume<std::uint8_t>({16, 16, 40}, 3);
+  const auto vol = makeVolume<std::uint8_t>({16, 16, 30}, 3);
   testing::MemorySource<std::uint8_t> src(vol.dims, VoxelType::kU8, vol.v);
   BuildOptions o;
   o.brickSize = 8;
   o.memoryLimitBytes = 64ull << 20;
   buildStore(src, dir.file("a.vbs"), o, codec::CodecRegistry::withBuiltins());
   // Scan and build: integer voxels with a lossless codec have their errors
-  // measured by the build pass (one slab holds all 40 slices).
+  // measured by the build pass (one slab holds all 30 slices).
   EXPECT_EQ(src.reads, 2);
   src.reads = 0;
   o.codec = "wavelet";
