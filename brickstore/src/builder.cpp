@@ -436,7 +436,29 @@ class Builder {
       const Slice* planes[2] = {&even, odd};
       const int nPlanes = odd ? 2 : 1, nRows = twoY ? 2 : 1;
       if (level == 0) {
-        for (std::uint64_t x = 0; x < dn.x; ++x) {
+        std::uint64_t x = 0;
+        if (odd && twoY) {
+          // The common case, all 8 voxels distinct, unrolled.
+          const T* v[4] = {reinterpret_cast<const T*>(even.bytes->data()) + rows[0],
+                           reinterpret_cast<const T*>(even.bytes->data()) + rows[1],
+                           reinterpret_cast<const T*>(odd->bytes->data()) + rows[0],
+                           reinterpret_cast<const T*>(odd->bytes->data()) + rows[1]};
+          for (; 2 * x + 1 < d.x; ++x) {
+            T lo = v[0][2 * x], hi = lo;
+            std::int64_t sum = 0;
+            std::uint64_t sumSq = 0;
+            for (int r = 0; r < 4; ++r)
+              for (int c = 0; c < 2; ++c) {
+                const T a = v[r][2 * x + c];
+                lo = std::min(lo, a);
+                hi = std::max(hi, a);
+                sum += a;
+                sumSq += std::uint64_t(std::int64_t(a) * a);
+              }
+            dst[x] = {lo, hi, sum, sumSq};
+          }
+        }
+        for (; x < dn.x; ++x) {
           const bool twoX = 2 * x + 1 < d.x;
           T lo = std::numeric_limits<T>::max(), hi = std::numeric_limits<T>::lowest();
           std::int64_t sum = 0;

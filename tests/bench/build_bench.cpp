@@ -9,7 +9,8 @@
 // Each build runs in a child process so that its peak RSS (wait4 ru_maxrss) and
 // user CPU time are its own; the baseline RSS of an idle child (shared
 // libraries) is printed too. With --repeat N each row is built N times and the
-// median wall time (with that run's CPU time and RSS) is printed.
+// median wall time (with that run's CPU time and RSS) is printed, against the
+// median of N reads.
 #include <fcntl.h>
 #include <sys/resource.h>
 #include <sys/wait.h>
@@ -130,7 +131,11 @@ void benchInput(const std::string& input, const fs::path& dir, const BenchConfig
   const auto registry = bs::ImporterRegistry::withBuiltins();
   const std::uint64_t bytes = registry.open(input)->desc().totalBytes();
   readOnceSeconds(input);  // warm the page cache for file inputs
-  const double floorS = readOnceSeconds(input);
+  std::vector<double> floors;
+  for (int rep = 0; rep < std::max(1, config.repeat); ++rep)
+    floors.push_back(readOnceSeconds(input));
+  std::sort(floors.begin(), floors.end());
+  const double floorS = floors[floors.size() / 2];  // the median, as for the builds
   fmt::print("\n{}: {:.0f} MB; reading it once (the I/O floor) takes {:.2f} s = {:.0f} MB/s\n",
              input, double(bytes) / 1e6, floorS, double(bytes) / 1e6 / floorS);
   fmt::print("threads: {}; {} run(s) per row, median wall time\n",
@@ -264,12 +269,16 @@ int main(int argc, char** argv) {
       o.background = 0;
       o.measureErrors = false;
       o.memoryLimitBytes = 2048ull << 20;
+      o.threads = config.threads;
       bs::buildStore(*src, out, o, volstream::codec::CodecRegistry::withBuiltins());
     });
     const auto bytes = bs::ImporterRegistry::withBuiltins().open(huge)->desc().totalBytes();
-    fmt::print("  {:.0f} s, user {:.0f} s, peak RSS {:.0f} MB, input {:.1f} GB, store {:.1f} MB\n",
-               r.seconds, r.userSeconds, r.peakRssMb, double(bytes) / 1e9,
-               r.ok ? double(fs::file_size(out)) / 1e6 : 0.0);
+    const double floorS = readOnceSeconds(huge);
+    fmt::print(
+        "  {:.0f} s ({:.2f}x the read-once floor of {:.0f} s), user {:.0f} s, peak RSS {:.0f} MB, "
+        "input {:.1f} GB, store {:.1f} MB\n",
+        r.seconds, r.seconds / floorS, floorS, r.userSeconds, r.peakRssMb, double(bytes) / 1e9,
+        r.ok ? double(fs::file_size(out)) / 1e6 : 0.0);
   }
   fs::remove_all(dir);
   return 0;

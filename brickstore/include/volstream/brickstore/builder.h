@@ -34,8 +34,10 @@ struct BuildOptions {
   /// Value of empty space. Default: the source's own background if it has one
   /// (OpenVDB), else the volume minimum, found by a first scan pass.
   std::optional<double> background;
-  /// Measure each brick's error against the level-0 voxels it stands for (one
-  /// more pass over the source). Off: levels >= 1 record NaN ("not measured").
+  /// Measure each brick's error against the level-0 voxels it stands for. For
+  /// integer voxels and lossless codecs the build pass measures them as level 0
+  /// streams past; otherwise (f32, lossy codecs) it costs one more pass over
+  /// the source. Off: levels >= 1 record NaN ("not measured").
   bool measureErrors = true;
   std::string metadataSource;  ///< recorded in the store's metadata ("source")
   /// Where the store is written (byte_source.h); nullptr: localFileSystem().
@@ -47,7 +49,8 @@ struct BuildOptions {
 };
 
 /// Progress of a build: `stage` is "scan", "train" (codecs that need training,
-/// e.g. vq), "build" or "errors"; done/total in voxels.
+/// e.g. vq), "build" or "errors" (the separate error pass, when there is one);
+/// done/total in voxels.
 struct BuildProgress {
   const char* stage = "";
   std::uint64_t done = 0, total = 0;
