@@ -304,7 +304,7 @@ struct FrameRenderer::Impl {
     sel.lodTolerancePx = f.settings.lodTolerancePx;
     sel.errorBudget = f.settings.errorBudget;
     sel.emptySpaceCulling = f.skipSubBlocks;
-    sel.maxBricks = std::max<std::size_t>(1, atlas().pageTable.slotCount() - 1);
+    sel.maxBricks = std::max<std::size_t>(1, atlas().capacitySlots() - 1);
     if (f.slice) sel.plane = SlicePlane{f.view.camera().target, f.view.forward()};
     Selection selection = entry.selector->select(f.view, f.cullTf(), sel);
     stats.budgetLimited = selection.budgetLimited;
@@ -841,7 +841,7 @@ struct FrameRenderer::Impl {
     stats.uploads = after.uploads - before.uploads;
     stats.evictions = after.evictions - before.evictions;
     stats.residentSlots = after.resident;
-    stats.slotCount = a.pageTable.slotCount();
+    stats.slotCount = a.capacitySlots();
     stats.cacheHitRate = stats.hits + stats.misses > 0
                              ? double(stats.hits) / double(stats.hits + stats.misses)
                              : 1.0;

@@ -248,7 +248,81 @@ bool glCanHold3d(const detail::TexelFormat& texel, std::uint64_t w, std::uint64_
   return width != 0;
 }
 
+// The second atlas of pre-computed gradients (non-u8 stores).
+const detail::TexelFormat kGradientTexel{GL_RGBA8_SNORM, GL_RGBA, GL_BYTE, 1.0, 4, 4};
+
+// A linear-filtered, edge-clamped 3D texture of `texels`; 0 when the GL runs
+// out of memory for it.
+GLuint createAtlasTexture(const detail::TexelFormat& texel,
+                          const std::array<std::uint64_t, 3>& texels) {
+  // Earlier errors cleared (bounded: a lost context reports one forever).
+  for (int i = 0; i < 16 && glGetError() != GL_NO_ERROR; ++i) {
+  }
+  GLuint texture = 0;
+  glCreateTextures(GL_TEXTURE_3D, 1, &texture);
+  glTextureStorage3D(texture, 1, texel.internal, GLsizei(texels[0]), GLsizei(texels[1]),
+                     GLsizei(texels[2]));
+  if (glGetError() == GL_OUT_OF_MEMORY) {
+    glDeleteTextures(1, &texture);
+    return 0;
+  }
+  glTextureParameteri(texture, GL_TEXTURE_MIN_FILTER, GL_LINEAR);
+  glTextureParameteri(texture, GL_TEXTURE_MAG_FILTER, GL_LINEAR);
+  for (GLenum wrap : {GL_TEXTURE_WRAP_S, GL_TEXTURE_WRAP_T, GL_TEXTURE_WRAP_R})
+    glTextureParameteri(texture, wrap, GL_CLAMP_TO_EDGE);
+  return texture;
+}
+
 }  // namespace
+
+bool GpuBrickCache::Impl::growAtlas(Atlas& atlas) {
+  const std::uint32_t depth = atlas.slotGrid[2];
+  if (depth >= atlas.capacityGrid[2]) return false;
+  const std::uint32_t grown = std::min(atlas.capacityGrid[2], 2 * depth);
+  const std::uint64_t edge = atlas.shape.edge;
+  const std::array<std::uint64_t, 3> texels{atlas.slotGrid[0] * edge, atlas.slotGrid[1] * edge,
+                                            grown * edge};
+  // A bigger texture, the old one's bricks copied into it on the GPU.
+  const auto regrow = [&](GLuint old, const detail::TexelFormat& texel) -> GLuint {
+    const GLuint texture = createAtlasTexture(texel, texels);
+    if (texture)
+      glCopyImageSubData(old, GL_TEXTURE_3D, 0, 0, 0, 0, texture, GL_TEXTURE_3D, 0, 0, 0, 0,
+                         GLsizei(texels[0]), GLsizei(texels[1]), GLsizei(depth * edge));
+    return texture;
+  };
+  const bool gradients = atlas.gradients != 0;
+  const GLuint texture = regrow(atlas.texture, atlas.texel);
+  const GLuint gradientTexture = texture && gradients ? regrow(atlas.gradients, kGradientTexel) : 0;
+  if (!texture || (gradients && !gradientTexture)) {
+    if (texture) glDeleteTextures(1, &texture);
+    atlas.capacityGrid[2] = depth;  // what the GL holds
+    spdlog::warn("GPU brick atlas of {}: the GL cannot grow it past {} slots",
+                 describeShape(atlas.shape), atlas.pageTable.slotCount());
+    return false;
+  }
+  glDeleteTextures(1, &atlas.texture);
+  atlas.texture = texture;
+  if (gradients) {
+    glDeleteTextures(1, &atlas.gradients);
+    atlas.gradients = gradientTexture;
+  }
+  atlas.slotGrid[2] = grown;
+  const std::uint32_t slots = atlas.slotGrid[0] * atlas.slotGrid[1] * grown;
+  atlas.pageTable.grow(slots);
+  atlas.slotRanges.resize(std::size_t(slots) * atlas.subBlocks.count(), {0.0f, -1.0f});
+  atlas.slotVariation.resize(std::size_t(slots) * atlas.subBlocks.count(), 0.0f);
+  atlas.slotUpload.resize(slots, 0);
+  atlas.epoch = nextEpoch++;  // views size their per-slot state again
+  spdlog::info("GPU brick atlas of {}: grown to {} of {} slots", describeShape(atlas.shape), slots,
+               atlas.capacitySlots());
+  return true;
+}
+
+std::optional<PageTable::Insertion> GpuBrickCache::Impl::insertSlot(Atlas& atlas,
+                                                                    const PageKey& page) {
+  if (atlas.pageTable.freeCount() == 0) growAtlas(atlas);
+  return atlas.pageTable.insert(page);
+}
 
 void GpuBrickCache::Impl::allocateAtlas(Atlas& atlas, std::uint64_t budget) {
   const std::uint32_t edge = atlas.shape.edge;
@@ -269,28 +343,23 @@ void GpuBrickCache::Impl::allocateAtlas(Atlas& atlas, std::uint64_t budget) {
   const std::uint64_t perAxis =
       std::max<std::uint64_t>(1, std::uint64_t(context.limits().max3dTextureSize) / edge);
   // The budget's grid, halved while the GL cannot hold it (the proxy says
-  // so, or the allocation runs out of memory) down to one slot.
+  // so, or the allocation runs out of memory) down to one slot. A growing
+  // atlas allocates one layer of it (growAtlas adds the others on demand).
   const bool gradients = options.precomputedGradients && !atlas.packedGradients;
-  const detail::TexelFormat gradientTexel{GL_RGBA8_SNORM, GL_RGBA, GL_BYTE, 1.0, 4, 4};
   const auto allocate = [&](GLuint& texture, const detail::TexelFormat& texel,
+                            const std::array<std::uint64_t, 3>& capacity,
                             const std::array<std::uint64_t, 3>& g) {
-    if (!glCanHold3d(texel, g[0] * edge, g[1] * edge, g[2] * edge)) return false;
-    // Earlier errors cleared (bounded: a lost context reports one forever).
-    for (int i = 0; i < 16 && glGetError() != GL_NO_ERROR; ++i) {
-    }
-    glCreateTextures(GL_TEXTURE_3D, 1, &texture);
-    glTextureStorage3D(texture, 1, texel.internal, GLsizei(g[0] * edge), GLsizei(g[1] * edge),
-                       GLsizei(g[2] * edge));
-    if (glGetError() != GL_OUT_OF_MEMORY) return true;
-    glDeleteTextures(1, &texture);
-    texture = 0;
-    return false;
+    if (!glCanHold3d(texel, capacity[0] * edge, capacity[1] * edge, capacity[2] * edge))
+      return false;
+    texture = createAtlasTexture(texel, {g[0] * edge, g[1] * edge, g[2] * edge});
+    return texture != 0;
   };
   const std::array<std::uint64_t, 3> budgetGrid = slotGridFor(budgetSlots, perAxis);
-  std::array<std::uint64_t, 3> grid = budgetGrid;
+  std::array<std::uint64_t, 3> grid = budgetGrid, first = grid;
   while (true) {
-    if (allocate(atlas.texture, atlas.texel, grid)) {
-      if (!gradients || allocate(atlas.gradients, gradientTexel, grid)) break;
+    first = options.growAtlas ? std::array<std::uint64_t, 3>{grid[0], grid[1], 1} : grid;
+    if (allocate(atlas.texture, atlas.texel, grid, first)) {
+      if (!gradients || allocate(atlas.gradients, kGradientTexel, grid, first)) break;
       releaseAtlas(atlas);
     }
     const std::uint64_t slots = grid[0] * grid[1] * grid[2];
@@ -309,24 +378,19 @@ void GpuBrickCache::Impl::allocateAtlas(Atlas& atlas, std::uint64_t budget) {
         budgetGridSlots, double(budgetGridSlots * atlas.slotBytes) / 1048576.0,
         describeShape(atlas.shape), nx * ny * nz,
         double(nx * ny * nz * atlas.slotBytes) / 1048576.0);
-  atlas.slotGrid = {std::uint32_t(nx), std::uint32_t(ny), std::uint32_t(nz)};
-  atlas.pageTable = PageTable(std::uint32_t(nx * ny * nz));
+  atlas.capacityGrid = {std::uint32_t(nx), std::uint32_t(ny), std::uint32_t(nz)};
+  atlas.slotGrid = {std::uint32_t(nx), std::uint32_t(ny), std::uint32_t(first[2])};
+  atlas.pageTable = PageTable(atlas.slotGrid[0] * atlas.slotGrid[1] * atlas.slotGrid[2]);
   atlas.epoch = nextEpoch++;
-  auto linearClamped = [](GLuint texture) {
-    glTextureParameteri(texture, GL_TEXTURE_MIN_FILTER, GL_LINEAR);
-    glTextureParameteri(texture, GL_TEXTURE_MAG_FILTER, GL_LINEAR);
-    for (GLenum wrap : {GL_TEXTURE_WRAP_S, GL_TEXTURE_WRAP_T, GL_TEXTURE_WRAP_R})
-      glTextureParameteri(texture, wrap, GL_CLAMP_TO_EDGE);
-  };
-  linearClamped(atlas.texture);
-  if (gradients) linearClamped(atlas.gradients);
   const std::uint32_t slots = atlas.pageTable.slotCount();
   atlas.slotRanges.assign(std::size_t(slots) * atlas.subBlocks.count(), {0.0f, -1.0f});
   atlas.slotVariation.assign(std::size_t(slots) * atlas.subBlocks.count(), 0.0f);
   atlas.slotUpload.assign(slots, 0);
-  spdlog::info("GPU brick atlas: {} slots ({}x{}x{}) of {}, {:.1f} MiB of a {:.1f} MiB share",
-               slots, nx, ny, nz, describeShape(atlas.shape), double(atlas.bytes()) / 1048576.0,
-               double(budget) / 1048576.0);
+  spdlog::info(
+      "GPU brick atlas: {} slots ({}x{}x{}) of {}, {:.1f} MiB of a {:.1f} MiB share; {} "
+      "allocated",
+      atlas.capacitySlots(), nx, ny, nz, describeShape(atlas.shape),
+      double(atlas.bytes()) / 1048576.0, double(budget) / 1048576.0, slots);
   allocatePool(atlas);
 }
 
@@ -583,7 +647,7 @@ std::optional<std::uint32_t> GpuBrickCache::Impl::load(StoreId id, const BrickKe
   const bool pooled = entry.usesPool() && atlas.pool != nullptr;
   if (pooled) {
     if (const auto poolSlot = atlas.pool->pages().acquire(page)) {
-      const auto insertion = atlas.pageTable.insert(page);
+      const auto insertion = insertSlot(atlas, page);
       if (!insertion) return std::nullopt;
       ++poolHits;
       ++stats.poolHits;
@@ -612,7 +676,7 @@ std::optional<std::uint32_t> GpuBrickCache::Impl::load(StoreId id, const BrickKe
     return true;
   };
   if (!entry.cpuCache) {
-    const auto insertion = atlas.pageTable.insert(page);
+    const auto insertion = insertSlot(atlas, page);
     if (!insertion) return std::nullopt;
     const std::span<std::byte> voxels{scratch.data(), entry.store->brickShape().byteSize()};
     ++bricksRead;
@@ -652,7 +716,7 @@ std::optional<std::uint32_t> GpuBrickCache::Impl::load(StoreId id, const BrickKe
     if (const auto ec = entry.cpuCache->lastFailure(key)) markFailed(entry, key, *ec, stats);
     return std::nullopt;
   }
-  const auto insertion = atlas.pageTable.insert(page);
+  const auto insertion = insertSlot(atlas, page);
   if (!insertion) return std::nullopt;
   ++bricksRead;
   ++stats.bricksRead;
@@ -706,8 +770,10 @@ GpuCacheCounters GpuBrickCache::counters() const {
     c.uploads += p.uploads;
     c.evictions += p.evictions;
     c.residentSlots += p.resident;
-    c.slotCount += atlas->pageTable.slotCount();
+    c.slotCount += atlas->capacitySlots();
     c.atlasBytes += atlas->bytes();
+    c.allocatedSlots += atlas->pageTable.slotCount();
+    c.allocatedAtlasBytes += atlas->allocatedBytes();
   }
   c.atlases = std::uint32_t(impl_->atlases.size());
   for (const auto& atlas : impl_->atlases) {
@@ -757,7 +823,7 @@ std::uint64_t GpuBrickCache::atlasBytes() const {
 }
 
 std::uint32_t GpuBrickCache::slotCount(StoreId id) const {
-  return impl_->atlasOf(id).pageTable.slotCount();
+  return impl_->atlasOf(id).capacitySlots();
 }
 
 const PageTable& GpuBrickCache::pageTable(StoreId id) const {

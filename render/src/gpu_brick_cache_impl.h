@@ -60,7 +60,10 @@ struct Atlas {
   std::size_t brickBytes = 0;       // one decoded brick in memory (what an upload reads)
   std::size_t slotBytes = 0;        // one brick in the atlas(es)
   std::size_t uploadUnitBytes = 0;  // bytes one brick upload sends
-  std::array<std::uint32_t, 3> slotGrid{};
+  // The slots the texture holds now; the budget's grid (capacityGrid) has the
+  // same width and height and at least its depth (GpuCacheOptions::growAtlas),
+  // so that a slot's origin never changes as the texture grows.
+  std::array<std::uint32_t, 3> slotGrid{}, capacityGrid{};
   PageTable pageTable{1};
   GLuint texture = 0, gradients = 0;
   // Per slot: the value range and data variation (subBlockVariation, for
@@ -85,7 +88,11 @@ struct Atlas {
   std::uint64_t poolCodebookBytes = 0, poolBudget = 0;
   std::unique_ptr<CompressedPool> pool;
 
-  std::uint64_t bytes() const { return std::uint64_t(pageTable.slotCount()) * slotBytes; }
+  std::uint32_t capacitySlots() const {
+    return capacityGrid[0] * capacityGrid[1] * capacityGrid[2];
+  }
+  std::uint64_t bytes() const { return std::uint64_t(capacitySlots()) * slotBytes; }
+  std::uint64_t allocatedBytes() const { return std::uint64_t(pageTable.slotCount()) * slotBytes; }
   std::array<std::uint32_t, 3> slotOrigin(std::uint32_t slot) const {
     return {slot % slotGrid[0] * shape.edge, slot / slotGrid[0] % slotGrid[1] * shape.edge,
             slot / (slotGrid[0] * slotGrid[1]) * shape.edge};
@@ -204,6 +211,13 @@ struct GpuBrickCache::Impl {
   // Creates `atlas`'s textures and page table for `budget` bytes (the slot
   // geometry is already set). Throws nothing; the budget was checked.
   void allocateAtlas(detail::Atlas& atlas, std::uint64_t budget);
+  // Doubles the depth of `atlas`'s textures (up to its capacity grid), the
+  // bricks copied on the GPU; false when it is whole or the GL is out of
+  // memory (its capacity is then what it holds).
+  bool growAtlas(detail::Atlas& atlas);
+  // A slot for `page` in `atlas` (PageTable::insert), the atlas grown first
+  // when no slot is free.
+  std::optional<PageTable::Insertion> insertSlot(detail::Atlas& atlas, const PageKey& page);
   void releaseAtlas(detail::Atlas& atlas);
   // (Re-)creates `atlas`'s compressed pool for atlas.poolBudget minus its
   // codebooks; none when that holds no slot.

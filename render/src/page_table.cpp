@@ -24,6 +24,17 @@ PageTable::PageTable(std::uint32_t slotCount) : slots_(slotCount) {
   for (std::uint32_t s = slotCount; s-- > 0;) free_.push_back(s);
 }
 
+void PageTable::grow(std::uint32_t slotCount) {
+  const auto old = std::uint32_t(slots_.size());
+  VS_CHECK_GE(slotCount, old);
+  slots_.resize(slotCount);  // list iterators in the moved slots stay valid
+  std::vector<std::uint32_t> free;
+  free.reserve(free_.size() + (slotCount - old));
+  for (std::uint32_t s = slotCount; s-- > old;) free.push_back(s);
+  free.insert(free.end(), free_.begin(), free_.end());  // popped from the back: first
+  free_ = std::move(free);
+}
+
 void PageTable::use(std::uint32_t slot) {
   Slot& s = slots_[slot];
   s.lastUsed = frame_;

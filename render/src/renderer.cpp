@@ -13,6 +13,7 @@ GpuCacheOptions RendererOptions::cacheOptions() const {
   o.loaderThreads = loaderThreads;
   o.gpuVqDecode = gpuVqDecode;
   o.vqPoolFraction = vqPoolFraction;
+  o.growAtlas = growAtlas;
   return o;
 }
 

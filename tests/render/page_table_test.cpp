@@ -28,6 +28,36 @@ TEST(PageTable, FillsFreeSlotsBeforeEvicting) {
   EXPECT_EQ(table.checkConsistency(), "");
 }
 
+TEST(PageTable, GrowKeepsResidentBricksAndHandsOutTheNewSlotsInOrder) {
+  PageTable table(2);
+  ASSERT_TRUE(table.insert(key(0)));
+  ASSERT_TRUE(table.insert(key(1)));
+  table.beginFrame();
+  ASSERT_TRUE(table.acquire(key(0)));  // key 1 is the least recently used
+  EXPECT_EQ(table.freeCount(), 0u);
+  table.grow(5);
+  EXPECT_EQ(table.slotCount(), 5u);
+  EXPECT_EQ(table.freeCount(), 3u);
+  EXPECT_EQ(table.checkConsistency(), "");
+  EXPECT_EQ(*table.find(key(0)), 0u);
+  EXPECT_EQ(*table.find(key(1)), 1u);
+  for (std::uint32_t n = 2; n < 5; ++n) {
+    const auto ins = table.insert(key(n));
+    ASSERT_TRUE(ins);
+    EXPECT_EQ(ins->slot, n);
+    EXPECT_FALSE(ins->evicted);
+  }
+  // Full again: the least recently used brick from before the growth goes first.
+  table.beginFrame();
+  const auto ins = table.insert(key(9));
+  ASSERT_TRUE(ins && ins->evicted);
+  EXPECT_EQ(*ins->evicted, key(1));
+  EXPECT_EQ(table.checkConsistency(), "");
+  table.grow(5);  // no change
+  EXPECT_EQ(table.slotCount(), 5u);
+  EXPECT_EQ(table.freeCount(), 0u);
+}
+
 TEST(PageTable, EvictsLeastRecentlyUsedFirst) {
   PageTable table(3);
   for (std::uint32_t n = 0; n < 3; ++n) ASSERT_TRUE(table.insert(key(n)));

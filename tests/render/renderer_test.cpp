@@ -589,6 +589,55 @@ TEST(Renderer, RefusesImagesAndBudgetsTheGlCannotHoldBeforeAllocating) {
 // A budget larger than one texture the GL can hold (llvmpipe: under 2 GiB)
 // falls back to a smaller atlas, found through the proxy texture (no GL
 // error), and renders the same image.
+TEST(Renderer, AGrowingAtlasAllocatesWhatTheViewNeedsAndRendersAsTheWholeOne) {
+  // 8^3 bricks (10^3 slots of 1000 bytes): 585 bricks, more than the first
+  // layer of a 2 MB grid.
+  TestDir dir;
+  auto store = buildPhantomStore(dir, "grow", "phantom:shepp-logan:64x64x64:u8", 8);
+  RendererOptions whole;
+  whole.gpuBudgetBytes = std::uint64_t(2) << 20;
+  whole.growAtlas = false;
+  RendererOptions growing = whole;
+  growing.growAtlas = true;
+  Renderer a(glContext(), store, codecs(), whole);
+  Renderer b(glContext(), store, codecs(), growing);
+  EXPECT_EQ(a.slotCount(), b.slotCount());
+  EXPECT_EQ(a.atlasBytes(), b.atlasBytes());
+  const GpuCacheCounters a0 = a.cache().counters(), b0 = b.cache().counters();
+  EXPECT_EQ(a0.allocatedSlots, a0.slotCount);
+  EXPECT_EQ(a0.allocatedAtlasBytes, a0.atlasBytes);
+  EXPECT_LT(b0.allocatedSlots, b0.slotCount / 4) << "one layer of the grid";
+  EXPECT_LT(b0.allocatedSlots, 585u);
+
+  const TransferFunction tf = sheppTf();
+  const Camera camera = obliqueCamera(*store);
+  // A coarse view needs few bricks: the growing atlas stays as it is.
+  RenderSettings coarse = fullResolution();
+  coarse.lodTolerancePx = 16;
+  const Frame ca = renderConverged(a, camera, tf, coarse);
+  const Frame cb = renderConverged(b, camera, tf, coarse);
+  ASSERT_GE(cb.stats.completeness, 1.0);
+  EXPECT_EQ(b.cache().counters().allocatedSlots, b0.allocatedSlots);
+  // Texel coordinates are normalised by the texture's size: its rounding
+  // differs with the atlas size (see AnAtlasTheGlCannotHold... below).
+  EXPECT_LT(compareImages(ca.image, cb.image).maxError, 4e-3);
+
+  // Full resolution needs every brick: the atlas grows (the bricks already
+  // resident keep their slots and content) and nothing is evicted.
+  const Frame fa = renderConverged(a, camera, tf, fullResolution());
+  const Frame fb = renderConverged(b, camera, tf, fullResolution());
+  ASSERT_GE(fb.stats.completeness, 1.0);
+  const GpuCacheCounters b1 = b.cache().counters();
+  EXPECT_GT(b1.allocatedSlots, b0.allocatedSlots);
+  EXPECT_LE(b1.allocatedSlots, b1.slotCount);
+  EXPECT_GE(b1.allocatedSlots, b1.residentSlots);
+  EXPECT_EQ(b1.evictions, 0u);
+  EXPECT_EQ(b1.residentSlots, a.cache().counters().residentSlots);
+  EXPECT_EQ(b.pageTable().checkConsistency(), "");
+  EXPECT_LT(compareImages(fa.image, fb.image).maxError, 4e-3);
+  expectNoGlErrors();
+}
+
 TEST(Renderer, AnAtlasTheGlCannotHoldFallsBackToASmallerOne) {
   // Large bricks: few slots, so the page table and sub-block tables stay small.
   PhantomScene scene("phantom:shepp-logan:64x64x64:u8", 32);

@@ -72,6 +72,14 @@ struct GpuCacheOptions {
   /// Share of a pooled atlas's budget that its compressed pool gets (the rest
   /// holds decoded slots); 0 < fraction < 1.
   double vqPoolFraction = 0.25;
+  /// Atlas textures start with one layer of slots of their budget's grid and
+  /// double in depth (GPU-side copy) when a brick finds no free slot, up to
+  /// the budget, instead of allocating the whole budget at start. A software
+  /// rasteriser zero-fills a texture when it is created: a 256 MiB atlas cost
+  /// 0.9 s of start-up on llvmpipe. Slot numbers, residency and the budget
+  /// the LOD selection sees are the same either way. false: the whole grid
+  /// at once.
+  bool growAtlas = true;
 };
 
 /// Identifies a store registered with a GpuBrickCache (dense, from 0).
@@ -80,8 +88,11 @@ using StoreId = std::uint32_t;
 struct GpuCacheCounters {
   std::uint64_t hits = 0, misses = 0, uploads = 0, evictions = 0;  ///< all atlases, ever
   std::uint64_t residentSlots = 0, slotCount = 0;                  ///< all atlases, now
-  std::uint64_t atlasBytes = 0;                                    ///< all atlases
-  std::uint32_t atlases = 0;                                       ///< atlases of distinct shapes
+  std::uint64_t atlasBytes = 0;  ///< all atlases, their whole budget grids
+  /// Slots and bytes the atlas textures hold now (GpuCacheOptions::growAtlas:
+  /// at most slotCount / atlasBytes).
+  std::uint64_t allocatedSlots = 0, allocatedAtlasBytes = 0;
+  std::uint32_t atlases = 0;  ///< atlases of distinct shapes
   /// Deferred filtering (GpuCacheOptions::gpuVqDecode), all atlases: pool
   /// bytes (slots and codebooks, within the budget), its slots, the bricks in
   /// it, distinct bricks resident on the GPU in either form, and since the
@@ -143,9 +154,11 @@ class GpuBrickCache {
   void setBrickArrivedCallback(std::function<void()> callback);
 
   GpuCacheCounters counters() const;
-  /// Bytes of all atlas textures (<= GpuCacheOptions::gpuBudgetBytes).
+  /// Bytes of all atlases' slot grids (<= GpuCacheOptions::gpuBudgetBytes;
+  /// a growing atlas's texture reaches it when its bricks need it).
   std::uint64_t atlasBytes() const;
-  /// Slots of the atlas `id`'s bricks live in (shared with stores of its shape).
+  /// Slots of the atlas `id`'s bricks live in (shared with stores of its
+  /// shape): its whole grid, allocated or not yet.
   std::uint32_t slotCount(StoreId id) const;
   /// The page table of that atlas (keys carry the StoreId).
   const PageTable& pageTable(StoreId id) const;

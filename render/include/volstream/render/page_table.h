@@ -83,6 +83,12 @@ class PageTable {
   std::optional<Insertion> insert(const PageKey& key);
   /// Frees the slot of `key` (e.g. its upload failed); no-op if not resident.
   void erase(const PageKey& key);
+  /// Slots holding no brick.
+  std::uint32_t freeCount() const { return std::uint32_t(free_.size()); }
+  /// Adds free slots up to `slotCount` (>= slotCount(): VS_CHECK); every
+  /// resident brick keeps its slot, and the new slots are handed out after
+  /// the free ones there were, lowest first.
+  void grow(std::uint32_t slotCount);
 
   PageTableCounters counters() const;
   /// Checks every invariant (map and slots agree, LRU order by last use, free

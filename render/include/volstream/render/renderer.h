@@ -65,6 +65,8 @@ struct RendererOptions {
   /// on for u8/u16/i16 vq stores) and the compressed pool's budget share.
   std::optional<bool> gpuVqDecode;
   double vqPoolFraction = GpuCacheOptions{}.vqPoolFraction;
+  /// GpuCacheOptions::growAtlas.
+  bool growAtlas = GpuCacheOptions{}.growAtlas;
 
   /// The two halves these options configure.
   GpuCacheOptions cacheOptions() const;
