@@ -29,3 +29,6 @@ target_link_libraries(volstream_codec PRIVATE volstream::options zstd::libzstd_s
 # nothing, so its dynamic model is asked for.
 set_source_files_properties(src/wavelet_codec.cpp src/wavelet_transform.cpp PROPERTIES
   COMPILE_OPTIONS "-ffp-contract=off;-fno-trapping-math;$<$<CXX_COMPILER_ID:GNU>:-ftree-vectorize;-fvect-cost-model=dynamic>")
+# The vq decoder must match the GPU decoder (render/src/shaders/vq_decode.comp.glsl,
+# `precise` arithmetic) bit for bit: no fused multiply-add contraction here either.
+set_source_files_properties(src/vq_codec.cpp PROPERTIES COMPILE_OPTIONS "-ffp-contract=off")
