@@ -125,6 +125,34 @@ class BufferPool {
   std::vector<std::unique_ptr<std::vector<std::byte>>> free_;
 };
 
+/// The range of n integers, widened into the caller's lo and hi. Written with
+/// GCC/Clang vector types: -O2's cheap vectoriser leaves the plain loop scalar,
+/// and an empty brick's range is most of its cost.
+template <typename T>
+void integerRange(const T* v, std::size_t n, T& lo, T& hi) {
+  constexpr std::size_t kLanes = 32 / sizeof(T);
+  using Vec [[gnu::vector_size(32)]] = T;
+  std::size_t i = 0;
+  if (n >= kLanes) {
+    Vec vlo, vhi, x;
+    std::memcpy(&vlo, v, sizeof(Vec));
+    vhi = vlo;
+    for (i = kLanes; i + kLanes <= n; i += kLanes) {
+      std::memcpy(&x, v + i, sizeof(Vec));
+      vlo = x < vlo ? x : vlo;
+      vhi = x > vhi ? x : vhi;
+    }
+    for (std::size_t k = 0; k < kLanes; ++k) {
+      lo = std::min(lo, T(vlo[k]));
+      hi = std::max(hi, T(vhi[k]));
+    }
+  }
+  for (; i < n; ++i) {
+    lo = std::min(lo, v[i]);
+    hi = std::max(hi, v[i]);
+  }
+}
+
 struct Slice {
   std::uint64_t z = 0;
   BufferPool::Buffer bytes;  // typed as T by the stage; shared by the window and pendingEven
@@ -326,13 +354,10 @@ class Builder {
     const T* v = reinterpret_cast<const T*>(slice.bytes->data());
     const std::size_t n = slice.bytes->size() / sizeof(T);
     if constexpr (!std::is_floating_point_v<T>) {
-      // Every integer is finite: a plain min/max the compiler vectorises.
+      // Every integer is finite: a plain, vectorised min/max.
       if (n == 0) return;
       T lo = v[0], hi = v[0];
-      for (std::size_t i = 1; i < n; ++i) {
-        lo = std::min(lo, v[i]);
-        hi = std::max(hi, v[i]);
-      }
+      integerRange(v, n, lo, hi);
       min_ = std::min(min_, double(lo));
       max_ = std::max(max_, double(hi));
       finiteCount_ += n;
@@ -635,6 +660,10 @@ class Builder {
     const std::size_t count = shape.voxelCount();
     T lo = std::numeric_limits<T>::max(), hi = std::numeric_limits<T>::lowest();
     auto findRange = [&] {
+      if constexpr (!std::is_floating_point_v<T>) {
+        integerRange(out, count, lo, hi);
+        return;
+      }
       for (std::size_t i = 0; i < count; ++i) {
         if (!isFiniteValue(out[i])) continue;
         lo = std::min(lo, out[i]);
