@@ -101,7 +101,9 @@ Command addBuildCommand(CLI::App& app) {
   cmd->add_option("--background", args->background,
                   "Value of empty space (default: the volume minimum)");
   cmd->add_flag("--no-errors", args->noErrors,
-                "Skip measuring per-brick error against level 0 (saves one pass)");
+                "Skip measuring per-brick error against level 0 (saves a pass over the input for "
+                "f32 volumes and lossy codecs; integer volumes with a lossless codec measure it "
+                "during the build)");
   cmd->add_option("--format-version", args->formatVersion,
                   fmt::format("Store format version to write: {} (default; the index lists "
                               "non-empty bricks only) or 1 (dense index, for readers that "
