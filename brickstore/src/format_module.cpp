@@ -120,12 +120,6 @@ const FormatModule& formatModule() {
   throw Error(Errc::kUnsupportedType, state.error);
 }
 
-bool formatModuleLoaded() {
-  LoadState& state = loadState();
-  const std::lock_guard lock(state.mutex);
-  return state.module != nullptr;
-}
-
 std::string formatModuleLoadError() {
   LoadState& state = loadState();
   const std::lock_guard lock(state.mutex);

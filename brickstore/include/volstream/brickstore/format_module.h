@@ -40,9 +40,6 @@ const FormatModule& formatModule();
 /// The path formatModule() loads (see the file comment).
 std::string formatModulePath();
 
-/// True once the module is loaded (tests: rendering never loads it).
-bool formatModuleLoaded();
-
 /// Why the last load failed ("" when it did not fail or was not tried).
 std::string formatModuleLoadError();
 
