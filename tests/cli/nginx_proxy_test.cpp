@@ -18,6 +18,7 @@
 #include <set>
 #include <sstream>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include <gtest/gtest.h>
@@ -224,15 +225,25 @@ TEST(NginxProxy, EightViewersOnTwoServersGetFramesAgainAfterOneServerIsKilled) {
   // The reconnected sessions were accepted by the survivor: the proxy logged
   // the broken-off session (the killed server) and the new one (the survivor,
   // after a refused try of the dead one unless it was already marked down).
-  proxy.requestCount(names.size() * 2);
-  const auto sessions = upstreamsByDataset(proxy, "/ws");
-  for (const std::string& name : names) {
+  // nginx writes a WebSocket's line when the connection closes, which can be
+  // after the client process has exited: wait (up to 5 s) for all of them.
+  const auto reachedSurvivor = [&](const std::multimap<std::string, std::string>& sessions,
+                                   const std::string& name) {
     const auto [first, last] = sessions.equal_range(name);
-    const bool reachedSurvivor = std::any_of(first, last, [&](const auto& e) {
+    return std::any_of(first, last, [&](const auto& e) {
       return e.second.find(upstream[1 - victim]) != std::string::npos;
     });
-    EXPECT_TRUE(reachedSurvivor) << name << " has no session on " << upstream[1 - victim];
-  }
+  };
+  auto sessions = upstreamsByDataset(proxy, "/ws");
+  for (const auto until = std::chrono::steady_clock::now() + 5s;
+       std::chrono::steady_clock::now() < until &&
+       !std::all_of(names.begin(), names.end(),
+                    [&](const std::string& n) { return reachedSurvivor(sessions, n); });
+       sessions = upstreamsByDataset(proxy, "/ws"))
+    std::this_thread::sleep_for(20ms);
+  for (const std::string& name : names)
+    EXPECT_TRUE(reachedSurvivor(sessions, name))
+        << name << " has no session on " << upstream[1 - victim];
   std::printf("[ info ] all %zu viewers done %.1f s after the kill\n", clients.size(),
               slowestRecovery);
   EXPECT_EQ(servers[std::size_t(1 - victim)]->stop(SIGTERM), 0);
