@@ -1,6 +1,6 @@
 // Built-in phantoms. Each is an analytic function on [-1,1]^3 (phantomValue);
-// the source samples it at voxel centres (Shepp-Logan: averages it over each
-// voxel, see kSheppSubsamples), culling per row so that empty space costs a
+// the source samples it at voxel centres (Shepp-Logan: blurred by a scanner's
+// point-spread function, see kSheppPsfSigma), culling per row so that empty space costs a
 // memset and a 4096^3 phantom streams without ever being held.
 #include <volstream/brickstore/phantom.h>
 
@@ -80,47 +80,54 @@ double sheppLogan(double x, double y, double z) {
   return std::clamp(v, 0.0, 1.0);
 }
 
-// A Shepp-Logan voxel is the mean of sheppLogan() over kSheppSubsamples^3
-// points spread evenly in the voxel, at offsets (2k + 1 - S) / (S n) from its
-// centre: the partial-volume effect a scanner records. Sampled at the centre
-// alone, each ellipsoid's surface is a staircase of voxel terraces that any
-// renderer shows as concentric rings around the ellipsoid's axis.
-constexpr int kSheppSubsamples = 4;
+// A Shepp-Logan voxel is the phantom seen through a scanner's point-spread
+// function: a Gaussian of kSheppPsfSigma voxels on every axis. Each ellipsoid
+// contributes rho * Phi(-d / sigma), Phi the standard normal CDF and d its
+// first-order signed distance (r - 1) / |grad r| in voxel units, r the
+// ellipsoid's scaled radius: the exact blur of a locally flat surface.
+// Sampled at the centre alone, each surface is a staircase of voxel terraces;
+// averaged over points in the voxel (a box filter, not band-limited), it still
+// aliases; either way every renderer shows concentric rings around the
+// ellipsoid's axis. At sigma 0.7 the blur leaves 9% of the amplitude at the
+// grid's Nyquist frequency, and the rings are gone to the eye.
+constexpr double kSheppPsfSigma = 0.7;
+// Phi(-4.5) < 4e-6: beyond 4.5 sigma from a surface a voxel is 0 or 1 exactly
+// (below half an 8- or 16-bit step).
+constexpr double kSheppPsfReach = 4.5 * kSheppPsfSigma;
 
-// The subsample offsets of a volume's voxels, (2k + 1 - S) / (S n) per axis,
-// and how far the farthest subsample lies from the voxel centre.
-struct SheppSubsamples {
-  std::array<std::array<double, kSheppSubsamples>, 3> offset{};
-  double radius = 0;
+// A volume's voxel size in normalised coordinates, 2 / n per axis.
+struct SheppVoxel {
+  std::array<double, 3> size{};
+  double largest = 0;
 
-  explicit SheppSubsamples(const Dims& d) {
+  explicit SheppVoxel(const Dims& d) {
     const std::array<std::uint64_t, 3> n{d.x, d.y, d.z};
-    constexpr int S = kSheppSubsamples;
     for (std::size_t a = 0; a < 3; ++a) {
-      for (int k = 0; k < S; ++k) offset[a][k] = double(2 * k + 1 - S) / (double(S) * double(n[a]));
-      radius += offset[a][S - 1] * offset[a][S - 1];
+      size[a] = 2.0 / double(n[a]);
+      largest = std::max(largest, size[a]);
     }
-    radius = std::sqrt(radius);
   }
 };
 
-// The fraction of a voxel's subsamples inside ellipsoid `p` (centre x, y, z).
-// Away from the surface every subsample is on the same side as the centre, and
-// the count is skipped: the scaled radius moves by at most radius / minAxis.
-double fractionInside(const PreparedEllipsoid& p, double x, double y, double z,
-                      const SheppSubsamples& sub) {
+// Ellipsoid `p`'s blurred indicator at (x, y, z), in [0, 1]. Within the band
+// of kSheppPsfReach voxels around the surface the scaled radius r moves by at
+// most reach * voxel / minAxis, so outside that band of r the value is 0 or 1.
+double blurredInside(const PreparedEllipsoid& p, double x, double y, double z,
+                     const SheppVoxel& voxel) {
   const double dx = x - p.e.x0, dy = y - p.e.y0, dz = z - p.e.z0;
   const double u = dx * p.cosPhi + dy * p.sinPhi;
   const double v = -dx * p.sinPhi + dy * p.cosPhi;
   const double r = std::sqrt(u * u * p.invA2 + v * v * p.invB2 + dz * dz * p.invC2);
-  const double reach = sub.radius / p.minAxis * 1.001 + 1e-12;
-  if (r + reach < 1.0) return 1.0;
-  if (r - reach > 1.0) return 0.0;
-  int inside = 0;
-  for (const double oz : sub.offset[2])
-    for (const double oy : sub.offset[1])
-      for (const double ox : sub.offset[0]) inside += insideEllipsoid(p, x + ox, y + oy, z + oz);
-  return double(inside) / double(kSheppSubsamples * kSheppSubsamples * kSheppSubsamples);
+  const double band = kSheppPsfReach * voxel.largest / p.minAxis;
+  if (r + band < 1.0 || r < 1e-9) return 1.0;
+  if (r - band > 1.0) return 0.0;
+  // grad r in voxel units: d r / d(voxel index) = d r / d x * voxel size.
+  const double gu = u * p.invA2 / r, gv = v * p.invB2 / r, gw = dz * p.invC2 / r;
+  const double gx = (gu * p.cosPhi - gv * p.sinPhi) * voxel.size[0];
+  const double gy = (gu * p.sinPhi + gv * p.cosPhi) * voxel.size[1];
+  const double gz = gw * voxel.size[2];
+  const double d = (r - 1.0) / std::sqrt(gx * gx + gy * gy + gz * gz);
+  return 0.5 * std::erfc(d / (kSheppPsfSigma * std::numbers::sqrt2));
 }
 
 // ---------------------------------------------------------------------------
@@ -256,7 +263,7 @@ T quantise(double v) {
 class PhantomSource final : public VolumeSource {
  public:
   PhantomSource(const PhantomSpec& spec, std::array<double, 3> spacing)
-      : spec_(spec), subsamples_(spec.dims) {
+      : spec_(spec), sheppVoxel_(spec.dims) {
     desc_.dims = spec.dims;
     desc_.spacing = spacing;
     desc_.type = spec.type;
@@ -303,14 +310,17 @@ class PhantomSource final : public VolumeSource {
     std::fill(row_.begin(), row_.end(), 0.0);
     switch (spec_.kind) {
       case PhantomKind::kSheppLogan: {
-        const double hy = subsamples_.offset[1].back(), hz = subsamples_.offset[2].back();
+        // The blur reaches kSheppPsfReach voxels beyond each surface.
+        const std::array<double, 3> blur{kSheppPsfReach * sheppVoxel_.size[0],
+                                         kSheppPsfReach * sheppVoxel_.size[1],
+                                         kSheppPsfReach * sheppVoxel_.size[2]};
         for (const PreparedEllipsoid& p : sheppEllipsoids()) {
           const Ellipsoid& e = p.e;
           const double reach = std::max(e.a, e.b);
-          if (std::abs(z - e.z0) > e.c + hz || std::abs(y - e.y0) > reach + hy) continue;
-          auto [lo, hi] = candidateRange(e.x0, reach, d.x);
+          if (std::abs(z - e.z0) > e.c + blur[2] || std::abs(y - e.y0) > reach + blur[1]) continue;
+          auto [lo, hi] = candidateRange(e.x0, reach + blur[0], d.x);
           for (std::uint64_t x = lo; x < hi; ++x)
-            row_[x] += e.rho * fractionInside(p, voxelCentre(x, d.x), y, z, subsamples_);
+            row_[x] += e.rho * blurredInside(p, voxelCentre(x, d.x), y, z, sheppVoxel_);
         }
         for (double& v : row_) v = std::clamp(v, 0.0, 1.0);
         break;
@@ -338,7 +348,7 @@ class PhantomSource final : public VolumeSource {
   PhantomSpec spec_;
   VolumeDesc desc_;
   std::vector<double> row_;
-  SheppSubsamples subsamples_;
+  SheppVoxel sheppVoxel_;
   std::vector<double> radial_;
 };
 

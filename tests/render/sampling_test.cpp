@@ -79,11 +79,11 @@ TransferFunction sheppTf() {
 
 // GPU pre-integration against the reference with the same method (exact
 // segments between the same samples) and against the fine post-classified
-// reference. On this phantom (ellipsoids with one-voxel partial-volume edges)
-// the error at a 1-voxel step is the data's under-sampling (the scalar between
-// samples is not linear), which pre-integration cannot remove: it is asserted
-// not to be worse than post-classification there, and better at half a voxel. (The
-// issue's target on a CT volume is measured in render_bench.)
+// reference. On this phantom (ellipsoids whose edges a 0.7-voxel Gaussian
+// blurs) pre-integration beats post-classification by 6-7 dB at both steps;
+// what is left at a 1-voxel step is mostly the data's under-sampling (the
+// scalar between samples is not linear), which pre-integration cannot remove.
+// (The target on a CT volume is measured in render_bench.)
 TEST(Preintegration, GpuMatchesThePreintegratedReferenceAndIsNoLessAccurate) {
   PhantomScene scene("phantom:shepp-logan:48x48x48:u8", 16);
   auto& [dir, store, renderer, reference] = scene;
@@ -119,14 +119,15 @@ TEST(Preintegration, GpuMatchesThePreintegratedReferenceAndIsNoLessAccurate) {
       dPost05.toString().c_str(), dRefPre.toString().c_str(), dRefPre05.toString().c_str(),
       sameMethod.toString().c_str());
   EXPECT_GT(pre1.stats.preintegrationTablesBuilt, 0u);
-  // Stated bounds (measured 2026-12-18: 68.4 dB; 42.9 / 41.6 dB; 53.9 / 51.0
-  // dB at half a voxel, where the exact CPU pre-integration scores 54.1 dB:
-  // the method's, not the table's, difference on this phantom. On the
-  // centre-sampled phantom used before, whose terraced surfaces the renderer
-  // under-samples, these were 69.8; 36.3 / 36.1; 45.5 / 46.9).
+  // Stated bounds (measured 2026-12-18 on the blurred phantom: 66.4 dB;
+  // 54.7 / 48.4 dB at a 1-voxel step (pre / post); 63.9 / 56.8 dB at half a
+  // voxel, where the exact CPU pre-integration scores 65.9 dB. On the 4^3-mean
+  // phantom before: 68.4; 42.9 / 41.6; 53.9 / 51.0, and on the centre-sampled
+  // one, whose terraced surfaces the renderer under-samples, 69.8; 36.3 /
+  // 36.1; 45.5 / 46.9).
   EXPECT_GT(sameMethod.psnr, 60.0);
-  EXPECT_GT(dPre1.psnr, dPost1.psnr - 0.5);
-  EXPECT_GT(dPre05.psnr, dPost05.psnr - 2.5);
+  EXPECT_GT(dPre1.psnr, dPost1.psnr + 3.0);
+  EXPECT_GT(dPre05.psnr, dPost05.psnr + 3.0);
   // Shading and iso keep working with it.
   RenderSettings shaded = settings(1.0, true);
   shaded.shading = true;
@@ -136,7 +137,12 @@ TEST(Preintegration, GpuMatchesThePreintegratedReferenceAndIsNoLessAccurate) {
   const ImageDiff dShaded = compareImages(shadedPre.image, reference.render(camera, tf, rsShaded));
   std::printf("  shaded, GPU pre vs CPU pre at 1.0: %s\n", dShaded.toString().c_str());
   EXPECT_FALSE(anyNonFinite(shadedPre.image));
-  EXPECT_GT(dShaded.psnr, 45.0);  // measured 48.3 dB (55.0 on the centre-sampled phantom)
+  // Measured 41.5 dB on the blurred phantom (48.3 on the 4^3-mean one, 55.0
+  // on the centre-sampled one): its Gaussian tails leave many voxels whose
+  // gradient is a few 8-bit steps, where the normal's direction follows the
+  // GPU's 8-bit filter weights. Post-classification's GPU-to-CPU shaded
+  // difference there is the same (40.6 dB, checked once by hand).
+  EXPECT_GT(dShaded.psnr, 38.0);
   RenderSettings iso = settings(0.5, true);
   iso.mode = RenderMode::kIso;
   RenderSettings isoPost = iso;
@@ -193,16 +199,19 @@ TEST(Preintegration, StepOpaqueAndTinyStepTransferFunctionsStayFiniteAndAccurate
     double step;
     double minPsnr;
   };
-  // Stated bounds (measured 2026-12-18: step 34.1, opaque 35.5, opaque 1/64
-  // 45.7, step 1/64 58.8 dB; on the centre-sampled phantom used before: 31.5,
+  // Stated bounds (measured 2026-12-18 on the blurred phantom: step 28.4,
+  // opaque 31.8, opaque 1/64 52.7, step 1/64 47.4 dB, post-classification
+  // 28.2, 32.1, 61.1, 45.3: its wide edges put many samples near the step's
+  // value 0.3, where the GPU's 8-bit filter weights decide the side; on the
+  // 4^3-mean phantom: 34.1, 35.5, 45.7, 58.8; on the centre-sampled one: 31.5,
   // 29.2, 43.7, 64.0). At 1/64 voxel the opaque function's corrected opacity
   // 1 - (1 - a)^(1/64) jumps from 0.07 to 1 as a goes from 0.99 to 1: the
   // 256^2 table's bilinear cell blurs that (post-classification's 4096-entry
   // table less so), so there pre-integration is only asserted finite and
   // within 40 dB.
-  for (const Case& c : {Case{"step", step, 1.0, 30.0}, Case{"opaque", opaque, 1.0, 28.0},
+  for (const Case& c : {Case{"step", step, 1.0, 25.0}, Case{"opaque", opaque, 1.0, 28.0},
                         Case{"opaque tiny steps", opaque, 1.0 / 64, 40.0},
-                        Case{"step tiny steps", step, 1.0 / 64, 55.0}}) {
+                        Case{"step tiny steps", step, 1.0 / 64, 44.0}}) {
     ReferenceSettings rs{kSize, kSize};
     rs.stepVoxels = std::min(c.step, 0.125);
     const Image truth = reference.render(camera, c.tf, rs);

@@ -33,10 +33,16 @@ std::optional<PhantomSpec> parsePhantomSpec(std::string_view spec);
 
 /// The phantom's value at normalised position p in [-1,1]^3 (voxel centres map
 /// to (2i+1)/n - 1), in [0,1]. This is the analytic definition the source
-/// samples: at voxel centres for Marschner-Lobb and cloud; for Shepp-Logan
-/// (piecewise constant) a voxel holds its mean over the 4x4x4 points at offsets
-/// (2k-3)/(4n), k = 0..3, from the centre on each axis (partial volume, as a
-/// scanner records it; centre samples alone terrace every ellipsoid surface).
+/// samples: at voxel centres for Marschner-Lobb and cloud. Shepp-Logan
+/// (piecewise constant) is returned unblurred here; its source blurs it by a
+/// scanner's point-spread function, a Gaussian of 0.7 voxels per axis: a voxel
+/// holds clamp(sum_i rho_i * Phi(-d_i / 0.7), 0, 1) at its centre, Phi the
+/// standard normal CDF and d_i = (r_i - 1) / |grad r_i| ellipsoid i's
+/// first-order signed distance in voxels (r_i its scaled radius, the gradient
+/// taken per voxel index), exactly 1 or 0 where r_i is more than
+/// 3.15 * max_axis(2 / n) / min(a, b, c) inside or outside 1. Centre samples
+/// terrace every surface and a box average still aliases: both show as
+/// concentric rings in any rendering.
 double phantomValue(PhantomKind kind, double x, double y, double z);
 
 /// A source generating the phantom; values in [0,1] are scaled to the type's
