@@ -1,7 +1,7 @@
 // Built-in phantoms. Each is an analytic function on [-1,1]^3 (phantomValue);
 // the source samples it at voxel centres (Shepp-Logan: blurred by a scanner's
-// point-spread function, see kSheppPsfSigma), culling per row so that empty space costs a
-// memset and a 4096^3 phantom streams without ever being held.
+// point-spread function, see kSheppPsfSigma), culling per row so that empty
+// space costs a memset and a 4096^3 phantom streams without ever being held.
 #include <volstream/brickstore/phantom.h>
 
 #include <algorithm>
@@ -119,8 +119,12 @@ double blurredInside(const PreparedEllipsoid& p, double x, double y, double z,
   const double v = -dx * p.sinPhi + dy * p.cosPhi;
   const double r = std::sqrt(u * u * p.invA2 + v * v * p.invB2 + dz * dz * p.invC2);
   const double band = kSheppPsfReach * voxel.largest / p.minAxis;
-  if (r + band < 1.0 || r < 1e-9) return 1.0;
+  if (r + band < 1.0) return 1.0;
   if (r - band > 1.0) return 0.0;
+  // At the very centre (a band this wide: an ellipsoid a few voxels across)
+  // grad r has no direction; the nearest surface is the smallest semi-axis away.
+  if (r < 1e-9)
+    return 0.5 * std::erfc(-p.minAxis / voxel.largest / (kSheppPsfSigma * std::numbers::sqrt2));
   // grad r in voxel units: d r / d(voxel index) = d r / d x * voxel size.
   const double gu = u * p.invA2 / r, gv = v * p.invB2 / r, gw = dz * p.invC2 / r;
   const double gx = (gu * p.cosPhi - gv * p.sinPhi) * voxel.size[0];
