@@ -98,6 +98,9 @@ static_assert(sizeof(GpuNode) == 64);
 
 // Per-level classification tables: entries per level.
 constexpr int kTfTableSize = 4096;
+// Pre-integration takes the fine 1D table near the 2D table's diagonal only
+// below this step (in voxels of the sampled level): raycast.glsl, classify.
+constexpr double kPreintDiagonalBelowStep = 0.5;
 
 }  // namespace
 
@@ -791,6 +794,8 @@ struct FrameRenderer::Impl {
     glProgramUniform1ui(program, uniform("uJitterFrame"), s.jitterFrame);
     if (preintegrated) {
       glProgramUniform1f(program, uniform("uPreintSize"), float(preintSize));
+      glProgramUniform1i(program, uniform("uPreintDiagonal"),
+                         s.stepFactor < kPreintDiagonalBelowStep ? 1 : 0);
       glBindTextureUnit(5, preintTexture);
     }
     const Lighting& light = s.lighting;

@@ -97,6 +97,7 @@ uniform bool uJitter;         // hash the grid origin per pixel (else t0 + h/2)
 uniform uint uJitterFrame;    // the hash's frame index
 #if VS_PREINTEGRATION
 uniform float uPreintSize;  // entries per table axis
+uniform bool uPreintDiagonal;  // near the table's diagonal, the fine 1D table (tiny steps)
 #endif
 #if VS_MODE == 3
 uniform vec3 uPlanePoint;  // slice mode: the plane through it, normal uForward
@@ -285,7 +286,10 @@ bool takeSample(vec3 qa, float tq, float fraction, int tfBase, vec3 texelWorld, 
   // Within one table cell of the diagonal, the fine 1D table at the segment's
   // mean value instead: the same integral to first order in s_back - s_front,
   // and 4096 entries against the 2D table's bilinear cell (which blurs a
-  // transfer function's edge, the error that dominates at tiny steps).
+  // transfer function's edge, the error that dominates at tiny steps). Only
+  // below a half-voxel step (uPreintDiagonal): at 0.5 and 1 voxel the images
+  // are the same within 0.1 dB without it, and its per-pixel branch cost 10%
+  // of the frame on llvmpipe (the SIMD lanes run both sides).
   const float sc = clamp(s, 0.0, 1.0);
   if (gSegSkip) {
     gSegSkip = false;
@@ -294,7 +298,7 @@ bool takeSample(vec3 qa, float tq, float fraction, int tfBase, vec3 texelWorld, 
     return false;
   }
   vec4 c;
-  if (abs(sc - gSegS) * (uPreintSize - 1.0) < 1.0) {
+  if (uPreintDiagonal && abs(sc - gSegS) * (uPreintSize - 1.0) < 1.0) {
     const float sm = 0.5 * (sc + gSegS);
     c = tfTable[tfBase + clamp(int(sm * float(uTfTableSize - 1) + 0.5), 0, uTfTableSize - 1)];
   } else {
