@@ -99,7 +99,7 @@ static_assert(sizeof(GpuNode) == 64);
 // Per-level classification tables: entries per level.
 constexpr int kTfTableSize = 4096;
 // Pre-integration takes the fine 1D table near the 2D table's diagonal only
-// below this step (in voxels of the sampled level): raycast.glsl, classify.
+// below this step (in voxels of the sampled level): raycast.glsl, takeSample.
 constexpr double kPreintDiagonalBelowStep = 0.5;
 
 }  // namespace
