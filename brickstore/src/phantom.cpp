@@ -95,15 +95,18 @@ constexpr double kSheppPsfSigma = 0.7;
 // (below half an 8- or 16-bit step).
 constexpr double kSheppPsfReach = 4.5 * kSheppPsfSigma;
 
-// A volume's voxel size in normalised coordinates, 2 / n per axis.
+// A volume's voxel size in normalised coordinates, 2 / n per axis, and how
+// far the blur reaches beyond a surface on each axis (kSheppPsfReach voxels).
 struct SheppVoxel {
   std::array<double, 3> size{};
+  std::array<double, 3> blurReach{};
   double largest = 0;
 
   explicit SheppVoxel(const Dims& d) {
     const std::array<std::uint64_t, 3> n{d.x, d.y, d.z};
     for (std::size_t a = 0; a < 3; ++a) {
       size[a] = 2.0 / double(n[a]);
+      blurReach[a] = kSheppPsfReach * size[a];
       largest = std::max(largest, size[a]);
     }
   }
@@ -314,10 +317,7 @@ class PhantomSource final : public VolumeSource {
     std::fill(row_.begin(), row_.end(), 0.0);
     switch (spec_.kind) {
       case PhantomKind::kSheppLogan: {
-        // The blur reaches kSheppPsfReach voxels beyond each surface.
-        const std::array<double, 3> blur{kSheppPsfReach * sheppVoxel_.size[0],
-                                         kSheppPsfReach * sheppVoxel_.size[1],
-                                         kSheppPsfReach * sheppVoxel_.size[2]};
+        const std::array<double, 3>& blur = sheppVoxel_.blurReach;
         for (const PreparedEllipsoid& p : sheppEllipsoids()) {
           const Ellipsoid& e = p.e;
           const double reach = std::max(e.a, e.b);
