@@ -231,10 +231,12 @@ class Builder {
   /// With `foldErrors` (see canFoldErrors) the build pass also measures the
   /// errors of levels >= 1 and measureErrors must not be called.
   Builder(VolumeSource& source, const OctreeLayout& layout, std::vector<BrickEncoder> encoders,
-          double background, detail::StoreWriter& writer, WorkerPool& pool, bool foldErrors)
+          double background, detail::StoreWriter& writer, WorkerPool& pool, bool foldErrors,
+          ApronCoding apronCoding)
       : source_(source),
         layout_(layout),
         encoders_(std::move(encoders)),
+        payloadApron_(apronCoding == ApronCoding::kRebuilt ? 0 : layout.apron()),
         background_(fromDouble<T>(background)),
         writer_(writer),
         pool_(pool),
@@ -714,10 +716,23 @@ class Builder {
     info.min = anyFinite ? float(lo) : 0.f;
     info.max = anyFinite ? float(hi) : 0.f;
     info.mean = finite ? float(sum / double(finite)) : 0.f;
+    // What the payload codes: the whole stored brick, or its B^3 interior
+    // when readers rebuild the apron from the neighbours.
+    const codec::BrickShape coded = payloadShape();
+    std::span<const std::byte> codedBytes = bytes;
+    if (payloadApron_ != A) {
+      thread_local std::vector<std::byte> interiorScratch;
+      interiorScratch.resize(coded.byteSize());
+      T* dst = reinterpret_cast<T*>(interiorScratch.data());
+      for (std::int64_t z = 0; z < B; ++z)
+        for (std::int64_t y = 0; y < B; ++y)
+          std::memcpy(dst + (z * B + y) * B, out + ((z + A) * n + (y + A)) * n + A, B * sizeof(T));
+      codedBytes = interiorScratch;
+    }
     // The smallest payload of the build's encoders (the first of equal sizes).
     const BrickEncoder* chosen = nullptr;
     for (const BrickEncoder& e : encoders_) {
-      std::vector<std::byte> payload = e.codec->encode(shape, bytes);
+      std::vector<std::byte> payload = e.codec->encode(coded, codedBytes);
       if (!chosen || payload.size() < r.payload.size()) {
         r.payload = std::move(payload);
         chosen = &e;
@@ -730,7 +745,7 @@ class Builder {
     // thread's allocator for the next brick instead of freeing a row of them.
     r.payload.shrink_to_fit();
     if (key.level == 0 && !chosen->codec->lossless())
-      measureCodecError(key, *chosen->codec, shape, bytes, r);
+      measureCodecError(key, *chosen->codec, coded, codedBytes, r);
     return r;
   }
 
@@ -742,7 +757,14 @@ class Builder {
     return nullptr;
   }
 
-  // Level 0 of a lossy codec: error of the decoded interior against the input.
+  /// Shape of a payload: the stored brick, or its interior (payloadApron_ 0).
+  codec::BrickShape payloadShape() const {
+    const std::uint32_t n = layout_.brickSize() + 2 * payloadApron_;
+    return {codec::VoxelType(typeOf()), n, n, n};
+  }
+
+  // Level 0 of a lossy codec: error of the decoded interior against the input
+  // (`shape` is payloadShape()).
   void measureCodecError(const BrickKey& key, const codec::Codec& codec,
                          const codec::BrickShape& shape, std::span<const std::byte> original,
                          BrickResult& r) const {
@@ -750,7 +772,7 @@ class Builder {
     if (auto ec = codec.decode(shape, r.payload, decoded))
       throw Error(Errc::kDecodeFailed, fmt::format("codec {} cannot decode its own brick {}: {}",
                                                    codec.id(), key.toString(), ec.message()));
-    const std::uint32_t n = shape.nx, A = layout_.apron();
+    const std::uint32_t n = shape.nx, A = payloadApron_;
     const VoxelBox box = layout_.interiorBox(key);
     const T* a = reinterpret_cast<const T*>(original.data());
     const T* b = reinterpret_cast<const T*>(decoded.data());
@@ -781,6 +803,8 @@ class Builder {
   VolumeSource& source_;
   const OctreeLayout& layout_;
   std::vector<BrickEncoder> encoders_;
+  /// Apron voxels a payload holds: A, or 0 when readers rebuild the apron.
+  std::uint32_t payloadApron_;
   T background_;
   detail::StoreWriter& writer_;
   WorkerPool& pool_;
@@ -803,8 +827,10 @@ void Builder<T>::measureErrors(std::uint64_t slabSlices,
                                const codec::CodecRegistry& codecs) {
   const int levels = layout_.levelCount();
   if (levels <= 1) return;
-  const std::uint32_t B = layout_.brickSize(), A = layout_.apron(), n = layout_.storedEdge();
-  const codec::BrickShape shape{typeOf(), n, n, n};
+  // A decoded payload: its interior starts A voxels in along each axis.
+  const std::uint32_t B = layout_.brickSize(), A = payloadApron_;
+  const codec::BrickShape shape = payloadShape();
+  const std::uint32_t n = shape.nx;
   const std::shared_ptr<const ByteSource> temp = writer_.fileSystem().openRead(writer_.tempPath());
   std::vector<BrickInfo>& entries = writer_.entries();
 
@@ -1114,6 +1140,11 @@ std::vector<Encoder> makeEncoders(const BuildOptions& options, const codec::Code
 
 }  // namespace
 
+ApronCoding defaultApronCoding(std::string_view codec) {
+  return codec == "wavelet" || codec == "zfp" || codec == kAutoCodec ? ApronCoding::kRebuilt
+                                                                     : ApronCoding::kStored;
+}
+
 BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
                         const BuildOptions& options, const codec::CodecRegistry& codecs,
                         const std::function<void(const BuildProgress&)>& progress,
@@ -1121,9 +1152,19 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
   const auto start = Clock::now();
   const VolumeDesc& desc = source.desc();
   const OctreeLayout layout(desc.dims, options.brickSize, options.apron);
-  if (options.storeVersion != 1 && options.storeVersion != kStoreVersion)
-    throw Error(Errc::kInvalidArgument, fmt::format("store version {} cannot be written (1 or {})",
+  if (options.storeVersion < 1 || options.storeVersion > kStoreVersion)
+    throw Error(Errc::kInvalidArgument, fmt::format("store version {} cannot be written (1..{})",
                                                     options.storeVersion, kStoreVersion));
+  // With no apron there is nothing to rebuild: such a store codes its bricks whole.
+  const ApronCoding apronCoding =
+      layout.apron() == 0 ? ApronCoding::kStored
+                          : options.apronCoding.value_or(defaultApronCoding(options.codec));
+  if (apronCoding == ApronCoding::kRebuilt && options.storeVersion < 3)
+    throw Error(Errc::kInvalidArgument,
+                fmt::format("store version {} cannot rebuild aprons (version 3 can): use "
+                            "--apron-coding stored with it",
+                            options.storeVersion));
+  const bool rebuilt = apronCoding == ApronCoding::kRebuilt;
   std::vector<Encoder> encoders = makeEncoders(options, codecs);
   const std::uint64_t total = desc.dims.voxelCount();
 
@@ -1194,9 +1235,12 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
   for (Encoder& encoder : encoders) {
     const std::optional<codec::TrainingRequest> request = encoder.codec->trainingRequest();
     if (!request) continue;
-    const BlockGrid grid = request->storeBricks
-                               ? BlockGrid{layout.storedEdge(), layout.brickSize(), layout.apron()}
-                               : BlockGrid{request->blockEdge, request->blockEdge, 0};
+    // A codec trained on the store's bricks sees what it will code: the
+    // stored bricks, or their interiors when the aprons are rebuilt.
+    const BlockGrid grid =
+        !request->storeBricks ? BlockGrid{request->blockEdge, request->blockEdge, 0}
+        : rebuilt             ? BlockGrid{layout.brickSize(), layout.brickSize(), 0}
+                              : BlockGrid{layout.storedEdge(), layout.brickSize(), layout.apron()};
     // The sample and the trainer's working copy (about 4 bytes per voxel plus
     // 32 per block) stay within half the memory budget.
     const std::uint64_t perBlock =
@@ -1239,6 +1283,7 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
   header.type = desc.type;
   header.brickSize = layout.brickSize();
   header.apron = layout.apron();
+  header.apronCoding = apronCoding;
   header.levelCount = std::uint32_t(layout.levelCount());
   header.spacing = desc.spacing;
   header.background = background;
@@ -1246,7 +1291,8 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
   codec::visitVoxelType(desc.type, [&]<typename T>() {
     std::vector<BrickEncoder> brickEncoders;
     for (const Encoder& e : encoders) brickEncoders.push_back({e.codec.get(), e.entry->numericId});
-    Builder<T> b(source, layout, std::move(brickEncoders), background, writer, pool, foldErrors);
+    Builder<T> b(source, layout, std::move(brickEncoders), background, writer, pool, foldErrors,
+                 apronCoding);
     b.build(
         slabSlices,
         [&](std::uint64_t done) {
@@ -1282,6 +1328,7 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
     meta["source_format"] = desc.format;
     meta["codec"] = options.codec;
     meta["codec_params"] = options.codecParams;
+    meta["apron_coding"] = rebuilt ? "rebuilt" : "stored";
     meta["errors_measured"] = options.measureErrors;
     writer.finish(header, b.levelErrors(), meta.dump(), codecStates);
   });

@@ -6,6 +6,9 @@
 #include <cmath>
 #include <cstring>
 #include <limits>
+#include <list>
+#include <mutex>
+#include <unordered_map>
 
 #include <fmt/format.h>
 
@@ -41,6 +44,42 @@ std::vector<std::byte> readRange(const ByteSource& source, std::uint64_t offset,
 }
 
 }  // namespace
+
+/// Decoded interiors of recently read bricks, least recently used dropped
+/// first: a store with rebuilt aprons reads each brick's neighbours, which
+/// are mostly the next bricks asked for.
+class Store::InteriorCache {
+ public:
+  using Interior = std::shared_ptr<const std::vector<std::byte>>;
+  explicit InteriorCache(std::uint64_t capacityBytes) : capacity_(capacityBytes) {}
+
+  Interior find(std::uint64_t brick) {
+    const std::lock_guard lock(mutex_);
+    const auto it = map_.find(brick);
+    if (it == map_.end()) return nullptr;
+    lru_.splice(lru_.begin(), lru_, it->second);
+    return it->second->second;
+  }
+
+  void insert(std::uint64_t brick, Interior interior) {
+    const std::lock_guard lock(mutex_);
+    if (map_.contains(brick)) return;
+    bytes_ += interior->size();
+    lru_.emplace_front(brick, std::move(interior));
+    map_.emplace(brick, lru_.begin());
+    while (bytes_ > capacity_ && lru_.size() > 1) {
+      bytes_ -= lru_.back().second->size();
+      map_.erase(lru_.back().first);
+      lru_.pop_back();
+    }
+  }
+
+ private:
+  std::mutex mutex_;
+  std::uint64_t capacity_, bytes_ = 0;
+  std::list<std::pair<std::uint64_t, Interior>> lru_;
+  std::unordered_map<std::uint64_t, std::list<std::pair<std::uint64_t, Interior>>::iterator> map_;
+};
 
 std::string BrickReadError::toString() const {
   std::string s = fmt::format("{}: brick {}", store, key.toString());
@@ -293,9 +332,13 @@ std::shared_ptr<const Store> Store::open(std::shared_ptr<const ByteSource> sourc
     s->metadata_.assign(reinterpret_cast<const char*>(bytes.data()), bytes.size());
   }
   s->payloadEnd_ = payloadEnd;
+  if (s->header_.apronCoding == ApronCoding::kRebuilt)
+    s->interiors_ = std::make_unique<InteriorCache>(
+        std::max(kInteriorCacheBytes, 27 * s->payloadShape().byteSize()));
   return s;
 }
 
+Store::Store() = default;
 Store::~Store() = default;
 Store::Store(Store&&) noexcept = default;
 Store& Store::operator=(Store&&) noexcept = default;
@@ -307,6 +350,12 @@ const std::string& Store::path() const {
 codec::BrickShape Store::brickShape() const {
   const std::uint32_t n = layout_.storedEdge();
   return {header_.type, n, n, n};
+}
+
+codec::BrickShape Store::payloadShape() const {
+  if (header_.apronCoding == ApronCoding::kStored) return brickShape();
+  const std::uint32_t b = layout_.brickSize();
+  return {header_.type, b, b, b};
 }
 
 const BrickInfo& Store::info(std::uint64_t linearIndex) const {
@@ -360,6 +409,7 @@ std::error_code Store::readBrick(const BrickKey& key, const codec::CodecRegistry
     fillBrick(shape, header_.background, out);
     return {};
   }
+  if (header_.apronCoding == ApronCoding::kRebuilt) return assembleBrick(key, codecs, out, error);
   auto fail = [&](std::error_code ec) {
     if (error) *error = {ec, path(), key, info->payloadOffset, info->payloadSize, std::nullopt};
     return ec;
@@ -371,6 +421,84 @@ std::error_code Store::readBrick(const BrickKey& key, const codec::CodecRegistry
   // The codec's own error (codec::Errc), not a generic one: it says what is
   // wrong with the payload; `ec == Condition::kDecodeFailed` still matches it.
   if (const std::error_code ec = dec->decode(shape, payload, out)) return fail(ec);
+  return {};
+}
+
+std::error_code Store::interior(const BrickKey& key, const BrickInfo& info,
+                                const codec::CodecRegistry& codecs,
+                                std::shared_ptr<const std::vector<std::byte>>& out,
+                                BrickReadError* error,
+                                std::optional<std::span<const std::byte>> payload) const {
+  const std::uint64_t n = layout_.linearIndex(key);
+  if ((out = interiors_->find(n))) return {};
+  const codec::BrickShape shape = payloadShape();
+  auto voxels = std::make_shared<std::vector<std::byte>>(shape.byteSize());
+  if (info.empty()) {
+    // Every stored voxel of an empty brick is the background, its interior too.
+    fillBrick(shape, header_.background, *voxels);
+  } else {
+    auto fail = [&](std::error_code ec) {
+      if (error) *error = {ec, path(), key, info.payloadOffset, info.payloadSize, std::nullopt};
+      return ec;
+    };
+    const codec::Codec* dec = decoder(info.codecId, codecs);
+    if (!dec) return fail(codec::Errc::kUnknownCodec);
+    thread_local std::vector<std::byte> read;
+    if (!payload) {
+      if (auto ec = readPayload(key, read, error)) return ec;
+      payload = read;
+    }
+    if (const std::error_code ec = dec->decode(shape, *payload, *voxels)) return fail(ec);
+  }
+  interiors_->insert(n, voxels);
+  out = std::move(voxels);
+  return {};
+}
+
+std::error_code Store::assembleBrick(const BrickKey& key, const codec::CodecRegistry& codecs,
+                                     std::span<std::byte> out, BrickReadError* error) const {
+  // Stored voxel u of an axis is level voxel p = i*B - A + u, clamped to the
+  // level as the builder clamps it; it lies in the interior of brick p / B,
+  // one of i - 1, i, i + 1 (FORMAT.md "Apron coding").
+  const std::uint32_t B = layout_.brickSize(), A = layout_.apron(), n = layout_.storedEdge();
+  const Dims& d = layout_.levelDims(int(key.level));
+  const std::array<std::uint64_t, 3> size{d.x, d.y, d.z};
+  const std::array<std::uint32_t, 3> at{key.i, key.j, key.k};
+  std::array<std::vector<std::uint32_t>, 3> owner, local;
+  std::array<std::array<bool, 3>, 3> used{};
+  for (int a = 0; a < 3; ++a) {
+    owner[a].resize(n);
+    local[a].resize(n);
+    for (std::uint32_t u = 0; u < n; ++u) {
+      const std::int64_t p = std::int64_t(at[a]) * B - A + u;
+      const std::uint64_t q =
+          std::uint64_t(std::clamp<std::int64_t>(p, 0, std::int64_t(size[a]) - 1));
+      owner[a][u] = std::uint32_t(q / B + 1 - at[a]);
+      local[a][u] = std::uint32_t(q % B);
+      used[a][owner[a][u]] = true;
+    }
+  }
+  std::array<std::shared_ptr<const std::vector<std::byte>>, 27> parts;
+  for (std::uint32_t oz = 0; oz < 3; ++oz)
+    for (std::uint32_t oy = 0; oy < 3; ++oy)
+      for (std::uint32_t ox = 0; ox < 3; ++ox) {
+        if (!used[0][ox] || !used[1][oy] || !used[2][oz]) continue;
+        const BrickKey nb{key.level, key.i + ox - 1, key.j + oy - 1, key.k + oz - 1};
+        const BrickInfo* info = find(nb);
+        VS_CHECK(info != nullptr);
+        if (auto ec = interior(nb, *info, codecs, parts[(oz * 3 + oy) * 3 + ox], error)) return ec;
+      }
+  codec::visitVoxelType(header_.type, [&]<typename T>() {
+    T* dst = reinterpret_cast<T*>(out.data());
+    const std::size_t plane = std::size_t(B) * B;
+    for (std::uint32_t w = 0; w < n; ++w)
+      for (std::uint32_t v = 0; v < n; ++v) {
+        const std::size_t row = local[2][w] * plane + std::size_t(local[1][v]) * B;
+        const std::size_t part = (owner[2][w] * 3 + owner[1][v]) * 3;
+        for (std::uint32_t u = 0; u < n; ++u)
+          *dst++ = reinterpret_cast<const T*>(parts[part + owner[0][u]]->data())[row + local[0][u]];
+      }
+  });
   return {};
 }
 
@@ -418,10 +546,23 @@ void Store::readBricks(std::span<const BrickKey> keys, const codec::CodecRegistr
       errors[i] = Errc::kChecksumMismatch;
       continue;
     }
+    if (header_.apronCoding == ApronCoding::kRebuilt) {
+      // The interiors first, all of them, so that assembling one brick finds
+      // its neighbours in this batch already decoded.
+      std::shared_ptr<const std::vector<std::byte>> decoded;
+      errors[i] = interior(keys[i], *info, codecs, decoded, nullptr, payload);
+      continue;
+    }
     const codec::Codec* dec = decoder(info->codecId, codecs);
     errors[i] =
         dec ? dec->decode(shape, payload, outs[i]) : make_error_code(codec::Errc::kUnknownCodec);
   }
+  if (header_.apronCoding == ApronCoding::kRebuilt)
+    for (std::size_t i = 0; i < keys.size(); ++i) {
+      const BrickInfo* info = find(keys[i]);
+      if (info && !info->empty() && !errors[i])
+        errors[i] = assembleBrick(keys[i], codecs, outs[i], nullptr);
+    }
 }
 
 const codec::Codec* Store::decoder(std::uint8_t codecId, const codec::CodecRegistry& codecs) const {

@@ -82,8 +82,11 @@ VerifyReport verifyStore(const Store& store, const codec::CodecRegistry& codecs,
       fail(key, fmt::format("unknown codec id {}", info.codecId));
       continue;
     }
-    if (auto ec = store.readBrick(key, codecs, brick)) {
-      fail(key, ec.message());
+    BrickReadError why;
+    if (auto ec = store.readBrick(key, codecs, brick, &why)) {
+      // A brick whose apron is rebuilt fails with a broken neighbour too: the
+      // neighbour's own check counts that payload once.
+      if (why.key == key) fail(key, ec.message());
       continue;
     }
     // The decoded finite range must match the index (exact for lossless codecs;

@@ -61,6 +61,7 @@ std::array<std::byte, kHeaderSize> encodeHeader(const StoreHeader& h) {
   put<std::uint64_t>(b, 24, h.dims.y);
   put<std::uint64_t>(b, 32, h.dims.z);
   put<std::uint8_t>(b, 40, std::uint8_t(h.type));
+  put<std::uint8_t>(b, 41, std::uint8_t(h.apronCoding));
   put<std::uint32_t>(b, 44, h.brickSize);
   put<std::uint32_t>(b, 48, h.apron);
   put<std::uint32_t>(b, 52, h.levelCount);
@@ -94,7 +95,15 @@ StoreHeader parseHeader(std::span<const std::byte> b, const std::string& path) {
   const auto type = codec::voxelTypeFromByte(get<std::uint8_t>(b, 40));
   if (!type) throw corrupt(path, fmt::format("unknown voxel type {}", get<std::uint8_t>(b, 40)));
   h.type = *type;
-  if (!allZero(b.subspan(41, 3))) throw corrupt(path, "reserved header bytes 41..43 are not zero");
+  // Byte 41 is the apron coding from version 3 on; before, it was reserved.
+  const std::uint8_t coding = get<std::uint8_t>(b, 41);
+  if (h.version < 3 && coding != 0)
+    throw corrupt(path, fmt::format("reserved header byte 41 is {} in a version {} store", coding,
+                                    h.version));
+  if (coding > std::uint8_t(ApronCoding::kRebuilt))
+    throw corrupt(path, fmt::format("unknown apron coding {}", coding));
+  h.apronCoding = ApronCoding(coding);
+  if (!allZero(b.subspan(42, 2))) throw corrupt(path, "reserved header bytes 42..43 are not zero");
   h.brickSize = get<std::uint32_t>(b, 44);
   h.apron = get<std::uint32_t>(b, 48);
   h.levelCount = get<std::uint32_t>(b, 52);

@@ -130,8 +130,11 @@ StoreId GpuBrickCache::Impl::addStore(std::shared_ptr<const brickstore::Store> s
     vqCodec = store->decoder(vqCodecId, codecs);
     if (vqCodec) vqBooks = codec::vqCodebooks(*vqCodec);
   }
+  // The shader decodes a payload into a whole slot: a payload without its
+  // apron (ApronCoding::kRebuilt) is decoded on the CPU, which rebuilds it.
   const bool wantsPool = options.gpuVqDecode.value_or(true) && vqBooks &&
-                         detail::gpuDecodable(shape.type) && !options.precomputedGradients;
+                         detail::gpuDecodable(shape.type) && !options.precomputedGradients &&
+                         store->header().apronCoding == brickstore::ApronCoding::kStored;
   const std::size_t poolSlotBytes =
       wantsPool ? detail::kPoolSlotHeaderBytes +
                       codec::vqBodyLayout(store->brickShape(), *vqBooks).bodySize

@@ -28,6 +28,7 @@ struct BuildArgs {
   std::optional<double> background;
   bool noErrors = false;
   std::uint32_t formatVersion = brickstore::kStoreVersion;
+  std::string apronCoding = "auto";
   bool quiet = false;
 };
 
@@ -46,6 +47,11 @@ int runBuild(const BuildArgs& args) {
   o.background = args.background;
   o.measureErrors = !args.noErrors;
   o.storeVersion = args.formatVersion;
+  if (args.apronCoding == "stored") o.apronCoding = brickstore::ApronCoding::kStored;
+  if (args.apronCoding == "rebuilt") o.apronCoding = brickstore::ApronCoding::kRebuilt;
+  // Versions 1 and 2 cannot say an apron is rebuilt: they store it unless told otherwise.
+  if (args.apronCoding == "auto" && args.formatVersion < 3)
+    o.apronCoding = brickstore::ApronCoding::kStored;
   o.metadataSource = args.input.input;
 
   std::unique_ptr<ProgressBar> bar;
@@ -104,12 +110,18 @@ Command addBuildCommand(CLI::App& app) {
                 "Skip measuring per-brick error against level 0 (saves a pass over the input for "
                 "f32 volumes and lossy codecs; integer volumes with a lossless codec measure it "
                 "during the build)");
+  cmd->add_option("--apron-coding", args->apronCoding,
+                  "What each brick's payload codes: stored (the whole brick, apron included: one "
+                  "read per brick), rebuilt (the interior only; readers rebuild the apron from "
+                  "the neighbouring bricks, so no voxel is coded twice) or auto (default: "
+                  "rebuilt for wavelet, zfp and auto, stored for raw, zstd and vq)")
+      ->check(CLI::IsMember({"auto", "stored", "rebuilt"}));
   cmd->add_option("--format-version", args->formatVersion,
-                  fmt::format("Store format version to write: {} (default; the index lists "
-                              "non-empty bricks only) or 1 (dense index, for readers that "
-                              "predate version 2); brickstore/FORMAT.md",
+                  fmt::format("Store format version to write: {} (default), 2 (for readers that "
+                              "predate version 3; aprons stored) or 1 (dense index, for readers "
+                              "that predate version 2); brickstore/FORMAT.md",
                               brickstore::kStoreVersion))
-      ->check(CLI::IsMember(std::vector<std::uint32_t>{1u, brickstore::kStoreVersion}));
+      ->check(CLI::IsMember(std::vector<std::uint32_t>{1u, 2u, brickstore::kStoreVersion}));
   cmd->add_flag("-q,--quiet", args->quiet, "No progress bar");
   return {cmd, [args] { return runBuild(*args); }};
 }

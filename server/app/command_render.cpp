@@ -340,7 +340,8 @@ Command addRenderCommand(CLI::App& app) {
       ->check(CLI::IsMember({"on", "off", "auto"}));
   cmd->add_option("--gpu-vq-decode", args->gpuVqDecode,
                   "VQ bricks stay compressed on the GPU and are decoded there (deferred "
-                  "filtering): on | off | auto (default auto: on for u8/u16/i16 vq stores)")
+                  "filtering): on | off | auto (default auto: on for u8/u16/i16 vq stores whose "
+                  "payloads hold their aprons)")
       ->check(CLI::IsMember({"on", "off", "auto"}));
   cmd->add_flag("--half", args->half, "f32 stores: R16F atlas texels instead of R32F");
   cmd->add_flag("--precomputed-gradients", args->precomputedGradients,

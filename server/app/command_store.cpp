@@ -65,6 +65,7 @@ int runInfo(const InfoArgs& args) {
     j["spacing"] = {h.spacing[0], h.spacing[1], h.spacing[2]};
     j["brick"] = h.brickSize;
     j["apron"] = h.apron;
+    j["apron_coding"] = h.apronCoding == brickstore::ApronCoding::kRebuilt ? "rebuilt" : "stored";
     j["background"] = h.background;
     j["value_min"] = h.valueMin;
     j["value_max"] = h.valueMax;
@@ -105,8 +106,12 @@ int runInfo(const InfoArgs& args) {
   fmt::print("volume     {} {}  spacing {} x {} x {}  range {:g} .. {:g}  NaN {}  Inf {}\n",
              h.dims.toString(), codec::toString(h.type), h.spacing[0], h.spacing[1], h.spacing[2],
              h.valueMin, h.valueMax, h.nanCount, h.infCount);
-  fmt::print("bricks     {}^3 interior + apron {} (stored {}^3), background {:g}\n", h.brickSize,
-             h.apron, layout.storedEdge(), h.background);
+  fmt::print("bricks     {}^3 interior + apron {} (stored {}^3; {}), background {:g}\n",
+             h.brickSize, h.apron, layout.storedEdge(),
+             h.apronCoding == brickstore::ApronCoding::kRebuilt
+                 ? "payloads code the interior, the apron is rebuilt from the neighbours"
+                 : "payloads code the whole brick",
+             h.background);
   fmt::print("size       input {}  store {}  ratio {:.2f}:1\n", formatBytes(double(inputBytes)),
              formatBytes(double(store->fileSize())), ratio);
   fmt::print("bricks     {} total, {} stored, {} empty ({:.1f}%)\n", layout.totalBricks(), stored,

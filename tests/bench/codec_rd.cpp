@@ -22,8 +22,9 @@
 // (per-brick PSNR bisection, octree + range coder: kind 4) against "wavelet
 // psnr zstd" (the run-length + zstd layout, kind 2); "wavelet step" (one
 // quantiser step for the whole volume) against "wavelet step zstd"; and
-// "wavelet step no apron" (the same bricks coded without their apron, which a
-// loader would rebuild from the neighbours: what the apron costs).
+// "wavelet step no apron" (the same bricks coded without their apron, as a
+// store with rebuilt aprons codes them: `volstream build --apron-coding
+// rebuilt`, the default for wavelet; FORMAT.md "Apron coding").
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -280,6 +281,10 @@ std::vector<Setting> settingsFor(const Volume& v, bool quick) {
     add("wavelet step no apron", "wavelet", {{"step", number(f * range)}}, {}, 0);
   for (double t : tolerances)
     add("zfp tolerance", "zfp", {{"tolerance", number(t)}}, std::stod(number(t)));
+  // ZFP coded as a store with rebuilt aprons codes it (the default for zfp
+  // too): the fair comparison for "wavelet step no apron".
+  for (double t : tolerances)
+    add("zfp tolerance no apron", "zfp", {{"tolerance", number(t)}}, std::stod(number(t)), 0);
   for (double r : quick ? List{1} : List{0.5, 1, 2, 4, 8})
     add("zfp rate", "zfp", {{"rate", number(r)}});
   return s;
@@ -405,6 +410,11 @@ void printSummary(const std::vector<Row>& rows) {
       if (zfp && f.rfind("wavelet", 0) == 0)
         versus = fmt::format("  {:.2f}x fewer bits than zfp tolerance, {:.2f}x its decode speed",
                              zfp->first / at->first, at->second / zfp->second);
+      // Without the apron, also against ZFP without it.
+      const auto zfpBare = atPsnr(rows, "zfp tolerance no apron", db);
+      if (zfpBare && f.rfind("wavelet", 0) == 0 && f.ends_with("no apron"))
+        versus +=
+            fmt::format("; {:.2f}x fewer than zfp tolerance no apron", zfpBare->first / at->first);
       fmt::print("at {:.0f} dB: {:<22} {:6.3f} bpv, decode {:6.1f} Mvox/s{}\n", db, f, at->first,
                  at->second, versus);
     }

@@ -198,7 +198,7 @@ void expectStoreMatchesModel(const Store& store, const Volume<T>& level0, double
 
 template <typename T>
 void roundTrip(Dims dims, const std::string& codecName, std::uint32_t brick, std::uint32_t apron,
-               bool withNonFinite = false) {
+               bool withNonFinite = false, ApronCoding coding = ApronCoding::kStored) {
   testing::TestDir dir;
   const std::string path = dir.file("v.vbs");
   const Volume<T> vol = makeVolume<T>(dims, dims.voxelCount() * 31 + brick, withNonFinite);
@@ -208,9 +208,11 @@ void roundTrip(Dims dims, const std::string& codecName, std::uint32_t brick, std
   o.apron = apron;
   o.codec = codecName;
   o.threads = 2;
+  o.apronCoding = coding;
   const auto summary = buildStore(src, path, o, codec::CodecRegistry::withBuiltins());
   auto store = Store::open(path);
   EXPECT_EQ(store->header().dims, dims);
+  EXPECT_EQ(store->header().apronCoding, apron ? coding : ApronCoding::kStored);
   EXPECT_EQ(summary.bricksStored + summary.bricksEmpty, store->layout().totalBricks());
 
   // Level 0 extracted whole equals the input voxel for voxel.
@@ -247,6 +249,88 @@ TEST(Builder, RoundTripsWithoutApron) {
 }
 TEST(Builder, RoundTripsBrick32WithApron4) {
   roundTrip<std::uint8_t>({70, 40, 35}, "zstd", 32, 4);
+}
+// Payloads that code only the interior: every stored voxel of every brick,
+// the rebuilt apron and the clamped voxels beyond the volume included, is the
+// model's (FORMAT.md "Apron coding").
+TEST(Builder, RoundTripsWithRebuiltApronsExactly) {
+  roundTrip<std::uint8_t>({37, 23, 19}, "zstd", 8, 2, false, ApronCoding::kRebuilt);
+  roundTrip<std::uint16_t>({1, 1, 70}, "zstd", 8, 2, false, ApronCoding::kRebuilt);
+  roundTrip<float>({33, 17, 20}, "zstd", 8, 2, true, ApronCoding::kRebuilt);
+  roundTrip<std::int16_t>({21, 30, 9}, "raw", 4, 2, false, ApronCoding::kRebuilt);
+  roundTrip<std::uint8_t>({70, 40, 35}, "zstd", 32, 4, false, ApronCoding::kRebuilt);
+  roundTrip<std::uint8_t>({40, 9, 9}, "zstd", 4, 0, false, ApronCoding::kRebuilt);
+}
+
+// A lossy codec with rebuilt aprons: every voxel a stored brick shares with a
+// neighbour is the neighbour's decoded voxel (no seams), the bound holds on
+// aprons too, and the payloads are smaller than with the apron coded.
+TEST(Builder, RebuiltApronsAreTheNeighboursDecodedVoxels) {
+  const auto codecs = codec::CodecRegistry::withBuiltins();
+  testing::TestDir dir;
+  const PhantomSpec spec{PhantomKind::kSheppLogan, {45, 38, 33}, VoxelType::kU16};
+  auto build = [&](ApronCoding coding, const std::string& name) {
+    auto src = makePhantomSource(spec);
+    BuildOptions o;
+    o.brickSize = 8;
+    o.codec = "wavelet";
+    o.codecParams = {{"max_error", "40"}};
+    o.threads = 2;
+    o.apronCoding = coding;
+    const auto summary = buildStore(*src, dir.file(name), o, codecs);
+    return summary.payloadBytes;
+  };
+  const std::uint64_t rebuiltBytes = build(ApronCoding::kRebuilt, "r.vbs");
+  const std::uint64_t storedBytes = build(ApronCoding::kStored, "s.vbs");
+  EXPECT_LT(double(rebuiltBytes), 0.8 * double(storedBytes));
+  const auto store = Store::open(dir.file("r.vbs"));
+  ASSERT_EQ(store->header().apronCoding, ApronCoding::kRebuilt);
+  auto src = makePhantomSource(spec);
+  std::vector<std::uint16_t> original(spec.dims.voxelCount());
+  src->readSlab(0, spec.dims.z, std::as_writable_bytes(std::span(original)));
+  const OctreeLayout& layout = store->layout();
+  const std::uint32_t B = layout.brickSize(), A = layout.apron(), n = layout.storedEdge();
+  const Dims& d = layout.levelDims(0);
+  // Level 0's decoded voxels, taken from each brick's interior.
+  std::vector<std::uint16_t> decoded(d.voxelCount());
+  std::vector<std::byte> bytes(store->brickShape().byteSize());
+  std::map<BrickKey, std::vector<std::uint16_t>> bricks;
+  for (std::uint64_t idx = 0; idx < layout.brickCount(0); ++idx) {
+    const BrickKey key = layout.keyAt(idx);
+    ASSERT_FALSE(store->readBrick(key, codecs, bytes)) << key.toString();
+    const auto* v = reinterpret_cast<const std::uint16_t*>(bytes.data());
+    bricks[key].assign(v, v + store->brickShape().voxelCount());
+    const VoxelBox box = layout.interiorBox(key);
+    for (std::uint64_t z = box.lo[2]; z < box.hi[2]; ++z)
+      for (std::uint64_t y = box.lo[1]; y < box.hi[1]; ++y)
+        for (std::uint64_t x = box.lo[0]; x < box.hi[0]; ++x)
+          decoded[(z * d.y + y) * d.x + x] =
+              v[((z - box.lo[2] + A) * n + (y - box.lo[1] + A)) * n + (x - box.lo[0] + A)];
+  }
+  std::uint64_t lossy = 0;
+  for (const auto& [key, v] : bricks)
+    for (std::uint32_t w = 0; w < n; ++w)
+      for (std::uint32_t t = 0; t < n; ++t)
+        for (std::uint32_t u = 0; u < n; ++u) {
+          auto at = [&](std::uint32_t b, std::uint32_t c, std::uint64_t size) {
+            return std::uint64_t(
+                std::clamp<std::int64_t>(std::int64_t(b) * B - A + c, 0, std::int64_t(size) - 1));
+          };
+          const std::uint64_t x = at(key.i, u, d.x), y = at(key.j, t, d.y), z = at(key.k, w, d.z);
+          const std::uint16_t got = v[(std::size_t(w) * n + t) * n + u];
+          // An empty brick is the background throughout (its source voxels
+          // all were), whatever its neighbours decode to.
+          if (store->find(key)->empty())
+            ASSERT_EQ(got, store->header().background) << key.toString();
+          else
+            ASSERT_EQ(got, decoded[(z * d.y + y) * d.x + x])
+                << key.toString() << " stored voxel " << u << "," << t << "," << w;
+          const int err = std::abs(int(got) - int(original[(z * d.y + y) * d.x + x]));
+          ASSERT_LE(err, 40) << key.toString();
+          lossy += err > 0;
+        }
+  EXPECT_GT(lossy, 0u) << "the codec was lossless here: the test shows nothing";
+  EXPECT_FALSE(verifyStore(*store, codecs).firstFailure);
 }
 
 TEST(Builder, ReadsTheSourceOncePerPassInAscendingSlabs) {

@@ -130,7 +130,84 @@ TEST_F(StoreFile, RejectsAFutureVersion) {
   h.version = kStoreVersion + 1;
   const auto hb = format::encodeHeader(h);
   std::memcpy(b.data(), hb.data(), hb.size());
-  expectOpenFails(b, Errc::kUnsupportedVersion, "version 3 is not supported");
+  expectOpenFails(b, Errc::kUnsupportedVersion,
+                  "version " + std::to_string(kStoreVersion + 1) + " is not supported");
+}
+
+// Header byte 41 is the apron coding from version 3 on, reserved before.
+TEST_F(StoreFile, RejectsAnApronCodingItsVersionCannotHold) {
+  auto withByte41 = [](std::vector<std::byte> b, std::uint8_t value) {
+    b[41] = std::byte{value};
+    const std::uint64_t hash = format::checksum(std::span(b).first(120));
+    std::memcpy(b.data() + 120, &hash, 8);
+    return b;
+  };
+  expectOpenFails(withByte41(good_, 2), Errc::kCorruptStore, "unknown apron coding 2");
+  expectOpenFails(withByte41(version1_, 1), Errc::kCorruptStore,
+                  "reserved header byte 41 is 1 in a version 1 store");
+  // The same byte set to 1 in a version-3 store is a store with rebuilt aprons.
+  EXPECT_EQ(format::parseHeader(withByte41(good_, 1), "x").apronCoding, ApronCoding::kRebuilt);
+}
+
+// A store whose payloads code only the interior: a damaged payload fails its
+// own brick and every brick whose apron it holds, with its own key, and
+// nothing else; verify counts it once; a batched read gives what single
+// reads give.
+TEST_F(StoreFile, ABrokenPayloadFailsTheBricksWhoseApronItHolds) {
+  const auto codecs = codec::CodecRegistry::withBuiltins();
+  auto src = makePhantomSource({PhantomKind::kSheppLogan, {40, 36, 30}, VoxelType::kU16});
+  BuildOptions o;
+  o.brickSize = 8;
+  o.apronCoding = ApronCoding::kRebuilt;
+  const std::string p = dir_.file("rebuilt.vbs");
+  buildStore(*src, p, o, codecs);
+  const auto good = Store::open(p);
+  ASSERT_EQ(good->header().apronCoding, ApronCoding::kRebuilt);
+  const OctreeLayout& layout = good->layout();
+  const std::uint64_t brick = good->brickShape().byteSize();
+
+  // Batched and single reads agree on every level-0 brick.
+  std::vector<BrickKey> keys;
+  for (std::uint64_t n = 0; n < layout.brickCount(0); ++n) keys.push_back(layout.keyAt(n));
+  std::vector<std::vector<std::byte>> batch(keys.size(), std::vector<std::byte>(brick));
+  std::vector<std::span<std::byte>> outs(batch.begin(), batch.end());
+  std::vector<std::error_code> errors(keys.size());
+  Store::open(p)->readBricks(keys, codecs, outs, errors);
+  std::vector<std::byte> single(brick);
+  for (std::size_t i = 0; i < keys.size(); ++i) {
+    ASSERT_FALSE(errors[i]) << keys[i].toString();
+    ASSERT_FALSE(good->readBrick(keys[i], codecs, single)) << keys[i].toString();
+    EXPECT_EQ(single, batch[i]) << keys[i].toString();
+  }
+
+  const BrickKey victim{0, 2, 2, 1};
+  const BrickInfo* info = good->find(victim);
+  ASSERT_TRUE(info && !info->empty());
+  auto b = testing::readBytes(p);
+  b[info->payloadOffset + info->payloadSize / 2] ^= std::byte{0x10};
+  const std::string q = dir_.file("rebuilt-flipped.vbs");
+  testing::writeBytes(q, b);
+  const auto s = Store::open(q);
+  std::uint64_t failed = 0;
+  for (const BrickKey& key : keys) {
+    BrickReadError why;
+    const std::error_code ec = s->readBrick(key, codecs, single, &why);
+    const bool touches = std::max({std::abs(int(key.i) - 2), std::abs(int(key.j) - 2),
+                                   std::abs(int(key.k) - 1)}) <= 1;
+    if (s->find(key)->empty() || !touches) {
+      EXPECT_FALSE(ec) << key.toString() << ": " << why.toString();
+      continue;
+    }
+    ++failed;
+    EXPECT_EQ(ec, make_error_code(Errc::kChecksumMismatch)) << key.toString();
+    EXPECT_EQ(why.key, victim) << why.toString();
+  }
+  EXPECT_GT(failed, 1u);
+  const auto report = verifyStore(*s, codecs);
+  EXPECT_EQ(report.failures, 1u);
+  ASSERT_TRUE(report.firstFailure);
+  EXPECT_NE(report.firstFailure->find(victim.toString()), std::string::npos)
+      << *report.firstFailure;
 }
 
 TEST_F(StoreFile, RejectsAFlippedHeaderByte) {
@@ -196,7 +273,7 @@ TEST_F(StoreFile, TheIndexListsOnlyBricksThatAreNotImplicitlyEmptyAndVersion1Sti
   const std::string p1 = dir_.file("v1.vbs");
   testing::writeBytes(p1, version1_);
   auto s1 = Store::open(p1);
-  EXPECT_EQ(s2->header().version, 2u);
+  EXPECT_EQ(s2->header().version, kStoreVersion);
   EXPECT_EQ(s1->header().version, 1u);
   const std::uint64_t total = s2->layout().totalBricks();
   std::uint64_t stored = 0, explicitEmpty = 0;
@@ -247,7 +324,7 @@ TEST_F(StoreFile, RejectsASparseIndexWhoseBitmapDisagreesWithItsEntries) {
 }
 
 TEST_F(StoreFile, RejectsAnIndexOfTheOtherVersion) {
-  auto b = good_;  // version 2 with its index relabelled as version 1's
+  auto b = good_;  // version 3 with its index relabelled as version 1's
   auto secs = sections(b);
   for (auto& sec : secs)
     if (sec.type == std::uint32_t(format::SectionType::kSparseBrickIndex))
@@ -255,7 +332,7 @@ TEST_F(StoreFile, RejectsAnIndexOfTheOtherVersion) {
   const auto dir = format::encodeSections(secs);
   std::memcpy(b.data() + footer(b).sectionDirOffset, dir.data(), dir.size());
   resealSections(b);
-  expectOpenFails(b, Errc::kCorruptStore, "a dense brick index (section type 2) in a version 2");
+  expectOpenFails(b, Errc::kCorruptStore, "a dense brick index (section type 2) in a version 3");
 }
 
 TEST_F(StoreFile, RejectsAbsurdBrickCounts) {

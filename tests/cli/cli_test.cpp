@@ -210,7 +210,7 @@ TEST(Cli, BuildInfoVerifyExtractRoundTrip) {
         ASSERT_EQ(std::memcmp(&part[n], &whole[((z * 38 + y) * 45 + x) * 2], 2), 0);
 }
 
-// Format version 2 (the default) lists only bricks that are not implicitly
+// Format version 3 (the default, as 2) lists only bricks that are not implicitly
 // empty; --format-version 1 writes the dense index, and both read the same.
 TEST(Cli, FormatVersion1WritesTheDenseIndexAndBothVersionsReadTheSameVoxels) {
   volstream::testing::TestDir dir;
@@ -221,7 +221,7 @@ TEST(Cli, FormatVersion1WritesTheDenseIndexAndBothVersionsReadTheSameVoxels) {
   const auto j1 = nlohmann::json::parse(run("info --json " + v1, dir).out);
   const auto j2 = nlohmann::json::parse(run("info --json " + v2, dir).out);
   EXPECT_EQ(j1["version"], 1);
-  EXPECT_EQ(j2["version"], 2);
+  EXPECT_EQ(j2["version"], 3);
   const std::uint64_t total = j2["bricks_total"], stored = j2["bricks_stored"];
   ASSERT_LT(stored, total) << "the test volume must have empty bricks";
   EXPECT_EQ(j1["index_bytes"].get<std::uint64_t>(), 48 * total);
@@ -234,9 +234,42 @@ TEST(Cli, FormatVersion1WritesTheDenseIndexAndBothVersionsReadTheSameVoxels) {
   ASSERT_EQ(run("extract " + v1 + " --level 1 -o " + e1, dir).status, 0);
   ASSERT_EQ(run("extract " + v2 + " --level 1 -o " + e2, dir).status, 0);
   EXPECT_EQ(volstream::testing::readBytes(e1), volstream::testing::readBytes(e2));
-  RunResult bad = run("build " + spec + " --format-version 3 -q -o " + dir.file("v3.vbs"), dir);
+  RunResult bad = run("build " + spec + " --format-version 4 -q -o " + dir.file("v4.vbs"), dir);
   EXPECT_NE(bad.status, 0);
   EXPECT_NE(bad.err.find("--format-version"), std::string::npos) << bad.err;
+}
+
+// --apron-coding: wavelet codes the interior by default and info says so; a
+// version-2 store cannot say it, so the combination is refused in one line;
+// stored and rebuilt aprons of a lossless codec read the same voxels.
+TEST(Cli, ApronCodingDefaultsByCodecAndBothCodingsReadTheSameVoxels) {
+  volstream::testing::TestDir dir;
+  const std::string spec = "phantom:shepp-logan:40x36x30:u16";
+  const std::string w = dir.file("w.vbs"), s = dir.file("s.vbs"), r = dir.file("r.vbs");
+  ASSERT_EQ(run("build " + spec + " --brick 8 --codec wavelet --psnr 45 -q -o " + w, dir).status,
+            0);
+  EXPECT_EQ(nlohmann::json::parse(run("info --json " + w, dir).out)["apron_coding"], "rebuilt");
+  EXPECT_NE(run("info " + w, dir).out.find("the apron is rebuilt from the neighbours"),
+            std::string::npos);
+  ASSERT_EQ(run("build " + spec + " --brick 8 -q -o " + s, dir).status, 0);
+  EXPECT_EQ(nlohmann::json::parse(run("info --json " + s, dir).out)["apron_coding"], "stored");
+  ASSERT_EQ(run("build " + spec + " --brick 8 --apron-coding rebuilt -q -o " + r, dir).status, 0);
+  const auto js = nlohmann::json::parse(run("info --json " + s, dir).out);
+  const auto jr = nlohmann::json::parse(run("info --json " + r, dir).out);
+  EXPECT_EQ(jr["apron_coding"], "rebuilt");
+  EXPECT_LT(jr["payload_bytes"].get<std::uint64_t>(), js["payload_bytes"].get<std::uint64_t>());
+  EXPECT_EQ(run("verify " + r, dir).status, 0);
+  const std::string es = dir.file("es.raw"), er = dir.file("er.raw");
+  ASSERT_EQ(run("extract " + s + " --level 1 -o " + es, dir).status, 0);
+  ASSERT_EQ(run("extract " + r + " --level 1 -o " + er, dir).status, 0);
+  EXPECT_EQ(volstream::testing::readBytes(es), volstream::testing::readBytes(er));
+  RunResult bad =
+      run("build " + spec + " --brick 8 --apron-coding rebuilt --format-version 2 -q -o " +
+              dir.file("bad.vbs"),
+          dir);
+  EXPECT_NE(bad.status, 0);
+  EXPECT_NE(bad.err.find("cannot rebuild aprons"), std::string::npos) << bad.err;
+  EXPECT_FALSE(std::filesystem::exists(dir.file("bad.vbs")));
 }
 
 // --psnr is the volume's: build prints what level 0 got, info shows each

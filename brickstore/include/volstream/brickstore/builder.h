@@ -43,10 +43,20 @@ struct BuildOptions {
   /// Where the store is written (byte_source.h); nullptr: localFileSystem().
   /// Tests pass a fault-injecting one. Must outlive the call.
   FileSystem* fileSystem = nullptr;
-  /// Format version written: kStoreVersion, or 1 (dense index) for readers
-  /// that predate version 2. Anything else is kInvalidArgument.
+  /// Format version written: kStoreVersion, or 1 (dense index) or 2 (no
+  /// apron coding) for readers that predate them. Anything else is
+  /// kInvalidArgument, and so is a version below 3 with rebuilt aprons.
   std::uint32_t storeVersion = kStoreVersion;
+  /// What each payload codes (ApronCoding); unset: defaultApronCoding(codec).
+  /// A store with no apron always codes its bricks whole.
+  std::optional<ApronCoding> apronCoding;
 };
+
+/// The apron coding a build uses unless told: rebuilt for the lossy transform
+/// codecs (wavelet, zfp, auto), whose payloads shrink most by not coding the
+/// apron twice; stored for the lossless ones (raw, zstd: one read per brick)
+/// and for vq (its bricks are decoded on the GPU from their own payloads).
+ApronCoding defaultApronCoding(std::string_view codec);
 
 /// Progress of a build: `stage` is "scan", "train" (codecs that need training,
 /// e.g. vq), "build" or "errors" (the separate error pass, when there is one);

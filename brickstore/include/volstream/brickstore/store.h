@@ -20,8 +20,18 @@ namespace volstream::brickstore {
 
 /// The store format version this code writes; readers accept 1..kStoreVersion.
 /// Version 2 (FORMAT.md changelog) stores an entry only for bricks that are
-/// not implicitly empty; version 1's dense index is still read.
-inline constexpr std::uint32_t kStoreVersion = 2;
+/// not implicitly empty; version 1's dense index is still read. Version 3 adds
+/// the header's apron coding (ApronCoding); versions 1 and 2 store aprons.
+inline constexpr std::uint32_t kStoreVersion = 3;
+
+/// What a brick's payload holds (FORMAT.md "Apron coding", header byte 41).
+enum class ApronCoding : std::uint8_t {
+  /// The whole stored brick, (B+2A)^3 voxels, apron included.
+  kStored = 0,
+  /// Only the B^3 interior: a reader rebuilds the apron from the decoded
+  /// interiors of the neighbouring bricks, so no voxel is coded twice.
+  kRebuilt = 1,
+};
 
 /// Numeric codec id 0: the brick is empty (every stored voxel equals the
 /// background) and has no payload.
@@ -57,6 +67,7 @@ struct StoreHeader {
   Dims dims;
   VoxelType type = VoxelType::kU8;
   std::uint32_t brickSize = 32, apron = 2;
+  ApronCoding apronCoding = ApronCoding::kStored;
   std::uint32_t levelCount = 0;
   std::array<double, 3> spacing{1, 1, 1};
   double background = 0;
@@ -129,6 +140,9 @@ class Store {
   std::uint64_t fileSize() const { return fileSize_; }
   /// Shape of every decoded brick: (B+2A)^3 of the store's type.
   codec::BrickShape brickShape() const;
+  /// Shape a payload decodes to: brickShape(), or B^3 when the store's aprons
+  /// are rebuilt (ApronCoding::kRebuilt).
+  codec::BrickShape payloadShape() const;
 
   /// The index entry of `key`; nullptr if the key is outside the octree.
   const BrickInfo* find(const BrickKey& key) const;
@@ -165,6 +179,11 @@ class Store {
   /// decoder(codecId, codecs). Errors as readPayload, plus the codec's own
   /// codec::Errc when it rejects the payload (codec::Errc::kUnknownCodec when no
   /// decoder knows the codec id); all of those match Condition::kDecodeFailed.
+  ///
+  /// When the store's aprons are rebuilt, the apron comes from the decoded
+  /// interiors of up to 26 neighbours (FORMAT.md "Apron coding"), kept in a
+  /// bounded cache of decoded interiors (interiorCacheBytes); a neighbour that
+  /// fails to read fails this brick too, with the neighbour's error and key.
   std::error_code readBrick(const BrickKey& key, const codec::CodecRegistry& codecs,
                             std::span<std::byte> out, BrickReadError* error = nullptr) const;
 
@@ -186,8 +205,26 @@ class Store {
                   std::span<const std::span<std::byte>> outs,
                   std::span<std::error_code> errors) const;
 
+  /// The most bytes of decoded interiors a store with rebuilt aprons keeps
+  /// for its neighbours' sake (at least 27 interiors: one brick and all its
+  /// neighbours).
+  static constexpr std::uint64_t kInteriorCacheBytes = std::uint64_t{32} << 20;
+
  private:
-  Store() = default;
+  Store();
+  class InteriorCache;
+  /// The decoded interior of a stored brick (payloadShape()): from the cache,
+  /// or read, decoded and cached. `payload`, if given, is the brick's payload
+  /// already read and verified.
+  std::error_code interior(const BrickKey& key, const BrickInfo& info,
+                           const codec::CodecRegistry& codecs,
+                           std::shared_ptr<const std::vector<std::byte>>& out,
+                           BrickReadError* error,
+                           std::optional<std::span<const std::byte>> payload = std::nullopt) const;
+  /// readBrick for a store with rebuilt aprons: the brick's interior and its
+  /// apron from the neighbours' interiors.
+  std::error_code assembleBrick(const BrickKey& key, const codec::CodecRegistry& codecs,
+                                std::span<std::byte> out, BrickReadError* error) const;
   std::shared_ptr<const ByteSource> source_;
   std::uint64_t fileSize_ = 0;
   StoreHeader header_;
@@ -210,6 +247,7 @@ class Store {
     std::shared_ptr<const codec::Codec> decoder;
   };
   std::vector<CodecState> codecStates_;
+  std::unique_ptr<InteriorCache> interiors_;
 };
 
 /// Fills `out` (shape.byteSize()) with `value` converted to the shape's type.

@@ -66,8 +66,9 @@ struct GpuCacheOptions {
   /// reading the store or uploading its voxels. A brick enters the pool when
   /// it is first read (its compressed arrays are uploaded, then decoded on the
   /// GPU). nullopt: on for u8, u16 and i16 stores with vq bricks. Off (or
-  /// f32, pre-computed gradients, bricks with NaN/Inf runs): vq bricks are
-  /// decoded on the CPU and uploaded decoded.
+  /// f32, pre-computed gradients, bricks with NaN/Inf runs, a store whose
+  /// payloads code only the interior, brickstore::ApronCoding::kRebuilt): vq
+  /// bricks are decoded on the CPU and uploaded decoded.
   std::optional<bool> gpuVqDecode;
   /// Share of a pooled atlas's budget that its compressed pool gets (the rest
   /// holds decoded slots); 0 < fraction < 1.
