@@ -279,6 +279,9 @@ std::vector<Setting> settingsFor(const Volume& v, bool quick) {
     add("wavelet step zstd", "wavelet", {{"step", number(f * range)}, {"entropy", "zstd"}});
   for (double f : steps)
     add("wavelet step no apron", "wavelet", {{"step", number(f * range)}}, {}, 0);
+  for (double f : steps)
+    add("wavelet step zstd no apron", "wavelet", {{"step", number(f * range)}, {"entropy", "zstd"}},
+        {}, 0);
   for (double t : tolerances)
     add("zfp tolerance", "zfp", {{"tolerance", number(t)}}, std::stod(number(t)));
   // ZFP coded as a store with rebuilt aprons codes it (the default for zfp

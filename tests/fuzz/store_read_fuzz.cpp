@@ -1,5 +1,6 @@
 // Property: for any bytes that Store::open accepts, reading the whole store —
-// every brick through readBrick (with its error context), verifyStore, the
+// every brick through readBrick (with its error context: the brick's key, or
+// a neighbour's where the store rebuilds aprons), verifyStore, the
 // coarsest level through readRegion and every brick through a BrickCache —
 // never crashes, reads out of bounds or leaks: each read yields the brick or
 // an error; a region read either completes or throws brickstore::Error. Run
@@ -39,7 +40,12 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     const bs::BrickKey key = layout.keyAt(n);
     if (const std::error_code ec = store->readBrick(key, codecs, out, &why)) {
       VS_CHECK(why.code == ec);
-      VS_CHECK(why.key == key);
+      // The brick itself, or with rebuilt aprons a neighbour whose interior
+      // its apron needs.
+      auto near = [](std::uint32_t a, std::uint32_t b) { return a + 1 >= b && b + 1 >= a; };
+      VS_CHECK(why.key == key || (store->header().apronCoding == bs::ApronCoding::kRebuilt &&
+                                  why.key.level == key.level && near(why.key.i, key.i) &&
+                                  near(why.key.j, key.j) && near(why.key.k, key.k)));
       (void)why.toString();
     }
   }
