@@ -14,6 +14,7 @@
 #include <string>
 #include <thread>
 
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
@@ -295,6 +296,32 @@ TEST(Cli, BuildPsnrIsTheVolumesAndInfoReportsItPerLevel) {
   EXPECT_LT(j["levels"][1]["psnr_db"].get<double>(), psnr0);
   RunResult text = run("info " + store, dir);
   EXPECT_NE(text.out.find("PSNR dB"), std::string::npos) << text.out;
+}
+
+// Issue 11's rate targets on the real MRI, as a user builds it: the default
+// wavelet store of ch2better (bricks 32 + apron 2, aprons rebuilt) at 50 and
+// 40 dB takes at most 0.97 and 0.37 level-0 bits per voxel (1.5x and 2x
+// fewer than bricked ZFP's 1.458 and 0.748), its whole-volume PSNR in
+// [P, P + 0.5]. Measured 0.800 and 0.299.
+TEST(Cli, WaveletMeetsTheRateTargetsOnCh2better) {
+  volstream::testing::TestDir dir;
+  const std::string mri = "/usr/share/mricron/templates/ch2better.nii.gz";
+  ASSERT_TRUE(std::filesystem::exists(mri)) << "install mricron-data (scripts/setup)";
+  for (const auto& [psnr, bpv] : {std::pair{50.0, 0.97}, std::pair{40.0, 0.37}}) {
+    const std::string store = dir.file(fmt::format("w{}.vbs", psnr));
+    RunResult b =
+        run(fmt::format("build {} -q --codec wavelet --psnr {} -o {}", mri, psnr, store), dir);
+    ASSERT_EQ(b.status, 0) << b.err;
+    const auto j = nlohmann::json::parse(run("info --json " + store, dir).out);
+    const double voxels = 301.0 * 370 * 316;
+    const double l0 = j["levels"][0]["stored_bytes"].get<double>() * 8 / voxels;
+    const double got = j["levels"][0]["psnr_db"].get<double>();
+    EXPECT_LE(l0, bpv) << psnr << " dB";
+    EXPECT_GE(got, psnr);
+    EXPECT_LE(got, psnr + 0.5);
+    std::printf("[rate] ch2better wavelet --psnr %.0f: level 0 %.3f bpv at %.2f dB\n", psnr, l0,
+                got);
+  }
 }
 
 // --adaptive on|off and --adaptive-tolerance reach the renderer: a loose
