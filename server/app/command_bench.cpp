@@ -97,6 +97,9 @@ struct BenchRow {
   render::RenderSettings settings;
   int accumulate = 1;  ///< the image is the mean of this many jittered frames
   std::shared_ptr<const brickstore::Store> store;  ///< rendered (a rebuilt one for codec rows)
+  /// vq bricks decoded on the GPU (deferred filtering) or on the CPU; unset:
+  /// the renderer's default.
+  std::optional<bool> gpuVqDecode;
 
   std::vector<double> ms, samplesPerRay;  ///< timed frames, all views and repetitions
   std::uint64_t bytesUploaded = 0;        ///< from an empty GPU cache, all views
@@ -269,12 +272,18 @@ Canvas sideBySide(const render::Image& image, const render::Image& reference,
   return c;
 }
 
-/// A GPU cache that holds every brick of `store` (or `gpuBudget` bytes).
-render::RendererOptions rendererOptions(const brickstore::Store& store, std::uint64_t gpuBudget) {
+/// A GPU cache that holds every brick of `row`'s store (or `gpuBudget` bytes).
+render::RendererOptions rendererOptions(const BenchRow& row, std::uint64_t gpuBudget) {
+  const brickstore::Store& store = *row.store;
   render::RendererOptions ro;
-  ro.gpuBudgetBytes = gpuBudget > 0
-                          ? gpuBudget
-                          : (store.layout().totalBricks() + 1) * store.brickShape().byteSize();
+  ro.gpuVqDecode = row.gpuVqDecode;
+  // The atlas lays its slots out as a 3D grid that fits the budget, so a
+  // budget of exactly one slot per brick can hold fewer (8 of a 10-brick
+  // store): room for the cube above the brick count.
+  const auto edge =
+      std::uint64_t(std::ceil(std::cbrt(double(store.layout().totalBricks() + 1)))) + 1;
+  ro.gpuBudgetBytes =
+      gpuBudget > 0 ? gpuBudget : edge * edge * edge * store.brickShape().byteSize();
   // Every view converges in one pass when its bricks fit the cache.
   ro.uploadBytesPerFrame = std::max(ro.uploadBytesPerFrame, ro.gpuBudgetBytes);
   return ro;
@@ -288,7 +297,7 @@ render::Image measureAccuracy(BenchRow& row, render::GlContext& context,
                               const std::vector<render::Camera>& cameras,
                               const render::TransferFunction& tf, References& references,
                               std::uint64_t gpuBudget, ProgressBar& bar, std::uint64_t& viewsDone) {
-  render::Renderer renderer(context, row.store, codecs, rendererOptions(*row.store, gpuBudget));
+  render::Renderer renderer(context, row.store, codecs, rendererOptions(row, gpuBudget));
   double squaredError = 0;
   render::Image worst;
   for (std::size_t v = 0; v < cameras.size(); ++v) {
@@ -328,20 +337,26 @@ render::Image measureAccuracy(BenchRow& row, render::GlContext& context,
 /// Times `reps` orbits of every row with its bricks resident. The repetitions
 /// go round the rows (rep 1 of every row, then rep 2, ...), so that load from
 /// other processes spreads over all rows instead of spoiling a few; one
-/// renderer per store, and an untimed frame after each change of settings
+/// renderer per store (and vq decoder), and an untimed frame after each change of settings
 /// (tables and masks are rebuilt then).
 void measureSpeed(std::vector<BenchRow>& rows, render::GlContext& context,
                   const codec::CodecRegistry& codecs, const std::vector<render::Camera>& cameras,
                   const render::TransferFunction& tf, int reps, std::uint64_t gpuBudget,
                   ProgressBar& bar, std::uint64_t& viewsDone) {
-  std::vector<std::pair<const brickstore::Store*, std::unique_ptr<render::Renderer>>> renderers;
+  // One renderer per store and vq decoder (a renderer's options are fixed).
+  struct Keyed {
+    const brickstore::Store* store;
+    std::optional<bool> gpuVqDecode;
+    std::unique_ptr<render::Renderer> renderer;
+  };
+  std::vector<Keyed> renderers;
   auto rendererFor = [&](const BenchRow& row) -> render::Renderer& {
-    for (auto& [store, renderer] : renderers)
-      if (store == row.store.get()) return *renderer;
-    renderers.emplace_back(row.store.get(),
-                           std::make_unique<render::Renderer>(
-                               context, row.store, codecs, rendererOptions(*row.store, gpuBudget)));
-    return *renderers.back().second;
+    for (Keyed& k : renderers)
+      if (k.store == row.store.get() && k.gpuVqDecode == row.gpuVqDecode) return *k.renderer;
+    renderers.push_back({row.store.get(), row.gpuVqDecode,
+                         std::make_unique<render::Renderer>(context, row.store, codecs,
+                                                            rendererOptions(row, gpuBudget))});
+    return *renderers.back().renderer;
   };
   for (int r = 0; r < reps; ++r)
     for (BenchRow& row : rows) {
@@ -376,7 +391,7 @@ std::string markdownTable(const std::vector<BenchRow>& rows, const std::vector<b
   for (std::size_t i = 0; i < rows.size(); ++i) {
     const BenchRow& r = rows[i];
     md += fmt::format(
-        "| {} | {} | {:.1f} | {:.1f} | {:.2f} | {} | {} | {:.1f} | {} | [view {}]({}) |\n", i + 1,
+        "| {} | {} | {:.1f} | {:.1f} | {:.3f} | {} | {} | {:.1f} | {} | [view {}]({}) |\n", i + 1,
         r.label, r.medianMs(), r.meanSamplesPerRay(), double(r.bytesUploaded) / 1048576.0,
         formatDb(r.psnr), formatDb(r.diffs[std::size_t(r.worstView)].psnr), r.maxError * 255.0,
         onFront[i] ? "*" : "", r.worstView, r.worstImage);
@@ -473,13 +488,25 @@ int runBench(const BenchArgs& args) {
         o.background = h.background;
         o.metadataSource = store->path();
         const auto built = brickstore::buildStore(source, path.string(), o, codecs, {});
-        BenchRow r;
-        r.label = fmt::format(
-            "codec {} ({:.2f}:1)", c.label,
-            double(built.inputBytes) / double(std::max<std::uint64_t>(built.fileBytes, 1)));
-        r.settings = base;
-        r.store = brickstore::Store::open(path.string());
-        rows.push_back(std::move(r));
+        const auto rebuilt = brickstore::Store::open(path.string());
+        // vq twice: its bricks decoded on the GPU (deferred filtering, the
+        // default for integer voxels) and on the CPU.
+        const std::vector<std::optional<bool>> decoders =
+            c.id == "vq" ? std::vector<std::optional<bool>>{true, false}
+                         : std::vector<std::optional<bool>>{std::nullopt};
+        for (const std::optional<bool>& gpu : decoders) {
+          BenchRow r;
+          r.label = fmt::format(
+              "codec {} ({:.2f}:1){}", c.label,
+              double(built.inputBytes) / double(std::max<std::uint64_t>(built.fileBytes, 1)),
+              !gpu   ? ""
+              : *gpu ? ", decoded on the GPU"
+                     : ", decoded on the CPU");
+          r.settings = base;
+          r.store = rebuilt;
+          r.gpuVqDecode = gpu;
+          rows.push_back(std::move(r));
+        }
       }
     }
 

@@ -11,6 +11,7 @@
 //       [--cloud-budget-mb MB] [--out DIR] [--json FILE]
 //       [--vtk-gpu a.json,b.json] [--vtk-fixed a.json,b.json]
 //       [--vtk-gpu-view0 v.npy] [--vtk-fixed-view0 v.npy] [--before-rep CMD]
+//       [--vq VQ.vbs]   (the MRI as a vq store: GPU against CPU decoding of its bricks)
 //       [--only SUBSTRING[,...]]   (only the configurations whose label contains one)
 //
 // --before-rep runs CMD (through /bin/sh, with RENDER_BENCH_REP=1, 2, ...)
@@ -243,11 +244,12 @@ struct Config {
   bool gradients = false;  // pre-computed gradients (shaded rows)
   std::string scaleTag;    // "1x", "8x", "64x" for the budget series
   double volumeOverBudget = 0;
-  bool preintegration = false;    // pre-integrated classification (ch. 22)
-  bool jitter = false;            // jittered ray starts (ch. 20)
-  int accumulate = 1;             // view 0: the mean of this many jittered frames
-  double errorBudget = -1;        // LOD: also refine while the stored error exceeds it
-  double adaptiveTolerance = -1;  // >= 0: adaptive sampling at this tolerance (ch. 20)
+  bool preintegration = false;      // pre-integrated classification (ch. 22)
+  bool jitter = false;              // jittered ray starts (ch. 20)
+  int accumulate = 1;               // view 0: the mean of this many jittered frames
+  double errorBudget = -1;          // LOD: also refine while the stored error exceeds it
+  double adaptiveTolerance = -1;    // >= 0: adaptive sampling at this tolerance (ch. 20)
+  std::optional<bool> gpuVqDecode;  // vq bricks decoded on the GPU (deferred filtering)
 
   std::unique_ptr<vr::Renderer> renderer;
   Psnr psnr;
@@ -356,7 +358,7 @@ static int run(int argc, char** argv) {
   std::string mriPath, cloudPath, cloud8Path, cloud64Path, outDir = "render-bench-out", jsonPath;
   std::string vtkGpu, vtkFixed, vtkGpuView0, vtkFixedView0, beforeRep, vtkGpuShaded, vtkFixedShaded,
       vtkGpuShadedView0, vtkFixedShadedView0, only, caster = "fragment";
-  std::string floatPath, hugePath;
+  std::string floatPath, hugePath, vqPath;
   int size = 512, views = 12, reps = 3;
   double refStep = 0.25, refMaxMb = 1024, cloudBudgetMb = 0, ertOn = 0.998, stepFactor = 0.5;
   for (int i = 1; i < argc; ++i) {
@@ -373,6 +375,8 @@ static int run(int argc, char** argv) {
       cloud8Path = next();
     else if (a == "--cloud64")
       cloud64Path = next();
+    else if (a == "--vq")
+      vqPath = next();
     else if (a == "--size")
       size = std::stoi(next());
     else if (a == "--views")
@@ -426,7 +430,7 @@ static int run(int argc, char** argv) {
           "  [--size 512] [--views 12] [--reps 3] [--ref-step 0.25] [--ref-max-mb 1024]\n"
           "  [--cloud-budget-mb MB] [--out DIR] [--json FILE] [--vtk-gpu a.json,...]\n"
           "  [--vtk-fixed a.json,...] [--vtk-gpu-view0 v.npy] [--vtk-fixed-view0 v.npy]\n"
-          "  [--before-rep CMD] [--only LABEL-SUBSTRING]\n");
+          "  [--before-rep CMD] [--vq S.vbs] [--only LABEL-SUBSTRING]\n");
       return 2;
     }
   }
@@ -599,6 +603,29 @@ static int run(int argc, char** argv) {
       c->step = 1.0;
     }
   }
+  if (!vqPath.empty()) {
+    // Deferred filtering (issue 10, item 4): the vq store's bricks kept
+    // compressed on the GPU and decoded there, against decoded on the CPU and
+    // uploaded decoded; everything resident, then a budget of 1/4 of level 0
+    // (decoded), where the pool keeps more bricks resident. The reference is
+    // the vq store's own: the rows measure the renderer, not the codec.
+    Dataset* vq = addDataset("vq", vqPath, "vtk-mri");
+    const auto& h = vq->store->header();
+    fmt::print("  vq: {} {}, store {} MiB\n", vqPath, h.dims.toString(),
+               mib(double(vq->store->fileSize())));
+    vq->reference = makeReference(*vq, "vq");
+    const std::uint64_t all = wholeStoreBudget(*vq->store);
+    for (const bool gpu : {true, false}) {
+      const char* where = gpu ? "GPU" : "CPU";
+      if (Config* c = addConfig(vq, fmt::format("vq decoded on the {}, full res", where), all, 0,
+                                true, true))
+        c->gpuVqDecode = gpu;
+      if (Config* c =
+              addConfig(vq, fmt::format("vq decoded on the {}, volume 4x GPU budget, LOD 1", where),
+                        levelZeroBytes(*vq->store) / 4, 1, true, true))
+        c->gpuVqDecode = gpu;
+    }
+  }
   if (!floatPath.empty()) {
     // f32 data in the atlas as R32F and as R16F (half the GPU memory).
     Dataset* f32 = addDataset("float", floatPath, "grayscale");
@@ -680,6 +707,7 @@ static int run(int argc, char** argv) {
     ro.caster = c->caster;
     ro.halfFloatAtlas = c->halfFloat;
     ro.precomputedGradients = c->gradients;
+    ro.gpuVqDecode = c->gpuVqDecode;
     // The GPU-budget series runs out of core as a server would: bricks come
     // through a 256 MiB CPU cache with 2 loader threads (frames still wait).
     if (!c->scaleTag.empty()) ro.cpuCacheBytes = std::uint64_t{256} << 20;

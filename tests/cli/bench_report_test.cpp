@@ -26,6 +26,7 @@ RunResult run(const std::string& args, const TestDir& dir) {
 struct ReportRow {
   std::string label;
   double ms = 0, psnr = 0, maxError = 0;
+  double uploadedMiB = 0;
 };
 
 // The rows of report.md's tables: lines "| N | label | ms | ... |".
@@ -40,7 +41,7 @@ std::vector<ReportRow> readRows(const std::string& path) {
     for (std::string cell; std::getline(s, cell, '|');) cells.push_back(cell);
     if (cells.size() < 8) continue;
     rows.push_back({cells[1].substr(1, cells[1].size() - 2), std::stod(cells[2]),
-                    std::stod(cells[5]), std::stod(cells[7])});
+                    std::stod(cells[5]), std::stod(cells[7]), std::stod(cells[4])});
   }
   return rows;
 }
@@ -114,7 +115,9 @@ TEST(BenchReport, QuickReportHasARowPerSettingWithPlausibleErrorsAndAPlot) {
 }
 
 // --codecs rebuilds the store's level 0 (decoded through the store) with each
-// codec: the lossless rebuilds render exactly what the store itself renders.
+// codec: the lossless rebuilds render exactly what the store itself renders;
+// vq's bricks decoded on the GPU render what they render decoded on the CPU,
+// for fewer bytes uploaded.
 TEST(BenchReport, CodecRowsRebuildLevelZeroAndLosslessOnesMatchTheStore) {
   TestDir dir;
   const std::string store = dir.file("c.vbs"), out = dir.file("report");
@@ -123,8 +126,18 @@ TEST(BenchReport, CodecRowsRebuildLevelZeroAndLosslessOnesMatchTheStore) {
       "bench report " + store + " --quick --codecs --size 32 --views 1 --reps 1 -o " + out, dir);
   ASSERT_EQ(r.status, 0) << r.err;
   const std::vector<ReportRow> rows = readRows(out + "/report.md");
-  ASSERT_EQ(rows.size(), 9u + 7u);  // raw, zstd, wavelet x3, vq, zfp
+  ASSERT_EQ(rows.size(), 9u + 8u);  // raw, zstd, wavelet x3, vq (GPU, CPU decoding), zfp
   const ReportRow& byDefault = rows[0];
+  const ReportRow *vqGpu = nullptr, *vqCpu = nullptr;
+  for (const ReportRow& row : rows) {
+    if (row.label.rfind("codec vq", 0) != 0) continue;
+    if (row.label.ends_with("decoded on the GPU")) vqGpu = &row;
+    if (row.label.ends_with("decoded on the CPU")) vqCpu = &row;
+  }
+  ASSERT_TRUE(vqGpu && vqCpu);
+  EXPECT_DOUBLE_EQ(vqGpu->psnr, vqCpu->psnr);
+  EXPECT_DOUBLE_EQ(vqGpu->maxError, vqCpu->maxError);
+  EXPECT_LT(vqGpu->uploadedMiB, vqCpu->uploadedMiB);
   int codecRows = 0;
   for (const ReportRow& row : rows) {
     if (row.label.rfind("codec ", 0) != 0) continue;
@@ -135,7 +148,7 @@ TEST(BenchReport, CodecRowsRebuildLevelZeroAndLosslessOnesMatchTheStore) {
     else
       EXPECT_LE(row.psnr, byDefault.psnr + 1.0);  // lossy: not better than the original
   }
-  EXPECT_EQ(codecRows, 7);
+  EXPECT_EQ(codecRows, 8);
   EXPECT_EQ(std::distance(std::filesystem::directory_iterator(out + "/stores"),
                           std::filesystem::directory_iterator()),
             7);
