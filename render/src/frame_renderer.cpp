@@ -47,8 +47,9 @@ std::string FrameStats::toString() const {
                                     : "",
       adaptiveSummary(),
       gpuDecodes + vqCpuFallbacks > 0
-          ? fmt::format(", GPU-decoded {} ({} from the pool, {:.2f} ms), CPU-decoded vq {}",
-                        gpuDecodes, poolHits, gpuDecodeMs, vqCpuFallbacks)
+          ? fmt::format(
+                ", GPU-decoded {} ({} from the pool, {} dispatches, {:.2f} ms), CPU-decoded vq {}",
+                gpuDecodes, poolHits, gpuDecodeDispatches, gpuDecodeMs, vqCpuFallbacks)
           : "");
 }
 
@@ -406,7 +407,7 @@ struct FrameRenderer::Impl {
       stats.requested = std::uint32_t(requests.size());
       cpu->prefetch(queue, std::move(requests));
     }
-    cache.finishUploads();
+    cache.finishUploads(stats);
 
     // A wanted brick that cannot be read is replaced by its nearest readable
     // ancestor, loaded now if need be, rather than by whatever coarser brick
@@ -432,7 +433,7 @@ struct FrameRenderer::Impl {
       }
     }
     // (Loads of ancestors above may have used the PBO ring again.)
-    cache.finishUploads();
+    cache.finishUploads(stats);
     stats.pageMs = msSince(start);
     return draws;
   }

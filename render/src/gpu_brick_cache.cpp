@@ -285,6 +285,8 @@ bool GpuBrickCache::Impl::growAtlas(Atlas& atlas) {
   const std::uint64_t edge = atlas.shape.edge;
   const std::array<std::uint64_t, 3> texels{atlas.slotGrid[0] * edge, atlas.slotGrid[1] * edge,
                                             grown * edge};
+  // Queued vq decodes write into the old texture: they run before it is copied.
+  vqDecoder.flush();
   // A bigger texture, the old one's bricks copied into it on the GPU.
   const auto regrow = [&](GLuint old, const detail::TexelFormat& texel) -> GLuint {
     const GLuint texture = createAtlasTexture(texel, texels);
@@ -415,6 +417,7 @@ void GpuBrickCache::Impl::allocatePool(Atlas& atlas) {
 }
 
 void GpuBrickCache::Impl::releaseAtlas(Atlas& atlas) {
+  vqDecoder.flush();  // queued decodes may write into its texture
   atlas.pool.reset();
   const GLuint textures[] = {atlas.texture, atlas.gradients};
   glDeleteTextures(2, textures);
@@ -602,8 +605,8 @@ void GpuBrickCache::Impl::decodeFromPool(const StoreEntry& entry, Atlas& atlas,
                                          FrameStats& stats) {
   const auto start = std::chrono::steady_clock::now();
   const std::uint32_t edge = atlas.shape.edge;
-  vqDecoder.decode(atlas.shape.type, *atlas.pool, poolSlot, *entry.vqBooks, atlas.texture,
-                   atlas.slotOrigin(slot), {edge, edge, edge});
+  vqDecoder.enqueue(atlas.shape.type, *atlas.pool, poolSlot, *entry.vqBooks, atlas.texture,
+                    atlas.slotOrigin(slot), {edge, edge, edge});
   const std::size_t n = atlas.subBlocks.count();
   std::copy_n(atlas.pool->ranges(poolSlot), n,
               atlas.slotRanges.begin() + std::ptrdiff_t(slot) * std::ptrdiff_t(n));
@@ -623,7 +626,16 @@ void GpuBrickCache::Impl::waitForPbo() {
   pboFence = nullptr;
 }
 
-void GpuBrickCache::Impl::finishUploads() {
+void GpuBrickCache::Impl::finishUploads(FrameStats& stats) {
+  if (vqDecoder.pending() > 0) {
+    const auto start = std::chrono::steady_clock::now();
+    vqDecoder.flush();
+    stats.gpuDecodeMs +=
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+  }
+  // Dispatches since the last count, those of flushes before an atlas grew included.
+  stats.gpuDecodeDispatches += std::uint32_t(vqDecoder.dispatches() - gpuDecodeDispatches);
+  gpuDecodeDispatches = vqDecoder.dispatches();
   if (!pboMap || pboOffset == 0) return;
   waitForPbo();
   pboFence = glFenceSync(GL_SYNC_GPU_COMMANDS_COMPLETE, 0);
@@ -794,6 +806,7 @@ GpuCacheCounters GpuBrickCache::counters() const {
     c.gpuResidentBricks += resident;
   }
   c.gpuDecodes = impl_->gpuDecodes;
+  c.gpuDecodeDispatches = impl_->gpuDecodeDispatches;
   c.poolHits = impl_->poolHits;
   c.poolUploads = impl_->poolUploads;
   c.poolUploadBytes = impl_->poolUploadBytes;

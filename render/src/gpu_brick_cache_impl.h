@@ -196,6 +196,7 @@ struct GpuBrickCache::Impl {
   detail::VqGpuDecoder vqDecoder;
   // Deferred filtering counters (GpuCacheCounters).
   std::uint64_t gpuDecodes = 0, poolHits = 0, poolUploads = 0, poolUploadBytes = 0;
+  std::uint64_t gpuDecodeDispatches = 0;
   std::uint64_t vqCpuFallbacks = 0, bricksRead = 0;
 
   std::mutex arrivedMutex;
@@ -253,14 +254,16 @@ struct GpuBrickCache::Impl {
                                          std::span<const std::byte> payload,
                                          std::span<const std::byte> voxels, FrameStats& stats);
   std::vector<std::byte> zeroBody;  // the body of an empty brick: every index and mean 0
-  // Decodes pool slot `poolSlot` into atlas slot `slot` on the GPU.
+  // Queues the GPU decode of pool slot `poolSlot` into atlas slot `slot`
+  // (done by finishUploads, one dispatch per batch).
   void decodeFromPool(const detail::StoreEntry& entry, detail::Atlas& atlas, std::uint32_t poolSlot,
                       std::uint32_t slot, FrameStats& stats);
   void markFailed(detail::StoreEntry& entry, const brickstore::BrickKey& key, std::error_code ec,
                   FrameStats& stats);
-  // Fences this frame's uploads from the PBO ring (the next frame's first
-  // upload waits for it before overwriting the ring).
-  void finishUploads();
+  // Decodes the queued vq bricks (one dispatch per batch) and fences this
+  // frame's uploads from the PBO ring (the next frame's first upload waits
+  // for it before overwriting the ring).
+  void finishUploads(FrameStats& stats);
   void waitForPbo();
   void notifyArrived();
 };

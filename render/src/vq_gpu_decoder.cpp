@@ -1,5 +1,6 @@
 #include "vq_gpu_decoder.h"
 
+#include <algorithm>
 #include <cstring>
 
 #include <fmt/format.h>
@@ -66,6 +67,7 @@ std::size_t CompressedPool::upload(std::uint32_t slot, const codec::VqBrickArray
 VqGpuDecoder::~VqGpuDecoder() {
   for (GLuint p : programs_)
     if (p) glDeleteProgram(p);
+  if (jobBuffer_) glDeleteBuffers(1, &jobBuffer_);
 }
 
 GLuint VqGpuDecoder::program(codec::VoxelType type) {
@@ -81,40 +83,83 @@ GLuint VqGpuDecoder::program(codec::VoxelType type) {
   return p;
 }
 
-void VqGpuDecoder::decode(codec::VoxelType type, const CompressedPool& pool, std::uint32_t poolSlot,
-                          const VqCodebookBuffer& books, GLuint atlasTexture,
-                          const std::array<std::uint32_t, 3>& origin,
-                          const std::array<std::uint32_t, 3>& extent) {
-  const GLuint p = program(type);
+void VqGpuDecoder::enqueue(codec::VoxelType type, const CompressedPool& pool,
+                           std::uint32_t poolSlot, const VqCodebookBuffer& books,
+                           GLuint atlasTexture, const std::array<std::uint32_t, 3>& origin,
+                           const std::array<std::uint32_t, 3>& extent) {
+  VS_CHECK(gpuDecodable(type));
   const codec::VqBodyLayout& lay = pool.layout(poolSlot);
+  const std::array<std::uint32_t, 3> blocks{std::uint32_t(lay.nbx), std::uint32_t(lay.nby),
+                                            std::uint32_t(lay.nbz)};
+  if (!jobs_.empty() && (type != type_ || &pool != pool_ || &books != books_ ||
+                         atlasTexture != texture_ || extent != extent_ || blocks != blocks_))
+    flush();
+  type_ = type;
+  pool_ = &pool;
+  books_ = &books;
+  texture_ = atlasTexture;
+  extent_ = extent;
+  blocks_ = blocks;
+  const std::uint32_t job[kJobWords] = {std::uint32_t(std::size_t(poolSlot) * pool.slotBytes() / 4),
+                                        std::uint32_t(lay.meanWidth),
+                                        std::uint32_t(lay.index8Width),
+                                        std::uint32_t(lay.index64Width),
+                                        std::uint32_t(lay.index8Offset),
+                                        std::uint32_t(lay.index64Offset),
+                                        origin[0],
+                                        origin[1],
+                                        origin[2],
+                                        0,
+                                        0,
+                                        0};
+  jobs_.insert(jobs_.end(), std::begin(job), std::end(job));
+}
+
+std::size_t VqGpuDecoder::flush() {
+  const std::size_t count = pending();
+  if (count == 0) return 0;
+  const std::size_t bytes = jobs_.size() * sizeof(std::uint32_t);
+  if (bytes > jobBufferBytes_) {
+    if (jobBuffer_) glDeleteBuffers(1, &jobBuffer_);
+    jobBufferBytes_ = std::max<std::size_t>(bytes, 2 * jobBufferBytes_);
+    glCreateBuffers(1, &jobBuffer_);
+    glNamedBufferStorage(jobBuffer_, GLsizeiptr(jobBufferBytes_), nullptr, GL_DYNAMIC_STORAGE_BIT);
+  }
+  glNamedBufferSubData(jobBuffer_, 0, GLsizeiptr(bytes), jobs_.data());
+  const GLuint p = program(type_);
   glUseProgram(p);
-  glUniform1ui(glGetUniformLocation(p, "uSlotWord"),
-               GLuint(std::size_t(poolSlot) * pool.slotBytes() / 4));
-  glUniform3ui(glGetUniformLocation(p, "uBlocks"), lay.nbx, lay.nby, lay.nbz);
-  glUniform3ui(glGetUniformLocation(p, "uWidths"), GLuint(lay.meanWidth), GLuint(lay.index8Width),
-               GLuint(lay.index64Width));
-  glUniform2ui(glGetUniformLocation(p, "uOffsets"), GLuint(lay.index8Offset),
-               GLuint(lay.index64Offset));
-  glUniform1ui(glGetUniformLocation(p, "uCb64Offset"), books.cb64Offset());
-  glUniform3ui(glGetUniformLocation(p, "uExtent"), extent[0], extent[1], extent[2]);
-  glUniform3i(glGetUniformLocation(p, "uOrigin"), GLint(origin[0]), GLint(origin[1]),
-              GLint(origin[2]));
-  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 0, pool.buffer());
-  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 1, books.buffer());
+  // Work groups of 8^3 voxels (2^3 blocks), `groupsZ` layers per brick.
+  const GLuint groupsX = (blocks_[0] + 1) / 2, groupsY = (blocks_[1] + 1) / 2,
+               groupsZ = (blocks_[2] + 1) / 2;
+  glUniform3ui(glGetUniformLocation(p, "uBlocks"), blocks_[0], blocks_[1], blocks_[2]);
+  glUniform1ui(glGetUniformLocation(p, "uCb64Offset"), books_->cb64Offset());
+  glUniform3ui(glGetUniformLocation(p, "uExtent"), extent_[0], extent_[1], extent_[2]);
+  glUniform1ui(glGetUniformLocation(p, "uGroupsZ"), groupsZ);
+  const GLint firstJob = glGetUniformLocation(p, "uFirstJob");
+  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 0, pool_->buffer());
+  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 1, books_->buffer());
+  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 2, jobBuffer_);
   // A same-size integer view of the atlas's normalised format: the integer
   // written is the texel's bits (GL 4.5 "image format compatibility by size").
-  const GLenum format = type == codec::VoxelType::kU8    ? GL_R8UI
-                        : type == codec::VoxelType::kU16 ? GL_R16UI
-                                                         : GL_R16I;
-  glBindImageTexture(0, atlasTexture, 0, GL_TRUE, 0, GL_WRITE_ONLY, format);
-  // Work groups of 8^3 voxels (vq_decode.comp.glsl).
-  glDispatchCompute((lay.nbx + 1) / 2, (lay.nby + 1) / 2, (lay.nbz + 1) / 2);
+  const GLenum format = type_ == codec::VoxelType::kU8    ? GL_R8UI
+                        : type_ == codec::VoxelType::kU16 ? GL_R16UI
+                                                          : GL_R16I;
+  glBindImageTexture(0, texture_, 0, GL_TRUE, 0, GL_WRITE_ONLY, format);
+  // GL guarantees at least 65535 work groups along z.
+  const std::size_t perDispatch = std::max<std::size_t>(1, 65535 / groupsZ);
+  for (std::size_t first = 0; first < count; first += perDispatch) {
+    const std::size_t n = std::min(perDispatch, count - first);
+    glUniform1ui(firstJob, GLuint(first));
+    glDispatchCompute(groupsX, groupsY, GLuint(n * groupsZ));
+    ++dispatches_;
+  }
   glMemoryBarrier(GL_TEXTURE_FETCH_BARRIER_BIT | GL_TEXTURE_UPDATE_BARRIER_BIT |
                   GL_SHADER_IMAGE_ACCESS_BARRIER_BIT);
   glBindImageTexture(0, 0, 0, GL_FALSE, 0, GL_WRITE_ONLY, format);
-  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 0, 0);
-  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 1, 0);
+  for (GLuint b = 0; b < 3; ++b) glBindBufferBase(GL_SHADER_STORAGE_BUFFER, b, 0);
   glUseProgram(0);
+  jobs_.clear();
+  return count;
 }
 
 }  // namespace volstream::render::detail

@@ -89,7 +89,9 @@ class CompressedPool {
   std::vector<std::byte> staging_;
 };
 
-/// The decode programs (one per voxel type, compiled on first use).
+/// The decode programs (one per voxel type, compiled on first use) and the
+/// frame's decode jobs: bricks are queued and reconstructed by one dispatch
+/// per batch (bricks of one atlas, pool and codebook set), not one each.
 class VqGpuDecoder {
  public:
   VqGpuDecoder() = default;
@@ -97,17 +99,38 @@ class VqGpuDecoder {
   VqGpuDecoder(const VqGpuDecoder&) = delete;
   VqGpuDecoder& operator=(const VqGpuDecoder&) = delete;
 
-  /// Reconstructs pool slot `poolSlot` (a brick of `extent` voxels of `type`,
-  /// gpuDecodable) into `atlasTexture` at texel `origin`, then orders texture
-  /// fetches and updates after the writes (glMemoryBarrier).
-  void decode(codec::VoxelType type, const CompressedPool& pool, std::uint32_t poolSlot,
-              const VqCodebookBuffer& books, GLuint atlasTexture,
-              const std::array<std::uint32_t, 3>& origin,
-              const std::array<std::uint32_t, 3>& extent);
+  /// Queues the reconstruction of pool slot `poolSlot` (a brick of `extent`
+  /// voxels of `type`, gpuDecodable) into `atlasTexture` at texel `origin`.
+  /// A job for another atlas, pool, codebook set or extent flushes the queue
+  /// first. The pool slot and the atlas slot must stay as they are until the
+  /// next flush (a frame pins both).
+  void enqueue(codec::VoxelType type, const CompressedPool& pool, std::uint32_t poolSlot,
+               const VqCodebookBuffer& books, GLuint atlasTexture,
+               const std::array<std::uint32_t, 3>& origin,
+               const std::array<std::uint32_t, 3>& extent);
+  /// Reconstructs every queued brick (one dispatch per 65535 work-group
+  /// layers), then orders texture fetches and updates after the writes
+  /// (glMemoryBarrier). Returns how many bricks it decoded.
+  std::size_t flush();
+  std::size_t pending() const { return jobs_.size() / kJobWords; }
+  /// Dispatches issued so far (for the counters).
+  std::uint64_t dispatches() const { return dispatches_; }
 
  private:
+  /// Words per job in the jobs buffer (vq_decode.comp.glsl "Jobs").
+  static constexpr std::size_t kJobWords = 12;
   GLuint program(codec::VoxelType type);
   std::array<GLuint, 3> programs_{};
+  // The batch: what every queued job shares, and the jobs' words.
+  codec::VoxelType type_ = codec::VoxelType::kU8;
+  const CompressedPool* pool_ = nullptr;
+  const VqCodebookBuffer* books_ = nullptr;
+  GLuint texture_ = 0;
+  std::array<std::uint32_t, 3> extent_{}, blocks_{};
+  std::vector<std::uint32_t> jobs_;
+  GLuint jobBuffer_ = 0;
+  std::size_t jobBufferBytes_ = 0;
+  std::uint64_t dispatches_ = 0;
 };
 
 }  // namespace volstream::render::detail

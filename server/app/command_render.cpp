@@ -243,6 +243,7 @@ int runRender(const RenderArgs& args) {
                           {"bricks_read", s.bricksRead},
                           {"gpu_decodes", s.gpuDecodes},
                           {"gpu_decodes_from_pool", s.poolHits},
+                          {"gpu_decode_dispatches", s.gpuDecodeDispatches},
                           {"pool_uploads", s.poolUploads},
                           {"gpu_decode_ms", s.gpuDecodeMs},
                           {"vq_cpu_fallbacks", s.vqCpuFallbacks},

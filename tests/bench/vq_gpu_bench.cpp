@@ -123,20 +123,30 @@ void benchVqDecode(const brickstore::Store& store, const codec::CodecRegistry& c
     return std::array<std::uint32_t, 3>{s % grid * edge, s / grid % grid * edge,
                                         s / (grid * grid) * edge};
   };
-  decoder.decode(shape.type, pool, 0, bookBuffer, atlas, originOf(0), {edge, edge, edge});
+  decoder.enqueue(shape.type, pool, 0, bookBuffer, atlas, originOf(0), {edge, edge, edge});
+  decoder.flush();
   glFinish();  // the program is compiled
   GLuint query = 0;
   glCreateQueries(GL_TIME_ELAPSED, 1, &query);
-  t = Clock::now();
-  glBeginQuery(GL_TIME_ELAPSED, query);
-  for (std::size_t i = 0; i < keys.size(); ++i)
-    decoder.decode(shape.type, pool, std::uint32_t(i), bookBuffer, atlas, originOf(i),
-                   {edge, edge, edge});
-  glEndQuery(GL_TIME_ELAPSED);
-  glFinish();
-  const double gpuMs = msSince(t) / double(keys.size());
-  GLuint64 ns = 0;
-  glGetQueryObjectui64v(query, GL_QUERY_RESULT, &ns);
+  // One dispatch per brick (a flush after each), then all of them batched
+  // (as a frame does: one flush); bricks beyond the atlas's 64 slots reuse them.
+  auto timeDecodes = [&](bool batched, GLuint64& ns) {
+    t = Clock::now();
+    glBeginQuery(GL_TIME_ELAPSED, query);
+    for (std::size_t i = 0; i < keys.size(); ++i) {
+      decoder.enqueue(shape.type, pool, std::uint32_t(i), bookBuffer, atlas, originOf(i),
+                      {edge, edge, edge});
+      if (!batched) decoder.flush();
+    }
+    decoder.flush();
+    glEndQuery(GL_TIME_ELAPSED);
+    glFinish();
+    glGetQueryObjectui64v(query, GL_QUERY_RESULT, &ns);
+    return msSince(t) / double(keys.size());
+  };
+  GLuint64 ns = 0, batchedNs = 0;
+  const double gpuMs = timeDecodes(false, ns);
+  const double batchedMs = timeDecodes(true, batchedNs);
   // Decoded-only: the CPU decode's voxels uploaded into the same slots.
   t = Clock::now();
   for (std::size_t i = 0; i < keys.size(); ++i) {
@@ -160,10 +170,11 @@ void benchVqDecode(const brickstore::Store& store, const codec::CodecRegistry& c
       keys.size(), shape.toString(), double(payloadBytes) / double(keys.size()), perBrick,
       shape.byteSize(), double(shape.byteSize()) / perBrick);
   fmt::print(
-      "  decode per brick: GPU {:.3f} ms (glFinish-timed; timer query {:.3f} ms), CPU {:.3f} ms "
-      "(of it the zstd stage the GPU path keeps: {:.3f} ms); pool upload {:.3f} ms; CPU decode + "
-      "decoded upload {:.3f} ms\n",
-      gpuMs, double(ns) / 1e6 / double(keys.size()), cpuMs, unpackMs, poolUploadMs, decodedPathMs);
+      "  decode per brick: GPU {:.3f} ms one dispatch each, {:.3f} ms batched (glFinish-timed; "
+      "timer query {:.3f} / {:.3f} ms), CPU {:.3f} ms (of it the zstd stage the GPU path keeps: "
+      "{:.3f} ms); pool upload {:.3f} ms; CPU decode + decoded upload {:.3f} ms\n",
+      gpuMs, batchedMs, double(ns) / 1e6 / double(keys.size()),
+      double(batchedNs) / 1e6 / double(keys.size()), cpuMs, unpackMs, poolUploadMs, decodedPathMs);
 }
 
 // An orbit rendered twice under one budget, with and without the pool.

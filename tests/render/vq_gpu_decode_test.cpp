@@ -121,6 +121,10 @@ void expectGpuDecodeExact(const DecodeCase& c) {
                              settingsOf(48, RenderMode::kDvr, tolerance));
   const GpuCacheCounters counters = renderer.cache().counters();
   EXPECT_GT(counters.gpuDecodes, 0u);
+  // Batched: a frame's decodes share dispatches (the slots still equal the
+  // CPU decoder's, below).
+  EXPECT_GT(counters.gpuDecodeDispatches, 0u);
+  EXPECT_LT(2 * counters.gpuDecodeDispatches, counters.gpuDecodes);
   EXPECT_EQ(counters.vqCpuFallbacks, 0u);
   EXPECT_EQ(counters.poolUploads, counters.poolResident);
   const int compared = expectResidentSlotsEqualCpuDecode(renderer.cache(), 0, *store);

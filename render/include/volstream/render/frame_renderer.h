@@ -122,8 +122,10 @@ struct FrameStats {
   /// without a read, compressed bricks uploaded into the pool, vq bricks the
   /// GPU could not decode (uploaded decoded), bricks read from the store or a
   /// CPU cache, and the time of the decodes (of pageMs: CPU time issuing
-  /// them, which on llvmpipe includes running them).
+  /// them, which on llvmpipe includes running them); the decodes are batched,
+  /// gpuDecodeDispatches compute dispatches for them all (one per batch).
   std::uint32_t gpuDecodes = 0, poolHits = 0, poolUploads = 0, vqCpuFallbacks = 0;
+  std::uint32_t gpuDecodeDispatches = 0;
   std::uint32_t bricksRead = 0;
   double gpuDecodeMs = 0;
   /// Of classifyMs: pre-integration tables built this frame, and their time.

@@ -104,6 +104,8 @@ struct GpuCacheCounters {
   std::uint64_t poolBytes = 0, poolSlots = 0, poolResident = 0, gpuResidentBricks = 0;
   std::uint64_t gpuDecodes = 0, poolHits = 0, poolUploads = 0, poolUploadBytes = 0;
   std::uint64_t vqCpuFallbacks = 0;
+  /// Compute dispatches that did the GPU decodes (one per batch of a frame).
+  std::uint64_t gpuDecodeDispatches = 0;
   /// Bricks load() read from the store or took from a CPU cache, ever.
   std::uint64_t bricksRead = 0;
   /// The CPU caches' counters, summed over the stores (zero without CPU caches).
