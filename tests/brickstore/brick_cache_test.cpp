@@ -29,22 +29,34 @@ namespace {
 using namespace std::chrono_literals;
 
 // A small store (64^3 Shepp-Logan, B = 8, A = 2: 12^3-byte bricks) with its
-// stored and empty level-0 keys and every brick decoded by Store::readBrick.
+// stored and empty level-0 keys and every brick decoded by Store::readBrick
+// (with rebuilt aprons: read from the same volume built with stored aprons,
+// which zstd makes the same voxels).
 struct TestStore {
-  explicit TestStore(PhantomKind kind = PhantomKind::kSheppLogan) {
+  explicit TestStore(PhantomKind kind = PhantomKind::kSheppLogan,
+                     ApronCoding coding = ApronCoding::kStored) {
     path = dir.file("phantom.vbs");
-    auto src = makePhantomSource({kind, {64, 64, 64}, VoxelType::kU8});
-    BuildOptions o;
-    o.brickSize = 8;
-    o.codec = "zstd";
-    o.threads = 1;
-    buildStore(*src, path, o, codecs);
+    auto build = [&](const std::string& to, ApronCoding c) {
+      auto src = makePhantomSource({kind, {64, 64, 64}, VoxelType::kU8});
+      BuildOptions o;
+      o.brickSize = 8;
+      o.codec = "zstd";
+      o.threads = 1;
+      o.apronCoding = c;
+      buildStore(*src, to, o, codecs);
+    };
+    build(path, coding);
     store = Store::open(path);
+    std::shared_ptr<const Store> truth = store;
+    if (coding != ApronCoding::kStored) {
+      build(dir.file("stored.vbs"), ApronCoding::kStored);
+      truth = Store::open(dir.file("stored.vbs"));
+    }
     const OctreeLayout& layout = store->layout();
     for (std::uint64_t n = 0; n < layout.totalBricks(); ++n) {
       const BrickKey key = layout.keyAt(n);
       std::vector<std::byte> voxels(store->brickShape().byteSize());
-      EXPECT_FALSE(store->readBrick(key, codecs, voxels));
+      EXPECT_FALSE(truth->readBrick(key, codecs, voxels));
       reference.emplace(key, std::move(voxels));
       if (key.level == 0) (store->info(n).empty() ? empty : stored).push_back(key);
     }
@@ -773,8 +785,10 @@ TEST(BrickCache, AcquireWaitsForABrickThatPrefetchIsLoading) {
   EXPECT_EQ(c.bytesRead, ts.store->find(key)->payloadSize);
 }
 
-TEST(BrickCache, ConcurrentReadersAndPrefetchersSeeCorrectVoxels) {
-  TestStore ts;
+// Six threads acquiring, prefetching and cancelling against two loaders:
+// every brick they get is the right one (TSan runs it too).
+void expectConcurrentReadersAndPrefetchersSeeCorrectVoxels(ApronCoding coding) {
+  TestStore ts(PhantomKind::kSheppLogan, coding);
   std::vector<BrickKey> keys;
   for (const auto& [key, voxels] : ts.reference) keys.push_back(key);
   constexpr std::uint64_t kBudgetBricks = 24;
@@ -847,6 +861,16 @@ TEST(BrickCache, ConcurrentReadersAndPrefetchersSeeCorrectVoxels) {
   EXPECT_EQ(c.loadErrors, 0u);
   EXPECT_GT(c.evictions, 0u);
   expectConsistent(cache);
+}
+
+TEST(BrickCache, ConcurrentReadersAndPrefetchersSeeCorrectVoxels) {
+  expectConcurrentReadersAndPrefetchersSeeCorrectVoxels(ApronCoding::kStored);
+}
+
+// The same with payloads that code only the interior: the loaders assemble
+// bricks from neighbours through the store's shared cache of interiors.
+TEST(BrickCache, ConcurrentReadersAndPrefetchersSeeCorrectVoxelsWithRebuiltAprons) {
+  expectConcurrentReadersAndPrefetchersSeeCorrectVoxels(ApronCoding::kRebuilt);
 }
 
 }  // namespace
