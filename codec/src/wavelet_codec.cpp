@@ -1,7 +1,8 @@
 // The "wavelet" codec (numeric id 3): a 3D separable lifting wavelet per brick,
-// dead-zone uniform quantisation, and either octree set partitioning with an
-// adaptive binary range coder (kind 4, octree_coder.h; the default) or zstd
-// over a run-length layout (kinds 2 and 3). Wavelet compression of bricked
+// dead-zone uniform quantisation, and either zstd over a run-length layout
+// (kinds 2 and 3; the default) or octree set partitioning with an adaptive
+// binary range coder (kind 4, octree_coder.h: 14-17% fewer bits, decoding at
+// a third of the speed). Wavelet compression of bricked
 // volumes follows the course notes, ch. 48.1 (Nguyen & Saupe's blockwise
 // scheme: each brick is transformed and coded on its own, so any brick decodes
 // alone). Layout, arithmetic and what a decoder rejects: brickstore/FORMAT.md,
@@ -15,7 +16,7 @@
 // |           |                 |                     | of each brick (untrained)              |
 // | range     | > 0             | the volume's/brick's| range in the PSNR definition           |
 // | step      | > 0             | -                   | one quantiser step for every brick     |
-// | entropy   | octree, zstd    | octree              | lossy coefficients as kind 4 or kind 2 |
+// | entropy   | zstd, octree    | zstd                | lossy coefficients as kind 2 or kind 4 |
 // | levels    | 0..8            | min(4, shape allows)| decomposition levels                   |
 //
 // max_error is a guarantee: the encoder decodes what it wrote (with the exact
@@ -116,8 +117,8 @@ struct Settings {
   Mode mode = Mode::kMaxError;
   double maxError = 1.0;
   double psnr = 0;
-  double step = 0;     // kStep: the header step of every brick
-  bool octree = true;  // lossy coefficients as kind 4 (else kind 2)
+  double step = 0;      // kStep: the header step of every brick
+  bool octree = false;  // lossy coefficients as kind 4 (else kind 2)
   std::optional<double> range;
   int levels = -1;  // -1: min(kDefaultLevels, what the shape allows)
 };
@@ -1253,13 +1254,15 @@ CodecRegistry::Entry waveletCodecEntry() {
       .id = "wavelet",
       .numericId = 3,
       .summary =
-          "3D CDF 9/7 wavelet, octree set partitioning + range coder (or zstd), max-error "
+          "3D CDF 9/7 wavelet, run-lengths + zstd (or octree set partitioning + range coder), "
+          "max-error "
           "bound, PSNR target or fixed step (lossy); CDF 5/3 lossless mode",
       .parameters =
           "mode: lossy|lossless (default lossy); max_error: > 0 (default 1); psnr: "
           "1..200 dB (the volume's level-0 PSNR when built; per brick when untrained); range: "
           "> 0 (default: the volume's, untrained the brick's); step: > 0 (one quantiser step "
-          "for every brick); entropy: octree|zstd (default octree); levels: 0..8 "
+          "for every brick); entropy: zstd|octree (default zstd: decodes at ZFP's speed; octree: "
+          "14-17% fewer bits, a third of the decode speed); levels: 0..8 "
           "(default min(4, what the shape allows))",
       .factory = [](const CodecParams& params) -> std::unique_ptr<Codec> {
         const ParamReader reader(
@@ -1285,10 +1288,10 @@ CodecRegistry::Entry waveletCodecEntry() {
           fail("step excludes max_error, psnr and mode=lossless");
         if (hasMaxError && hasPsnr) fail("give either max_error or psnr, not both");
         if (const auto it = params.find("entropy"); it != params.end()) {
-          if (it->second == "zstd") {
-            s.octree = false;
-          } else if (it->second != "octree") {
-            fail("entropy must be one of octree, zstd, got '" + it->second + "'");
+          if (it->second == "octree") {
+            s.octree = true;
+          } else if (it->second != "zstd") {
+            fail("entropy must be one of zstd, octree, got '" + it->second + "'");
           }
         }
         if (hasRange && !hasPsnr) fail("range applies only with psnr");

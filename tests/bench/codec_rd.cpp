@@ -24,7 +24,9 @@
 // quantiser step for the whole volume) against "wavelet step zstd"; and
 // "wavelet step no apron" (the same bricks coded without their apron, as a
 // store with rebuilt aprons codes them: `volstream build --apron-coding
-// rebuilt`, the default for wavelet; FORMAT.md "Apron coding").
+// rebuilt`, the default for wavelet; FORMAT.md "Apron coding"). The families
+// without "zstd" in their name pass entropy=octree (the codec's default is
+// the zstd layout).
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -260,25 +262,29 @@ std::vector<Setting> settingsFor(const Volume& v, bool quick) {
   }
   // A bound is checked against the value the codec parses from its text.
   for (double e : errors)
-    add("wavelet max_error", "wavelet", {{"max_error", number(e)}}, std::stod(number(e)));
+    add("wavelet max_error", "wavelet", {{"max_error", number(e)}, {"entropy", "octree"}},
+        std::stod(number(e)));
   // The levers of issue 11, one family each: the coefficient coder (octree set
   // partitioning + range coder, the default, against the run-length + zstd
   // layout), one quantiser step for the whole volume instead of a per-brick
   // PSNR bisection, and the apron not coded at all (its cost).
   const List psnrs = quick ? List{32, 36, 42, 48} : List{32, 35, 38, 41, 44, 47, 50, 53, 56};
   for (double p : psnrs)
-    add("wavelet psnr", "wavelet", {{"psnr", number(p)}, {"range", number(range)}});
+    add("wavelet psnr", "wavelet",
+        {{"psnr", number(p)}, {"range", number(range)}, {"entropy", "octree"}});
   for (double p : psnrs)
     add("wavelet psnr zstd", "wavelet",
         {{"psnr", number(p)}, {"range", number(range)}, {"entropy", "zstd"}});
   const List steps =
       quick ? List{0.008, 0.011, 0.016, 0.032, 0.045, 0.064, 0.09, 0.13, 0.18}
             : List{0.004, 0.006, 0.008, 0.011, 0.016, 0.023, 0.032, 0.045, 0.064, 0.09, 0.13, 0.18};
-  for (double f : steps) add("wavelet step", "wavelet", {{"step", number(f * range)}});
+  for (double f : steps)
+    add("wavelet step", "wavelet", {{"step", number(f * range)}, {"entropy", "octree"}});
   for (double f : steps)
     add("wavelet step zstd", "wavelet", {{"step", number(f * range)}, {"entropy", "zstd"}});
   for (double f : steps)
-    add("wavelet step no apron", "wavelet", {{"step", number(f * range)}}, {}, 0);
+    add("wavelet step no apron", "wavelet", {{"step", number(f * range)}, {"entropy", "octree"}},
+        {}, 0);
   for (double f : steps)
     add("wavelet step zstd no apron", "wavelet", {{"step", number(f * range)}, {"entropy", "zstd"}},
         {}, 0);

@@ -302,7 +302,8 @@ TEST(Cli, BuildPsnrIsTheVolumesAndInfoReportsItPerLevel) {
 // wavelet store of ch2better (bricks 32 + apron 2, aprons rebuilt) at 50 and
 // 40 dB takes at most 0.97 and 0.37 level-0 bits per voxel (1.5x and 2x
 // fewer than bricked ZFP's 1.458 and 0.748), its whole-volume PSNR in
-// [P, P + 0.5]. Measured 0.800 and 0.299.
+// [P, P + 0.5]. Measured 0.925 and 0.351 (0.800 and 0.299 with
+// entropy=octree, which decodes at a third of the speed).
 TEST(Cli, WaveletMeetsTheRateTargetsOnCh2better) {
   volstream::testing::TestDir dir;
   const std::string mri = "/usr/share/mricron/templates/ch2better.nii.gz";

@@ -57,10 +57,10 @@ std::vector<CodecConfig> codecConfigs() {
     configs.push_back({"wavelet", {{"mode", "lossless"}}, "wavelet_lossless"});
     configs.push_back({"wavelet", {{"max_error", "0.25"}}, "wavelet_max_error_0_25"});
     configs.push_back({"wavelet", {{"max_error", "40"}, {"levels", "1"}}, "wavelet_levels1"});
-    // The run-length + zstd layout (kind 2) beside the default octree coder (kind 4).
-    configs.push_back({"wavelet", {{"entropy", "zstd"}}, "wavelet_entropy_zstd"});
+    // The octree coder (kind 4) beside the default run-length + zstd layout (kind 2).
+    configs.push_back({"wavelet", {{"entropy", "octree"}}, "wavelet_entropy_octree"});
     configs.push_back(
-        {"wavelet", {{"entropy", "zstd"}, {"max_error", "0.25"}}, "wavelet_entropy_zstd_0_25"});
+        {"wavelet", {{"entropy", "octree"}, {"max_error", "0.25"}}, "wavelet_entropy_octree_0_25"});
   }
   if (registry.find("zfp")) {
     configs.push_back({"zfp", {{"tolerance", "0.5"}}, "zfp_tolerance_0_5"});

@@ -525,7 +525,7 @@ TEST_F(WaveletPayload, RejectsContentBeyondTheCapAsLimitExceeded) {
 struct Kind4Payload {
   BrickShape shape{VoxelType::kU8, 20, 20, 20};
   Bytes voxels = testBricks(shape)[5].voxels;
-  Bytes payload = wavelet({{"psnr", "40"}})->encode(shape, voxels);
+  Bytes payload = wavelet({{"psnr", "40"}, {"entropy", "octree"}})->encode(shape, voxels);
   // Prologue (5 bytes), levels, step (4), offset, top, then codedBytes...
   std::size_t streamBytes() const {
     std::size_t v = 0, shift = 0, i = 12;
@@ -537,12 +537,13 @@ struct Kind4Payload {
   }
 };
 
-TEST(WaveletKind4, IsTheDefaultLossyLayoutAndRoundTripsWithinTheBound) {
+// entropy=octree writes kind 4; the default (entropy=zstd) writes kind 2.
+TEST(WaveletKind4, IsWhatEntropyOctreeWritesAndRoundTripsWithinTheBound) {
   for (VoxelType type : kTypes)
     for (const BrickShape& shape : testShapes(type))
       for (const Brick& brick : testBricks(shape)) {
         for (const char* e : {"0.5", "6"}) {
-          const auto codec = wavelet({{"max_error", e}});
+          const auto codec = wavelet({{"max_error", e}, {"entropy", "octree"}});
           const Bytes payload = codec->encode(shape, brick.voxels);
           ASSERT_EQ(codec->encode(shape, brick.voxels), payload) << "not deterministic";
           Bytes decoded(shape.byteSize());
@@ -553,6 +554,8 @@ TEST(WaveletKind4, IsTheDefaultLossyLayoutAndRoundTripsWithinTheBound) {
           const bool lossless = type != VoxelType::kF32 && std::stod(e) < 1;
           if (shape.voxelCount() >= 1000 && brick.name == "smooth" && !lossless) {
             EXPECT_EQ(payload[0], std::byte{4}) << shape.toString() << " max_error " << e;
+            EXPECT_EQ(wavelet({{"max_error", e}})->encode(shape, brick.voxels)[0], std::byte{2})
+                << shape.toString() << " max_error " << e << ": the default layout";
           }
         }
       }
@@ -566,7 +569,8 @@ TEST(WaveletKind4, IsSmallerThanTheZstdLayoutOnNoisyBricks) {
     const BrickShape shape{type, 36, 36, 36};
     const Brick brick = testBricks(shape)[5];
     ASSERT_EQ(brick.name, "noisy");
-    const std::size_t octree = wavelet({{"psnr", "50"}})->encode(shape, brick.voxels).size();
+    const std::size_t octree =
+        wavelet({{"psnr", "50"}, {"entropy", "octree"}})->encode(shape, brick.voxels).size();
     const std::size_t zstd =
         wavelet({{"psnr", "50"}, {"entropy", "zstd"}})->encode(shape, brick.voxels).size();
     EXPECT_LT(octree, zstd) << toString(type);
@@ -647,11 +651,12 @@ TEST(WaveletStep, UsesTheGivenStepForEveryBrick) {
   const BrickShape shape{VoxelType::kU8, 20, 20, 20};
   for (const Brick& brick : testBricks(shape)) {
     if (brick.name != "smooth" && brick.name != "noisy") continue;
-    const Bytes p = wavelet({{"step", "2.5"}})->encode(shape, brick.voxels);
+    const Bytes p = wavelet({{"step", "2.5"}, {"entropy", "octree"}})->encode(shape, brick.voxels);
     ASSERT_EQ(p[0], std::byte{4}) << brick.name;
     EXPECT_EQ(get<float>(Bytes(p.begin() + 6, p.begin() + 10), 0), 2.5f) << brick.name;
     // A larger step costs fewer bits.
-    EXPECT_LT(wavelet({{"step", "10"}})->encode(shape, brick.voxels).size(), p.size());
+    EXPECT_LT(wavelet({{"step", "10"}, {"entropy", "octree"}})->encode(shape, brick.voxels).size(),
+              p.size());
   }
 }
 

@@ -3,8 +3,9 @@
 // the output, and either fails with a codec error code or fills exactly the
 // output; for lossless codecs, encoding the input bytes (taken as a brick)
 // decodes back to the same bytes, and encoding is deterministic; for the
-// wavelet codec with its default max_error of 1 (whose payloads are kind 4, the
-// octree + range coder layout), the same brick decodes within 1 of every voxel
+// wavelet codec with its default max_error of 1 and entropy=octree (whose
+// payloads are kind 4, the octree + range coder layout; the decoder takes
+// every kind whatever the configuration), the same brick decodes within 1 of every voxel
 // (non-finite f32 voxels bit for bit) and encoding is deterministic.
 //
 // Input: byte 0 selects the case (bits 0-2 codec configuration, bits 3-4 voxel
@@ -36,13 +37,15 @@ using volstream::codec::VoxelType;
 }
 
 // Every registered codec with default parameters (trainable ones trained on a
-// fixed sample), plus non-default settings that change the payload layout.
+// fixed sample; the wavelet codec with entropy=octree, its more intricate
+// coder), plus non-default settings that change the payload layout.
 const std::vector<std::unique_ptr<Codec>>& codecs() {
   static const std::vector<std::unique_ptr<Codec>> all = [] {
     const CodecRegistry registry = CodecRegistry::withBuiltins();
     std::vector<std::unique_ptr<Codec>> out;
     for (const std::string& id : registry.ids()) {
-      std::unique_ptr<Codec> codec = registry.create(id);
+      std::unique_ptr<Codec> codec =
+          id == "wavelet" ? registry.create(id, {{"entropy", "octree"}}) : registry.create(id);
       // A trainable codec (vq) decodes only with trained state: train it on a
       // fixed small sample (a ramp with a step), the same in every run.
       if (const auto request = codec->trainingRequest()) {

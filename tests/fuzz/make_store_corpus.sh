@@ -14,13 +14,14 @@ build() {  # NAME PHANTOM CODEC [ARGS...]
 }
 build raw_u8_12     phantom:shepp-logan:12x10x8:u8   raw
 build zstd_u16_12   phantom:cloud:12x12x12:u16       zstd
-build wavelet_f32_9 phantom:marschner-lobb:9x9x9:f32 wavelet
+build wavelet_f32_9 phantom:marschner-lobb:9x9x9:f32 wavelet --param entropy=octree
+build wavelet_zstd_u16_9 phantom:shepp-logan:9x9x9:u16 wavelet
 build zfp_f32_8     phantom:shepp-logan:8x8x8:f32    zfp
 build vq_u8_8       phantom:shepp-logan:8x8x8:u8     vq --codebook 256
 build zstd_i16_1x1x5 phantom:shepp-logan:1x1x5:i16  zstd
 # Payloads that code only the interior (wavelet and zfp above do by default).
 build rebuilt_zstd_u8_12 phantom:shepp-logan:12x10x8:u8 zstd --apron-coding rebuilt
-build stored_wavelet_f32_9 phantom:marschner-lobb:9x9x9:f32 wavelet --apron-coding stored
+build stored_wavelet_f32_9 phantom:marschner-lobb:9x9x9:f32 wavelet --param entropy=octree --apron-coding stored
 # Version 2 (no apron coding), which readers still accept.
 build v2_zstd_u16_12 phantom:cloud:12x12x12:u16      zstd --format-version 2
 # Version 1 (dense index), which readers still accept.
