@@ -325,6 +325,30 @@ TEST(Cli, WaveletMeetsTheRateTargetsOnCh2better) {
   }
 }
 
+// The same ratios to bricked ZFP on the float MRI: inia19's ZFP takes 0.603
+// bpv at 50 dB and 0.175 at 40 dB (codec_rd, README "Codecs"), so the default
+// wavelet store must take at most 0.603 / 1.5 and 0.175 / 2. Measured 0.248
+// and 0.031.
+TEST(Cli, WaveletKeepsTheRateRatiosOnInia19) {
+  volstream::testing::TestDir dir;
+  const std::string mri = "/usr/share/mricron/templates/inia19-t1-brain.nii.gz";
+  ASSERT_TRUE(std::filesystem::exists(mri)) << "install mricron-data (scripts/setup)";
+  for (const auto& [psnr, bpv] : {std::pair{50.0, 0.603 / 1.5}, std::pair{40.0, 0.175 / 2}}) {
+    const std::string store = dir.file(fmt::format("w{}.vbs", psnr));
+    RunResult b =
+        run(fmt::format("build {} -q --codec wavelet --psnr {} -o {}", mri, psnr, store), dir);
+    ASSERT_EQ(b.status, 0) << b.err;
+    const auto j = nlohmann::json::parse(run("info --json " + store, dir).out);
+    const double voxels = 168.0 * 206 * 128;
+    const double l0 = j["levels"][0]["stored_bytes"].get<double>() * 8 / voxels;
+    const double got = j["levels"][0]["psnr_db"].get<double>();
+    EXPECT_LE(l0, bpv) << psnr << " dB";
+    EXPECT_GE(got, psnr);
+    EXPECT_LE(got, psnr + 0.5);
+    std::printf("[rate] inia19 wavelet --psnr %.0f: level 0 %.3f bpv at %.2f dB\n", psnr, l0, got);
+  }
+}
+
 // --adaptive on|off and --adaptive-tolerance reach the renderer: a loose
 // tolerance strides some sub-blocks (the stats JSON counts them), off strides
 // none, and a bad value is one error line naming the option.
