@@ -400,6 +400,7 @@ void GpuBrickCache::Impl::allocateAtlas(Atlas& atlas, std::uint64_t budget) {
 }
 
 void GpuBrickCache::Impl::allocatePool(Atlas& atlas) {
+  vqDecoder.flush();  // queued decodes may read the old pool
   atlas.pool.reset();
   if (!atlas.poolWanted || atlas.poolSlotBytes == 0 ||
       atlas.poolBudget < atlas.poolCodebookBytes + atlas.poolSlotBytes)
