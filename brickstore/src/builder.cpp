@@ -1155,10 +1155,14 @@ BuildSummary buildStore(VolumeSource& source, const std::string& outPath,
   if (options.storeVersion < 1 || options.storeVersion > kStoreVersion)
     throw Error(Errc::kInvalidArgument, fmt::format("store version {} cannot be written (1..{})",
                                                     options.storeVersion, kStoreVersion));
-  // With no apron there is nothing to rebuild: such a store codes its bricks whole.
+  // With no apron there is nothing to rebuild: such a store codes its bricks
+  // whole; versions 1 and 2 cannot say an apron is rebuilt, so unless told
+  // otherwise they store it.
   const ApronCoding apronCoding =
       layout.apron() == 0 ? ApronCoding::kStored
-                          : options.apronCoding.value_or(defaultApronCoding(options.codec));
+                          : options.apronCoding.value_or(options.storeVersion < 3
+                                                             ? ApronCoding::kStored
+                                                             : defaultApronCoding(options.codec));
   if (apronCoding == ApronCoding::kRebuilt && options.storeVersion < 3)
     throw Error(Errc::kInvalidArgument,
                 fmt::format("store version {} cannot rebuild aprons (version 3 can): use "

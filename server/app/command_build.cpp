@@ -49,9 +49,6 @@ int runBuild(const BuildArgs& args) {
   o.storeVersion = args.formatVersion;
   if (args.apronCoding == "stored") o.apronCoding = brickstore::ApronCoding::kStored;
   if (args.apronCoding == "rebuilt") o.apronCoding = brickstore::ApronCoding::kRebuilt;
-  // Versions 1 and 2 cannot say an apron is rebuilt: they store it unless told otherwise.
-  if (args.apronCoding == "auto" && args.formatVersion < 3)
-    o.apronCoding = brickstore::ApronCoding::kStored;
   o.metadataSource = args.input.input;
 
   std::unique_ptr<ProgressBar> bar;

@@ -298,31 +298,38 @@ TEST(Cli, BuildPsnrIsTheVolumesAndInfoReportsItPerLevel) {
   EXPECT_NE(text.out.find("PSNR dB"), std::string::npos) << text.out;
 }
 
-// Issue 11's rate targets on the real MRI, as a user builds it: the default
-// wavelet store of ch2better (bricks 32 + apron 2, aprons rebuilt) at 50 and
-// 40 dB takes at most 0.97 and 0.37 level-0 bits per voxel (1.5x and 2x
-// fewer than bricked ZFP's 1.458 and 0.748), its whole-volume PSNR in
-// [P, P + 0.5]. Measured 0.925 and 0.351 (0.800 and 0.299 with
-// entropy=octree, which decodes at a third of the speed).
-TEST(Cli, WaveletMeetsTheRateTargetsOnCh2better) {
+// Builds `mri` with the default wavelet codec at each (P, bound) and expects
+// level 0 to take at most `bound` bits per voxel with its whole-volume PSNR
+// in [P, P + 0.5], as `info --json` reports them.
+void expectWaveletRate(const std::string& mri,
+                       std::initializer_list<std::pair<double, double>> targets) {
   volstream::testing::TestDir dir;
-  const std::string mri = "/usr/share/mricron/templates/ch2better.nii.gz";
   ASSERT_TRUE(std::filesystem::exists(mri)) << "install mricron-data (scripts/setup)";
-  for (const auto& [psnr, bpv] : {std::pair{50.0, 0.97}, std::pair{40.0, 0.37}}) {
+  for (const auto& [psnr, bpv] : targets) {
     const std::string store = dir.file(fmt::format("w{}.vbs", psnr));
     RunResult b =
         run(fmt::format("build {} -q --codec wavelet --psnr {} -o {}", mri, psnr, store), dir);
     ASSERT_EQ(b.status, 0) << b.err;
     const auto j = nlohmann::json::parse(run("info --json " + store, dir).out);
-    const double voxels = 301.0 * 370 * 316;
+    const auto& d = j["dims"];
+    const double voxels = d[0].get<double>() * d[1].get<double>() * d[2].get<double>();
     const double l0 = j["levels"][0]["stored_bytes"].get<double>() * 8 / voxels;
     const double got = j["levels"][0]["psnr_db"].get<double>();
     EXPECT_LE(l0, bpv) << psnr << " dB";
     EXPECT_GE(got, psnr);
     EXPECT_LE(got, psnr + 0.5);
-    std::printf("[rate] ch2better wavelet --psnr %.0f: level 0 %.3f bpv at %.2f dB\n", psnr, l0,
-                got);
+    std::printf("[rate] %s wavelet --psnr %.0f: level 0 %.3f bpv at %.2f dB\n", mri.c_str(), psnr,
+                l0, got);
   }
+}
+
+// Issue 11's rate targets on the real MRI, as a user builds it: the default
+// wavelet store of ch2better (bricks 32 + apron 2, aprons rebuilt) at 50 and
+// 40 dB takes at most 0.97 and 0.37 level-0 bits per voxel (1.5x and 2x
+// fewer than bricked ZFP's 1.458 and 0.748). Measured 0.925 and 0.351 (0.800
+// and 0.299 with entropy=octree, which decodes at a third of the speed).
+TEST(Cli, WaveletMeetsTheRateTargetsOnCh2better) {
+  expectWaveletRate("/usr/share/mricron/templates/ch2better.nii.gz", {{50.0, 0.97}, {40.0, 0.37}});
 }
 
 // The same ratios to bricked ZFP on the float MRI: inia19's ZFP takes 0.603
@@ -330,23 +337,8 @@ TEST(Cli, WaveletMeetsTheRateTargetsOnCh2better) {
 // wavelet store must take at most 0.603 / 1.5 and 0.175 / 2. Measured 0.248
 // and 0.031.
 TEST(Cli, WaveletKeepsTheRateRatiosOnInia19) {
-  volstream::testing::TestDir dir;
-  const std::string mri = "/usr/share/mricron/templates/inia19-t1-brain.nii.gz";
-  ASSERT_TRUE(std::filesystem::exists(mri)) << "install mricron-data (scripts/setup)";
-  for (const auto& [psnr, bpv] : {std::pair{50.0, 0.603 / 1.5}, std::pair{40.0, 0.175 / 2}}) {
-    const std::string store = dir.file(fmt::format("w{}.vbs", psnr));
-    RunResult b =
-        run(fmt::format("build {} -q --codec wavelet --psnr {} -o {}", mri, psnr, store), dir);
-    ASSERT_EQ(b.status, 0) << b.err;
-    const auto j = nlohmann::json::parse(run("info --json " + store, dir).out);
-    const double voxels = 168.0 * 206 * 128;
-    const double l0 = j["levels"][0]["stored_bytes"].get<double>() * 8 / voxels;
-    const double got = j["levels"][0]["psnr_db"].get<double>();
-    EXPECT_LE(l0, bpv) << psnr << " dB";
-    EXPECT_GE(got, psnr);
-    EXPECT_LE(got, psnr + 0.5);
-    std::printf("[rate] inia19 wavelet --psnr %.0f: level 0 %.3f bpv at %.2f dB\n", psnr, l0, got);
-  }
+  expectWaveletRate("/usr/share/mricron/templates/inia19-t1-brain.nii.gz",
+                    {{50.0, 0.603 / 1.5}, {40.0, 0.175 / 2}});
 }
 
 // --adaptive on|off and --adaptive-tolerance reach the renderer: a loose

@@ -47,8 +47,9 @@ struct BuildOptions {
   /// apron coding) for readers that predate them. Anything else is
   /// kInvalidArgument, and so is a version below 3 with rebuilt aprons.
   std::uint32_t storeVersion = kStoreVersion;
-  /// What each payload codes (ApronCoding); unset: defaultApronCoding(codec).
-  /// A store with no apron always codes its bricks whole.
+  /// What each payload codes (ApronCoding); unset: defaultApronCoding(codec),
+  /// or kStored for storeVersion < 3. A store with no apron always codes its
+  /// bricks whole.
   std::optional<ApronCoding> apronCoding;
 };
 
