@@ -735,8 +735,12 @@ struct FrameRenderer::Impl {
     const double minSpacing = referenceStep(header);
     const CameraFrame& view = f.view;
     const bool preintegrated = s.preintegration && s.mode == RenderMode::kDvr;
-    const GLuint program =
-        cache.variant(s.mode, s.shading || f.iso, preintegrated, castStrided, a, options.caster);
+    const GLuint program = cache.variant({.mode = s.mode,
+                                          .shading = s.shading || f.iso,
+                                          .preintegration = preintegrated,
+                                          .adaptive = castStrided,
+                                          .jitter = s.jitter},
+                                         a, options.caster);
     auto uniform = [&](const char* name) { return glGetUniformLocation(program, name); };
     const GLuint zeros[2] = {0, 0};
     glNamedBufferSubData(counterBuffer, 0, sizeof(zeros), zeros);
@@ -791,7 +795,6 @@ struct FrameRenderer::Impl {
                          1.0f);
     }
     if (f.slice) vec3("uPlanePoint", view.camera().target);
-    glProgramUniform1i(program, uniform("uJitter"), s.jitter ? 1 : 0);
     glProgramUniform1ui(program, uniform("uJitterFrame"), s.jitterFrame);
     if (preintegrated) {
       glProgramUniform1f(program, uniform("uPreintSize"), float(preintSize));
@@ -983,7 +986,7 @@ FrameRenderer::FrameRenderer(GpuBrickCache& cache, StoreId store,
   cache.impl_->context.makeCurrent();
   impl_ = std::make_unique<Impl>(*cache.impl_, store, options);
   // Fail at construction, not at the first frame.
-  cache.impl_->variant(RenderMode::kDvr, false, false, false, impl_->atlas(), options.caster);
+  cache.impl_->variant({}, impl_->atlas(), options.caster);
 }
 
 FrameRenderer::~FrameRenderer() = default;

@@ -448,26 +448,27 @@ void GpuBrickCache::Impl::ensurePbo() {
     throw Error(Errc::kGlError, fmt::format("cannot map a {} byte pixel-unpack buffer", pboBytes));
 }
 
-GLuint GpuBrickCache::Impl::variant(RenderMode mode, bool shading, bool preintegration,
-                                    bool adaptive, const Atlas& atlas, RayCaster caster) {
+GLuint GpuBrickCache::Impl::variant(CasterFeatures f, const Atlas& atlas, RayCaster caster) {
   const bool nan = atlas.shape.type == codec::VoxelType::kF32;
   const bool compute = caster == RayCaster::kCompute;
   const int gradients = atlas.packedGradients ? 2 : options.precomputedGradients ? 1 : 0;
-  preintegration = preintegration && mode == RenderMode::kDvr;
-  adaptive = adaptive && mode == RenderMode::kDvr;
-  const int key = (adaptive ? 2048 : 0) + (preintegration ? 1024 : 0) + int(mode) * 32 +
-                  gradients * 8 + (shading ? 4 : 0) + (nan ? 2 : 0) + (compute ? 1 : 0);
+  f.preintegration = f.preintegration && f.mode == RenderMode::kDvr;
+  f.adaptive = f.adaptive && f.mode == RenderMode::kDvr;
+  const int key = (f.jitter ? 4096 : 0) + (f.adaptive ? 2048 : 0) + (f.preintegration ? 1024 : 0) +
+                  int(f.mode) * 32 + gradients * 8 + (f.shading ? 4 : 0) + (nan ? 2 : 0) +
+                  (compute ? 1 : 0);
   if (const auto it = programs.find(key); it != programs.end()) return it->second;
   const std::string prelude = fmt::format(
       "#version 450 core\n#define VS_MODE {}\n#define VS_SHADING {}\n"
       "#define VS_NAN_VOXELS {}\n#define VS_GRADIENTS {}\n#define VS_PREINTEGRATION {}\n"
-      "#define VS_ADAPTIVE {}\n#line 1\n",
-      int(mode), shading ? 1 : 0, nan ? 1 : 0, gradients, preintegration ? 1 : 0, adaptive ? 1 : 0);
+      "#define VS_ADAPTIVE {}\n#define VS_JITTER {}\n#line 1\n",
+      int(f.mode), f.shading ? 1 : 0, nan ? 1 : 0, gradients, f.preintegration ? 1 : 0,
+      f.adaptive ? 1 : 0, f.jitter ? 1 : 0);
   const std::string body = prelude + std::string(detail::embeddedShader("raycast.glsl"));
   const std::string name =
-      fmt::format("raycast ({}{}{}{}, {})", toString(mode), shading ? ", shaded" : "",
-                  preintegration ? ", pre-integrated" : "", adaptive ? ", adaptive" : "",
-                  compute ? "compute" : "fragment");
+      fmt::format("raycast ({}{}{}{}{}, {})", toString(f.mode), f.shading ? ", shaded" : "",
+                  f.preintegration ? ", pre-integrated" : "", f.adaptive ? ", adaptive" : "",
+                  f.jitter ? ", jittered" : "", compute ? "compute" : "fragment");
   GLuint p = 0;
   if (compute) {
     p = detail::buildProgram(name,

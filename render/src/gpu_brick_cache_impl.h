@@ -226,11 +226,18 @@ struct GpuBrickCache::Impl {
   void ensurePbo();
   void resplitCpuBudget();
 
-  // The ray caster variant for this mode, shading, pre-integration and
-  // adaptive sampling (DVR only), atlas and entry point, compiled on first use
-  // (raycast.glsl's defines).
-  GLuint variant(RenderMode mode, bool shading, bool preintegration, bool adaptive,
-                 const detail::Atlas& atlas, RayCaster caster);
+  // What a ray caster variant is compiled for (raycast.glsl's defines).
+  struct CasterFeatures {
+    RenderMode mode = RenderMode::kDvr;
+    bool shading = false;
+    bool preintegration = false;  // DVR only
+    bool adaptive = false;        // DVR only
+    bool jitter = false;
+  };
+
+  // The ray caster variant for these features, atlas and entry point,
+  // compiled on first use.
+  GLuint variant(CasterFeatures features, const detail::Atlas& atlas, RayCaster caster);
 
   // Reads (or takes from the CPU cache), decodes and uploads `key` of `id` into
   // a fresh slot of its atlas. Returns the slot, or nullopt when no slot is free

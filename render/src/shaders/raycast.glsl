@@ -12,6 +12,15 @@
 //                  by the pre-integrated table of its level (uPreint, ch. 22)
 //   VS_ADAPTIVE    1: DVR steps through each sub-block by its own stride of 2^k
 //                  grid steps (the step buffer, adaptive_sampling.h; ch. 20)
+//   VS_JITTER      1: jittered ray starts (uJitterFrame seeds the hash)
+//
+// Cost model (llvmpipe, which runs 8 rays in SIMD lanes): both sides of every
+// branch run under a lane mask and every loop body runs at least once per
+// entry, whatever the lanes want. So the sample loops hold only what every
+// sample needs: a sample that stands for a whole step is composited without
+// a pow (opacity correction `kWhole`), and the one sample per ray that the
+// volume exit cuts short is taken once, after the traversal, not in a branch
+// of every sub-block pass (measured on ch2better at 512^2: 150 -> 105 ms).
 //
 // Traversal: `lookup` (an SSBO; measured no slower than an R32I 3D texture)
 // has one cell per level-0 brick holding the index of the selected node
@@ -63,7 +72,7 @@
 // is constant over it, which is what a long stride is chosen for. The
 // jittered first sample of a ray stays a single one.
 //
-// Jitter (uJitter, ch. 20 "stochastic jittering"): the grid starts at t0 + j h
+// Jitter (VS_JITTER, ch. 20 "stochastic jittering"): the grid starts at t0 + j h
 // with j in [0, 1) hashed from the pixel and uJitterFrame instead of t0 + h/2;
 // the first sample stands for [t0, t0 + (j + 1/2) h] so the integrated length
 // stays t1 - t0. Samples stay inside [t0, t1] and on the grid that leaps keep.
@@ -93,8 +102,7 @@ uniform bool uSkipSubBlocks;  // leap sub-blocks whose range is invisible
 uniform float uIso;           // iso mode: the iso value, normalised tf position
 uniform vec4 uIsoColour;      // iso mode: the surface colour (tf at the iso value)
 uniform vec4 uLighting;       // ambient, diffuse, specular, specular power
-uniform bool uJitter;         // hash the grid origin per pixel (else t0 + h/2)
-uniform uint uJitterFrame;    // the hash's frame index
+uniform uint uJitterFrame;    // VS_JITTER: the hash's frame index
 #if VS_PREINTEGRATION
 uniform float uPreintSize;  // entries per table axis
 uniform bool uPreintDiagonal;  // near the table's diagonal, the fine 1D table (tiny steps)
@@ -213,9 +221,48 @@ vec2 lighting(vec3 g, vec3 d) {
   return vec2(uLighting.x + uLighting.y * ndl, uLighting.z * pow(ndl, uLighting.w));
 }
 
+const bool kJitter = VS_JITTER != 0;  // hash the grid origin per pixel (else t0 + h/2)
+
+// How takeSample corrects a sample's opacity for the `fraction` of a step h it
+// stands for: kWhole, not at all (the fraction is 1: the table's opacity is
+// for h); kStride, an integer fraction 1..8 by squaring; kPartial, any
+// fraction by a pow. The caller's argument is a literal, so each call site
+// compiles to its own case.
+const int kWhole = 0;
+const int kStride = 1;
+const int kPartial = 2;
+
+// The opacity of a sample standing for `fraction` steps, c.a being that of
+// one step: c * (1 - (1 - a)^fraction) / a.
+vec4 correctOpacity(vec4 c, float fraction, int correction) {
+  if (correction == kWhole || !(c.a > 0.0)) return c;
+  const float t = max(1.0 - c.a, 0.0);
+  float tk;
+  if (correction == kStride) {
+    const int k = int(fraction + 0.5);
+    const float t2 = t * t;
+    const float t4 = t2 * t2;
+    tk = ((k & 1) != 0 ? t : 1.0) * ((k & 2) != 0 ? t2 : 1.0) * ((k & 4) != 0 ? t4 : 1.0) *
+         ((k & 8) != 0 ? t4 * t4 : 1.0);
+  } else {
+    tk = pow(t, fraction);
+  }
+  return c * ((1.0 - tk) / c.a);
+}
+
 // Per-ray state (invocation-private).
 vec4 gAcc;    // premultiplied colour and opacity so far
 uint gCount;  // samples taken
+// The ray's last sample, which the volume exit cuts short (gExitFraction > 0:
+// pending; takeSample's arguments), taken after the traversal.
+vec3 gExitQa;
+float gExitT;
+float gExitFraction;
+int gExitBase;
+vec3 gExitTexelWorld;
+vec3 gExitOa;
+vec3 gExitDa;
+const float kRayDone = 1e30;  // ts once the exit sample is recorded: no sample follows
 #if VS_PREINTEGRATION && VS_MODE == 0
 float gSegS;  // normalised tf position where the next segment starts
 float gSegT;  // ... and its ray parameter (-1e30: no run, fetch one)
@@ -244,7 +291,7 @@ float gPrevT;
 // exit); returns true when the ray is finished (ERT, or the iso surface hit,
 // which sets the opacity to 1).
 bool takeSample(vec3 qa, float tq, float fraction, int tfBase, vec3 texelWorld, vec3 oa, vec3 da,
-                vec3 d) {
+                vec3 d, int correction) {
 #if VS_GRADIENTS == 2
   const vec4 texel = textureLod(uAtlas, qa, 0.0);  // value and gradient in one fetch
   const float v = texel.r;
@@ -309,14 +356,12 @@ bool takeSample(vec3 qa, float tq, float fraction, int tfBase, vec3 texelWorld, 
   }
   gSegS = sc;
   gSegT = tq;
-  if (abs(fraction - 1.0) > 1e-3 && c.a > 0.0)
-    c *= (1.0 - pow(max(1.0 - c.a, 0.0), fraction)) / c.a;
+  if (abs(fraction - 1.0) > 1e-3) c = correctOpacity(c, fraction, correction);
 #else
   // Nearest entry of the fine table (4096 entries: within 1/8190 of the
   // interpolated transfer function).
   const int i = clamp(int(s * float(uTfTableSize - 1) + 0.5), 0, uTfTableSize - 1);
-  vec4 c = tfTable[tfBase + i];
-  if (fraction != 1.0 && c.a > 0.0) c *= (1.0 - pow(1.0 - c.a, fraction)) / c.a;
+  vec4 c = correctOpacity(tfTable[tfBase + i], fraction, correction);
 #endif
 #if VS_SHADING
   if (c.a > 0.0) {
@@ -384,6 +429,7 @@ vec4 castRay(vec2 pixel) {
   const float t1 = exitT(o, d, invD, uBoxLo, uBoxHi);
   const float t0 = max(entryT(o, d, invD, uBoxLo, uBoxHi), 0.0);
   gAcc = vec4(0.0);
+  gExitFraction = 0.0;
   if (parallelMiss || !(t1 > t0)) return gAcc;
   atomicAdd(rays, 1u);
   gCount = 0u;
@@ -398,11 +444,11 @@ vec4 castRay(vec2 pixel) {
   float h = 0.0;  // the current step (0 until the first node)
   float ts = t0;  // the next grid sample
   float t = t0;   // where the current node segment starts
-  const float jitter = uJitter ? jitterOffset(pixel) : 0.5;  // grid origin, in steps
+  const float jitter = kJitter ? jitterOffset(pixel) : 0.5;  // grid origin, in steps
   // Where the last node's sampling may stop: half a step past the exit (the
   // cut-short interval's sample), a whole step with jitter (a ray shorter than
   // its first offset still gets its one sample).
-  const float tail = uJitter ? 1.0 : 0.5;
+  const float tail = kJitter ? 1.0 : 0.5;
 #if VS_PREINTEGRATION && VS_MODE == 0
   gSegT = -1e30;
   gSegFloor = t0;
@@ -558,14 +604,16 @@ vec4 castRay(vec2 pixel) {
               tGroups = 1e30;
             }
             const float tq = ts + tqOff;
-            if (takeSample(oa + da * tq, tq, (tq - gSegT) / h, tfBase, texelWorld, oa, da, d)) {
+            if (takeSample(oa + da * tq, tq, (tq - gSegT) / h, tfBase, texelWorld, oa, da, d,
+                           kPartial)) {
               done = true;
               break;
             }
           }
 #else
           for (; ts < tFull; ts += h) {
-            if (takeSample(oa + da * ts, ts, (ts - gSegT) / h, tfBase, texelWorld, oa, da, d)) {
+            if (takeSample(oa + da * ts, ts, (ts - gSegT) / h, tfBase, texelWorld, oa, da, d,
+                           kPartial)) {
               done = true;
               break;
             }
@@ -574,9 +622,16 @@ vec4 castRay(vec2 pixel) {
           if (!done && ts < tEnd) {
             // The last segment ends at the volume exit (just inside it).
             const float tq = max(t1 - uEpsilon, gSegT);
-            if (tq > gSegT)
-              takeSample(oa + da * tq, tq, (tq - gSegT) / h, tfBase, texelWorld, oa, da, d);
-            ts += h;
+            if (tq > gSegT) {
+              gExitQa = oa + da * tq;
+              gExitT = tq;
+              gExitFraction = (tq - gSegT) / h;
+              gExitBase = tfBase;
+              gExitTexelWorld = texelWorld;
+              gExitOa = oa;
+              gExitDa = da;
+            }
+            ts = kRayDone;
           }
 #else
 #if VS_ADAPTIVE
@@ -594,7 +649,7 @@ vec4 castRay(vec2 pixel) {
           }
           while (ts < tFull) {
             // With jitter the ray's first sample also stands for [t0, ts - h/2].
-            const bool first = uJitter && ts - t0 < h;
+            const bool first = kJitter && ts - t0 < h;
             if (!first && ts >= tGroups) {
               float r = clamp(ceil((tFull - ts) / h), 1.0, float(stride));
               if (r > 1.0 && ts + (r - 1.0) * h >= tFull) r -= 1.0;
@@ -605,7 +660,8 @@ vec4 castRay(vec2 pixel) {
             }
             const float tq = first ? ts : ts + tqOff;
             const float fraction = first ? (ts - t0) / h + 0.5 : groupFraction;
-            if (takeSample(oa + da * tq, tq, fraction, tfBase, texelWorld, oa, da, d)) {
+            if (takeSample(oa + da * tq, tq, fraction, tfBase, texelWorld, oa, da, d,
+                           kJitter ? kPartial : kStride)) {
               done = true;
               break;
             }
@@ -613,9 +669,13 @@ vec4 castRay(vec2 pixel) {
           }
 #else
           for (; ts < tFull; ts += h) {
-            // With jitter the ray's first sample also stands for [t0, ts - h/2].
-            const float fraction = uJitter && ts - t0 < h ? (ts - t0) / h + 0.5 : 1.0;
-            if (takeSample(oa + da * ts, ts, fraction, tfBase, texelWorld, oa, da, d)) {
+#if VS_JITTER
+            // The ray's first sample also stands for [t0, ts - h/2].
+            const float fraction = ts - t0 < h ? (ts - t0) / h + 0.5 : 1.0;
+            if (takeSample(oa + da * ts, ts, fraction, tfBase, texelWorld, oa, da, d, kPartial)) {
+#else
+            if (takeSample(oa + da * ts, ts, 1.0, tfBase, texelWorld, oa, da, d, kWhole)) {
+#endif
               done = true;
               break;
             }
@@ -625,11 +685,16 @@ vec4 castRay(vec2 pixel) {
             // The last interval before the volume exit is cut short by it: its
             // sample moves to the middle of what is left and counts for less
             // (with jitter, the ray's first sample's interval starts at t0).
-            const float start = uJitter && ts - t0 < h ? t0 : ts - 0.5 * h;
-            const float fraction = (t1 - start) / h;
+            const float start = kJitter && ts - t0 < h ? t0 : ts - 0.5 * h;
             const float tq = 0.5 * (start + t1);
-            if (fraction > 0.0) takeSample(oa + da * tq, tq, fraction, tfBase, texelWorld, oa, da, d);
-            ts += h;
+            gExitFraction = max((t1 - start) / h, 0.0);
+            gExitQa = oa + da * tq;
+            gExitT = tq;
+            gExitBase = tfBase;
+            gExitTexelWorld = texelWorld;
+            gExitOa = oa;
+            gExitDa = da;
+            ts = kRayDone;
           }
 #endif
         }
@@ -638,6 +703,9 @@ vec4 castRay(vec2 pixel) {
     // Always advance, by more than one ulp of t: at large t, t + uEpsilon == t.
     t = max(tNext, t + max(uEpsilon, abs(t) * 1e-6));
   }
+  if (gExitFraction > 0.0)
+    takeSample(gExitQa, gExitT, gExitFraction, gExitBase, gExitTexelWorld, gExitOa, gExitDa, d,
+               kPartial);
   atomicAdd(samples, gCount);
 #if VS_MODE == 1
   if (gSampled) {
