@@ -271,8 +271,13 @@ GLuint createAtlasTexture(const detail::TexelFormat& texel,
   }
   glTextureParameteri(texture, GL_TEXTURE_MIN_FILTER, GL_LINEAR);
   glTextureParameteri(texture, GL_TEXTURE_MAG_FILTER, GL_LINEAR);
+  // Mirror-clamp, not clamp, to the edge: the same texels for every position
+  // a sample reads (inside [0, 1], where a footprint's texel -1 mirrors to
+  // texel 0, as clamping gives), and free on a GPU. On llvmpipe it keeps 8-bit
+  // formats off the AoS sampling path, which filters with 8-bit weights and
+  // was 1.11x slower than the float path (ch2better, 512^2).
   for (GLenum wrap : {GL_TEXTURE_WRAP_S, GL_TEXTURE_WRAP_T, GL_TEXTURE_WRAP_R})
-    glTextureParameteri(texture, wrap, GL_CLAMP_TO_EDGE);
+    glTextureParameteri(texture, wrap, GL_MIRROR_CLAMP_TO_EDGE);
   return texture;
 }
 

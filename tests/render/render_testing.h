@@ -20,6 +20,12 @@
 
 namespace volstream::render::testing {
 
+// The most two renders of the same bricks differ where the bricks lie in other
+// atlas slots (or atlases of other sizes): the texture unit's float filter
+// weights round differently at other texel positions (measured up to 9.4e-5),
+// an eighth of an 8-bit step.
+inline constexpr double kSlotPlacementTolerance = 5e-4;
+
 /// The process-wide debug GL context (created on first use; GL tests run on
 /// whatever EGL gives, llvmpipe here). Every GL test ends with expectNoGlErrors().
 inline GlContext& glContext() {

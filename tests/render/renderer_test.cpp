@@ -24,6 +24,7 @@ using testing::buildPhantomStore;
 using testing::codecs;
 using testing::expectNoGlErrors;
 using testing::glContext;
+using testing::kSlotPlacementTolerance;
 using testing::PhantomScene;
 using testing::renderConverged;
 using volstream::testing::TestDir;
@@ -376,14 +377,15 @@ TEST(Renderer, OutOfCoreRendersWithoutHolesAndConverges) {
   EXPECT_FALSE(f.stats.budgetLimited);
   Renderer unlimited(glContext(), store, codecs());
   const Frame full = renderConverged(unlimited, close, tf, s);
-  EXPECT_LT(compareImages(f.image, full.image).maxError, 1e-6);
+  EXPECT_LT(compareImages(f.image, full.image).maxError, kSlotPlacementTolerance);
   EXPECT_GT(compareImages(f.image, reference.render(close, tf, {64, 64})).psnr, 40.0);
   expectNoGlErrors();
 }
 
 // With a CPU cache (smaller than the view) and loader threads, a frame that
 // does not wait for the disk draws ancestors until the loaders deliver; the
-// view converges to the same image as synchronous loading.
+// view converges to the same image as synchronous loading (the loaders' order
+// puts bricks in other slots: kSlotPlacementTolerance).
 TEST(Renderer, AsynchronousLoadingConvergesWithoutHoles) {
   TestDir dir;
   auto store = buildPhantomStore(dir, "big", "phantom:shepp-logan:96x96x96:u8", 16);
@@ -422,7 +424,7 @@ TEST(Renderer, AsynchronousLoadingConvergesWithoutHoles) {
   sync.pboUploads = true;  // also: the PBO ring and direct uploads (auto on llvmpipe) agree
   Renderer reference(glContext(), store, codecs(), sync);
   const Frame full = renderConverged(reference, camera, tf, s);
-  EXPECT_LT(compareImages(f.image, full.image).maxError, 1e-6);
+  EXPECT_LT(compareImages(f.image, full.image).maxError, kSlotPlacementTolerance);
   expectNoGlErrors();
 }
 
