@@ -133,6 +133,11 @@ struct Node {
   float unused;
 };
 layout(std430, binding = 0) readonly buffer NodeBuffer { Node nodes[]; };
+
+// Whether sub-block `bit` of the node holds something visible.
+bool visibleIn(Node node, int bit) {
+  return (((bit < 32 ? node.maskLo : node.maskHi) >> uint(bit & 31)) & 1u) != 0u;
+}
 layout(std430, binding = 1) buffer CounterBuffer {
   uint samples;
   uint rays;
@@ -184,6 +189,24 @@ vec4 classify(float s) {
 // The first grid sample at or after te, from the next sample ts.
 float leap(float ts, float h, float te) {
   return ts < te ? ts + ceil((te - ts) / h) * h : ts;
+}
+
+// The sub-block of a node that the ray is in at tp (clamped to t1): its bit in
+// the node's mask and where the ray leaves it (tLimit where that is at or past
+// t1). ot, dtx: the ray in texels from the slot's interior origin.
+struct SubBlockHit {
+  int bit;
+  float tEnd;
+};
+
+SubBlockHit subBlockAt(float tp, float t1, float tLimit, vec3 ot, vec3 dtx, vec3 invDtx,
+                       float invEdge) {
+  const vec3 texel = ot + dtx * min(tp, t1);
+  const ivec3 sub = clamp(ivec3(floor(texel * invEdge)), ivec3(0), ivec3(uSubBlockCount - 1));
+  const vec3 subLo = vec3(sub) * uSubBlockEdge;
+  const float tExit = exitT(ot, dtx, invDtx, subLo, subLo + vec3(uSubBlockEdge));
+  return SubBlockHit((sub.z * uSubBlockCount + sub.y) * uSubBlockCount + sub.x,
+                     tExit >= t1 ? tLimit : min(tLimit, tExit));
 }
 
 // World-space gradient direction (unnormalised) at atlas position qa, by the
@@ -285,6 +308,41 @@ bool gSampled;
 float gPrevS;  // the previous sample (-1e30: none, or below the iso value)
 float gPrevT;
 #endif
+
+// Moves the next sample ts past an invisible sub-block that the ray leaves at
+// tEnd (at least past ts, which lies in it: rounding can put the exit at or
+// before it).
+void leapInvisible(inout float ts, float h, float tEnd, float t1) {
+  ts = max(leap(ts, h, tEnd), ts + h);
+#if VS_MODE == 2
+  gPrevS = -1e30;  // an invisible block lies wholly below the iso value
+#endif
+#if VS_PREINTEGRATION && VS_MODE == 0
+  gSegFloor = min(tEnd, t1);
+#endif
+}
+
+// Leaps the invisible sub-blocks ahead of the next sample ts, then returns the
+// end of the run of consecutive visible ones there (-1e30: none before
+// tLimit). A sub-block counts by the first grid sample in it, as when each is
+// sampled on its own: the samples are the same.
+float visibleRun(inout float ts, float h, float t1, float tLimit, vec3 ot, vec3 dtx, vec3 invDtx,
+                 float invEdge, Node node) {
+  float tEnd = -1e30;
+  for (int k = 0; k < 4 * uSubBlockCount + 8; ++k) {
+    const float tp = tEnd > -1e29 ? leap(ts, h, tEnd) : ts;
+    if (!(tp < tLimit)) break;
+    const SubBlockHit b = subBlockAt(tp, t1, tLimit, ot, dtx, invDtx, invEdge);
+    if (visibleIn(node, b.bit)) {
+      tEnd = max(b.tEnd, tp + 0.5 * h);  // at least this sample
+    } else if (tEnd > -1e29) {
+      break;  // the run ends
+    } else {
+      leapInvisible(ts, h, b.tEnd, t1);
+    }
+  }
+  return tEnd;
+}
 
 // Takes the sample at ray parameter tq (atlas position qa) that stands for
 // `fraction` (0, 1] of a step h (< 1 only for the last one before the volume
@@ -518,46 +576,40 @@ vec4 castRay(vec2 pixel) {
         const float invEdge = 1.0 / uSubBlockEdge;
 #if VS_ADAPTIVE
         const uvec4 nodeSteps = steps[index];
-        const bool walkSubBlocks = true;  // every sub-block has its own stride
 #else
         const bool walkSubBlocks = uSkipSubBlocks;
 #endif
         // Sub-blocks along the segment: invisible ones are leapt (their
-        // samples would all classify to zero opacity), the rest sampled. A
-        // line crosses at most 3n - 2 of n^3 sub-blocks; the bound only stops
-        // a ray that cannot advance (every pass consumes a sample or a block).
+        // samples would all classify to zero opacity), the rest sampled: each
+        // pass samples one sub-block by its stride (adaptive) or one run of
+        // consecutive visible ones (a sample loop per run, not per sub-block:
+        // every loop body runs at least once on llvmpipe). A line crosses at
+        // most 3n - 2 of n^3 sub-blocks; the bound only stops a ray that cannot
+        // advance (every pass consumes a sample or a block).
         for (int block = 0; block < 4 * uSubBlockCount + 8 && ts < tLimit && gAcc.a < uErt;
              ++block) {
           float tEnd = tLimit;
 #if VS_ADAPTIVE
           int stride = 1;  // grid steps per sample in this sub-block
 #endif
-          if (walkSubBlocks) {
-            const vec3 texel = ot + dtx * min(ts, t1);
-            const ivec3 sub = clamp(ivec3(floor(texel * invEdge)), ivec3(0),
-                                    ivec3(uSubBlockCount - 1));
-            const vec3 subLo = vec3(sub) * uSubBlockEdge;
-            const float tExit = exitT(ot, dtx, invDtx, subLo, subLo + vec3(uSubBlockEdge));
-            tEnd = tExit >= t1 ? tLimit : min(tLimit, tExit);
-            const int bit = (sub.z * uSubBlockCount + sub.y) * uSubBlockCount + sub.x;
-            const uint word = bit < 32 ? node.maskLo : node.maskHi;
-            if (((word >> uint(bit & 31)) & 1u) == 0u) {
-              // (At least past this sample, which lies in the block: rounding
-              // can put the block's exit at or before it.)
-              ts = max(leap(ts, h, tEnd), ts + h);
-#if VS_MODE == 2
-              gPrevS = -1e30;  // an invisible block lies wholly below the iso value
-#endif
-#if VS_PREINTEGRATION && VS_MODE == 0
-              gSegFloor = min(tEnd, t1);
-#endif
+#if VS_ADAPTIVE
+          {
+            // This sub-block, sampled by its own stride (walkSubBlocks).
+            const SubBlockHit b = subBlockAt(ts, t1, tLimit, ot, dtx, invDtx, invEdge);
+            tEnd = b.tEnd;
+            if (!visibleIn(node, b.bit)) {
+              leapInvisible(ts, h, tEnd, t1);
               continue;
             }
             tEnd = max(tEnd, ts + 0.5 * h);  // at least this sample
-#if VS_ADAPTIVE
-            stride = 1 << int((nodeSteps[bit >> 4] >> uint(2 * (bit & 15))) & 3u);
-#endif
+            stride = 1 << int((nodeSteps[b.bit >> 4] >> uint(2 * (b.bit & 15))) & 3u);
           }
+#else
+          if (walkSubBlocks) {
+            tEnd = visibleRun(ts, h, t1, tLimit, ot, dtx, invDtx, invEdge, node);
+            if (tEnd <= -1e29) continue;  // nothing visible before tLimit
+          }
+#endif
 #if VS_MODE == 2
           if (gPrevS <= -1e29 && ts - h > t0) {
             // After a leap, the sample before this one (in the leapt region) is
