@@ -520,45 +520,55 @@ vec4 castRay(vec2 pixel) {
   // 65536 here made llvmpipe run every SIMD group holding one such ray for
   // 65536 iterations: frames took seconds.)
   const int maxIterations = 2 * (uCellCount.x + uCellCount.y + uCellCount.z) + 8;
-  for (int guard = 0; guard < maxIterations && t < t1 && gAcc.a < uErt; ++guard) {
-    const vec3 p = o + d * (t + uEpsilon);
-    const ivec3 cell = clamp(ivec3(floor((p - uBoxLo) * uInvCellSize)), ivec3(0), uCellCount - 1);
-    const int index = lookup[(cell.z * uCellCount.y + cell.y) * uCellCount.x + cell.x];
-    float tNext;
-    if (index < 0) {
-      const vec3 cellLo = uBoxLo + vec3(cell) * uCellSize;
-      tNext = exitT(o, d, invD, cellLo, cellLo + uCellSize);
-      if (h > 0.0) ts = leap(ts, h, tNext);
+  int guard = 0;
+  while (guard < maxIterations && t < t1 && gAcc.a < uErt) {
+    // Culled cells and empty nodes are leapt in a loop of their own, up to
+    // the next node to sample: they cost no pass of the sampling loops.
+    Node node;
+    int nodeIndex = -1;
+    float tNext = t1;
+    for (; guard < maxIterations && t < t1; ++guard) {
+      const vec3 p = o + d * (t + uEpsilon);
+      const ivec3 cell =
+          clamp(ivec3(floor((p - uBoxLo) * uInvCellSize)), ivec3(0), uCellCount - 1);
+      const int index = lookup[(cell.z * uCellCount.y + cell.y) * uCellCount.x + cell.x];
+      if (index < 0) {
+        const vec3 cellLo = uBoxLo + vec3(cell) * uCellSize;
+        tNext = exitT(o, d, invD, cellLo, cellLo + uCellSize);
+        if (h > 0.0) ts = leap(ts, h, tNext);
+      } else {
+        node = nodes[index];
+        nodeIndex = index;
+        tNext = min(exitT(o, d, invD, node.lo.xyz, node.hi.xyz), t1);
+        // (Re)base the grid at the end of the last interval for this node's
+        // step (an empty node's is level 0's).
+        const float hn = uLevel0Step * exp2(max(node.level, 0.0));
+        if (h == 0.0) {
+          // The grid starts at the volume entry (a ray whose whole path
+          // through the volume is shorter than a step still gets its one,
+          // shortened, sample: see tLimit).
+          ts = leap(t0 + jitter * hn, hn, t);
+        } else if (hn != h) {
+          ts += 0.5 * (hn - h);
+        }
+        h = hn;
+        if (node.level >= 0.0) break;  // sampled below
+        ts = leap(ts, h, tNext);
+      }
 #if VS_MODE == 2
       gPrevS = -1e30;
 #endif
 #if VS_PREINTEGRATION && VS_MODE == 0
       gSegFloor = tNext;
 #endif
-    } else {
-      const Node node = nodes[index];
-      tNext = min(exitT(o, d, invD, node.lo.xyz, node.hi.xyz), t1);
-      // (Re)base the grid at the end of the last interval for this node's step.
-      const float levelScale = exp2(max(node.level, 0.0));
-      const float hn = uLevel0Step * levelScale;
-      if (h == 0.0) {
-        // The grid starts at the volume entry (a ray whose whole path through
-        // the volume is shorter than a step still gets its one, shortened,
-        // sample: see tLimit).
-        ts = leap(t0 + jitter * hn, hn, t);
-      } else if (hn != h) {
-        ts += 0.5 * (hn - h);
-      }
-      h = hn;
-      if (node.level < 0.0) {
-        ts = leap(ts, h, tNext);
-#if VS_MODE == 2
-        gPrevS = -1e30;
-#endif
-#if VS_PREINTEGRATION && VS_MODE == 0
-        gSegFloor = tNext;
-#endif
-      } else if (ts < (tNext >= t1 ? t1 + tail * h : tNext)) {
+      // Always advance, by more than one ulp of t: at large t, t + uEpsilon == t.
+      t = max(tNext, t + max(uEpsilon, abs(t) * 1e-6));
+    }
+    if (!(guard < maxIterations && t < t1)) break;
+    ++guard;
+    {
+      const float levelScale = exp2(node.level);
+      if (ts < (tNext >= t1 ? t1 + tail * h : tNext)) {
         // The last node also takes the sample whose interval the volume exit
         // cuts short (its midpoint lies past t1).
         const float tLimit = tNext >= t1 ? t1 + tail * h : tNext;
@@ -575,7 +585,7 @@ vec4 castRay(vec2 pixel) {
         const vec3 invDtx = mix(1.0 / dtx, vec3(0.0), equal(dtx, vec3(0.0)));
         const float invEdge = 1.0 / uSubBlockEdge;
 #if VS_ADAPTIVE
-        const uvec4 nodeSteps = steps[index];
+        const uvec4 nodeSteps = steps[nodeIndex];
 #else
         const bool walkSubBlocks = uSkipSubBlocks;
 #endif
