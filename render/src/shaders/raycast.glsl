@@ -258,7 +258,7 @@ const int kPartial = 2;
 // The opacity of a sample standing for `fraction` steps, c.a being that of
 // one step: c * (1 - (1 - a)^fraction) / a.
 vec4 correctOpacity(vec4 c, float fraction, int correction) {
-  if (correction == kWhole || !(c.a > 0.0)) return c;
+  if (correction == kWhole || fraction == 1.0 || !(c.a > 0.0)) return c;
   const float t = max(1.0 - c.a, 0.0);
   float tk;
   if (correction == kStride) {
@@ -673,9 +673,16 @@ vec4 castRay(vec2 pixel) {
             }
           }
 #else
-          for (; ts < tFull; ts += h) {
-            if (takeSample(oa + da * ts, ts, (ts - gSegT) / h, tfBase, texelWorld, oa, da, d,
-                           kPartial)) {
+          // The pass's first segment may be shorter (a run's start) or of
+          // another length (after another level's grid): opacity-corrected by
+          // its length. The rest are whole steps.
+          if (ts < tFull) {
+            done = takeSample(oa + da * ts, ts, (ts - gSegT) / h, tfBase, texelWorld, oa, da, d,
+                              kPartial);
+            ts += h;
+          }
+          for (; !done && ts < tFull; ts += h) {
+            if (takeSample(oa + da * ts, ts, 1.0, tfBase, texelWorld, oa, da, d, kWhole)) {
               done = true;
               break;
             }
@@ -730,14 +737,18 @@ vec4 castRay(vec2 pixel) {
             ts += first ? h : hs;
           }
 #else
-          for (; ts < tFull; ts += h) {
 #if VS_JITTER
-            // The ray's first sample also stands for [t0, ts - h/2].
-            const float fraction = ts - t0 < h ? (ts - t0) / h + 0.5 : 1.0;
-            if (takeSample(oa + da * ts, ts, fraction, tfBase, texelWorld, oa, da, d, kPartial)) {
-#else
-            if (takeSample(oa + da * ts, ts, 1.0, tfBase, texelWorld, oa, da, d, kWhole)) {
+          // The pass's first sample may be the ray's first, which also stands
+          // for [t0, ts - h/2]: opacity-corrected by its length. The rest are
+          // whole steps.
+          if (ts < tFull) {
+            done = takeSample(oa + da * ts, ts, ts - t0 < h ? (ts - t0) / h + 0.5 : 1.0, tfBase,
+                              texelWorld, oa, da, d, kPartial);
+            ts += h;
+          }
 #endif
+          for (; !done && ts < tFull; ts += h) {
+            if (takeSample(oa + da * ts, ts, 1.0, tfBase, texelWorld, oa, da, d, kWhole)) {
               done = true;
               break;
             }
