@@ -579,6 +579,12 @@ static int run(int argc, char** argv) {
     for (double ert : {0.99, 0.995, 0.999})
       if (Config* c = addConfig(mri, fmt::format("full res, ERT {:g}", ert), all, 0, true, true))
         c->ertThreshold = ert;
+    for (double step : {0.75, 1.0})
+      if (Config* c = addConfig(mri, fmt::format("full res, {:g} voxel step, ERT 0.999", step), all,
+                                0, true, true)) {
+        c->step = step;
+        c->ertThreshold = 0.999;
+      }
     if (Config* c = addConfig(mri, "full res, compute shader", all, 0, true, true))
       c->caster = vr::RayCaster::kCompute;
     // Same data, the GPU budget shrunk to 1/1, 1/8 and 1/64 of level 0, LOD 1 px.
