@@ -1019,6 +1019,36 @@ static int run(int argc, char** argv) {
           median(one->repMedianMs), r, r <= 1.5 ? "MET" : "NOT MET");
     }
   }
+  // ---- Issue 10's frame-time targets, judged for every full-resolution row ----
+  // Unshaded: <= 100 ms at >= 57.5 dB; shaded (either gradient path): <= 150
+  // ms at >= 40 dB against the shaded reference. PSNR: view 0, 8-bit RGB.
+  struct FrameTarget {
+    const char* data;
+    const char* what;
+    double ms, db;
+  };
+  fmt::print("\ntargets (issue 10)\n");
+  for (const FrameTarget& target :
+       {FrameTarget{"mri", "unshaded", 100, 57.5}, FrameTarget{"mri-sh", "shaded", 150, 40}}) {
+    const Config* fastest = nullptr;
+    for (const auto& c : configs) {
+      if (c->data->name != target.data || c->lodTolerance != 0 || c->accumulate > 1 ||
+          c->budgetLimited > 0 || !std::isfinite(c->psnr.full) || c->repMedianMs.empty())
+        continue;
+      const double t = median(c->repMedianMs);
+      const bool met = t <= target.ms && c->psnr.full >= target.db;
+      fmt::print("  {} [{}]: {:.1f} ms ({:.2f}x of {:g}), {} dB (>= {:g}) -> {}\n", target.what,
+                 c->label, t, t / target.ms, target.ms, fmtDb(c->psnr.full), target.db,
+                 met ? "MET" : "not met");
+      if (c->psnr.full >= target.db && (!fastest || t < median(fastest->repMedianMs)))
+        fastest = c.get();
+    }
+    if (fastest)
+      fmt::print("  {}: the fastest row at >= {:g} dB is [{}], {:.1f} ms -> {}\n", target.what,
+                 target.db, fastest->label, median(fastest->repMedianMs),
+                 median(fastest->repMedianMs) <= target.ms ? "MET" : "NOT MET");
+  }
+
   // ---- Uploads: the PBO ring against uploads from client memory ----
   if (mri) {
     fmt::print("\nuploads (view 0 of the MRI from an empty GPU cache; upload time only)\n");
