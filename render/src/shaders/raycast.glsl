@@ -14,13 +14,14 @@
 //                  grid steps (the step buffer, adaptive_sampling.h; ch. 20)
 //   VS_JITTER      1: jittered ray starts (uJitterFrame seeds the hash)
 //
-// Cost model (llvmpipe, which runs 8 rays in SIMD lanes): both sides of every
-// branch run under a lane mask and every loop body runs at least once per
-// entry, whatever the lanes want. So the sample loops hold only what every
-// sample needs: a sample that stands for a whole step is composited without
-// a pow (opacity correction `kWhole`), and the one sample per ray that the
-// volume exit cuts short is taken once, after the traversal, not in a branch
-// of every sub-block pass (measured on ch2better at 512^2: 150 -> 105 ms).
+// Cost model (llvmpipe, which runs 8 rays in SIMD lanes, and a GPU's warp
+// alike): both sides of every branch run under a lane mask and every loop body
+// runs at least once per entry, whatever the lanes want. So the sample loops
+// hold only what every sample needs: whole steps composited without a pow
+// (opacity correction `kWhole`); a pass's one partial sample is corrected
+// before its loop, the sample the volume exit cuts short once per ray after
+// the traversal; empty nodes are leapt in a loop of their own, and a pass
+// samples a run of visible sub-blocks, not one (render/README.md, "cast").
 //
 // Traversal: `lookup` (an SSBO; measured no slower than an R32I 3D texture)
 // has one cell per level-0 brick holding the index of the selected node
