@@ -134,11 +134,6 @@ struct Node {
   float unused;
 };
 layout(std430, binding = 0) readonly buffer NodeBuffer { Node nodes[]; };
-
-// Whether sub-block `bit` of the node holds something visible.
-bool visibleIn(Node node, int bit) {
-  return (((bit < 32 ? node.maskLo : node.maskHi) >> uint(bit & 31)) & 1u) != 0u;
-}
 layout(std430, binding = 1) buffer CounterBuffer {
   uint samples;
   uint rays;
@@ -190,6 +185,11 @@ vec4 classify(float s) {
 // The first grid sample at or after te, from the next sample ts.
 float leap(float ts, float h, float te) {
   return ts < te ? ts + ceil((te - ts) / h) * h : ts;
+}
+
+// Whether sub-block `bit` of the node holds something visible.
+bool visibleIn(Node node, int bit) {
+  return (((bit < 32 ? node.maskLo : node.maskHi) >> uint(bit & 31)) & 1u) != 0u;
 }
 
 // The sub-block of a node that the ray is in at tp (clamped to t1): its bit in
