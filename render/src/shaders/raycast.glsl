@@ -277,15 +277,17 @@ vec4 correctOpacity(vec4 c, float fraction, int correction) {
 // Per-ray state (invocation-private).
 vec4 gAcc;    // premultiplied colour and opacity so far
 uint gCount;  // samples taken
-// The ray's last sample, which the volume exit cuts short (gExitFraction > 0:
-// pending; takeSample's arguments), taken after the traversal.
-vec3 gExitQa;
-float gExitT;
-float gExitFraction;
-int gExitBase;
-vec3 gExitTexelWorld;
-vec3 gExitOa;
-vec3 gExitDa;
+// The ray's last sample, which the volume exit cuts short: takeSample's
+// arguments, taken after the traversal (fraction > 0: pending).
+struct ExitSample {
+  float t;
+  float fraction;
+  int tfBase;
+  vec3 texelWorld;
+  vec3 oa;  // the ray in the node's atlas coordinates
+  vec3 da;
+};
+ExitSample gExit;
 const float kRayDone = 1e30;  // ts once the exit sample is recorded: no sample follows
 #if VS_PREINTEGRATION && VS_MODE == 0
 float gSegS;  // normalised tf position where the next segment starts
@@ -346,9 +348,10 @@ float visibleRun(inout float ts, float h, float t1, float tLimit, vec3 ot, vec3 
 }
 
 // Takes the sample at ray parameter tq (atlas position qa) that stands for
-// `fraction` (0, 1] of a step h (< 1 only for the last one before the volume
-// exit); returns true when the ray is finished (ERT, or the iso surface hit,
-// which sets the opacity to 1).
+// `fraction` of a step h (other than 1 for the sample the volume exit cuts
+// short, a jittered first sample, a pre-integrated run's first segment or an
+// adaptive stride), opacity-corrected by `correction`; returns true when the
+// ray is finished (ERT, or the iso surface hit, which sets the opacity to 1).
 bool takeSample(vec3 qa, float tq, float fraction, int tfBase, vec3 texelWorld, vec3 oa, vec3 da,
                 vec3 d, int correction) {
 #if VS_GRADIENTS == 2
@@ -488,7 +491,7 @@ vec4 castRay(vec2 pixel) {
   const float t1 = exitT(o, d, invD, uBoxLo, uBoxHi);
   const float t0 = max(entryT(o, d, invD, uBoxLo, uBoxHi), 0.0);
   gAcc = vec4(0.0);
-  gExitFraction = 0.0;
+  gExit.fraction = 0.0;
   if (parallelMiss || !(t1 > t0)) return gAcc;
   atomicAdd(rays, 1u);
   gCount = 0u;
@@ -567,219 +570,203 @@ vec4 castRay(vec2 pixel) {
     }
     if (!(guard < maxIterations && t < t1)) break;
     ++guard;
-    {
-      const float levelScale = exp2(node.level);
-      if (ts < (tNext >= t1 ? t1 + tail * h : tNext)) {
-        // The last node also takes the sample whose interval the volume exit
-        // cuts short (its midpoint lies past t1).
-        const float tLimit = tNext >= t1 ? t1 + tail * h : tNext;
-        const int tfBase = int(node.level) * uTfTableSize;
-        // The ray in normalised atlas coordinates of this node's slot.
-        const vec3 scale = uLevel0Scale / levelScale;
-        const vec3 oa = o * scale + node.offset;
-        const vec3 da = d * scale;
-        const vec3 texelWorld = scale * uAtlasSize;
-        // ... and in atlas texels, relative to the slot's interior origin, for
-        // the sub-block walk.
-        const vec3 ot = oa * uAtlasSize - node.interior;
-        const vec3 dtx = d * texelWorld;
-        const vec3 invDtx = mix(1.0 / dtx, vec3(0.0), equal(dtx, vec3(0.0)));
-        const float invEdge = 1.0 / uSubBlockEdge;
+    const float levelScale = exp2(node.level);
+    // The last node also takes the sample whose interval the volume exit cuts
+    // short (its midpoint lies past t1).
+    const float tLimit = tNext >= t1 ? t1 + tail * h : tNext;
+    if (ts < tLimit) {
+      const int tfBase = int(node.level) * uTfTableSize;
+      // The ray in normalised atlas coordinates of this node's slot.
+      const vec3 scale = uLevel0Scale / levelScale;
+      const vec3 oa = o * scale + node.offset;
+      const vec3 da = d * scale;
+      const vec3 texelWorld = scale * uAtlasSize;
+      // ... and in atlas texels, relative to the slot's interior origin, for
+      // the sub-block walk.
+      const vec3 ot = oa * uAtlasSize - node.interior;
+      const vec3 dtx = d * texelWorld;
+      const vec3 invDtx = mix(1.0 / dtx, vec3(0.0), equal(dtx, vec3(0.0)));
+      const float invEdge = 1.0 / uSubBlockEdge;
 #if VS_ADAPTIVE
-        const uvec4 nodeSteps = steps[nodeIndex];
+      const uvec4 nodeSteps = steps[nodeIndex];
 #else
-        const bool walkSubBlocks = uSkipSubBlocks;
+      const bool walkSubBlocks = uSkipSubBlocks;
 #endif
-        // Sub-blocks along the segment: invisible ones are leapt (their
-        // samples would all classify to zero opacity), the rest sampled: each
-        // pass samples one sub-block by its stride (adaptive) or one run of
-        // consecutive visible ones (a sample loop per run, not per sub-block:
-        // every loop body runs at least once on llvmpipe). A line crosses at
-        // most 3n - 2 of n^3 sub-blocks; the bound only stops a ray that cannot
-        // advance (every pass consumes a sample or a block).
-        for (int block = 0; block < 4 * uSubBlockCount + 8 && ts < tLimit && gAcc.a < uErt;
-             ++block) {
-          float tEnd = tLimit;
+      // Sub-blocks along the segment: invisible ones are leapt (their
+      // samples would all classify to zero opacity), the rest sampled: each
+      // pass samples one sub-block by its stride (adaptive) or one run of
+      // consecutive visible ones (a sample loop per run, not per sub-block:
+      // every loop body runs at least once on llvmpipe). A line crosses at
+      // most 3n - 2 of n^3 sub-blocks; the bound only stops a ray that cannot
+      // advance (every pass consumes a sample or a block).
+      for (int block = 0; block < 4 * uSubBlockCount + 8 && ts < tLimit && gAcc.a < uErt;
+           ++block) {
+        float tEnd = tLimit;
 #if VS_ADAPTIVE
-          int stride = 1;  // grid steps per sample in this sub-block
+        int stride = 1;  // grid steps per sample in this sub-block
 #endif
 #if VS_ADAPTIVE
-          {
-            // This sub-block, sampled by its own stride (walkSubBlocks).
-            const SubBlockHit b = subBlockAt(ts, t1, tLimit, ot, dtx, invDtx, invEdge);
-            tEnd = b.tEnd;
-            if (!visibleIn(node, b.bit)) {
-              leapInvisible(ts, h, tEnd, t1);
-              continue;
-            }
-            tEnd = max(tEnd, ts + 0.5 * h);  // at least this sample
-            stride = 1 << int((nodeSteps[b.bit >> 4] >> uint(2 * (b.bit & 15))) & 3u);
+        {
+          // This sub-block, sampled by its own stride (walkSubBlocks).
+          const SubBlockHit b = subBlockAt(ts, t1, tLimit, ot, dtx, invDtx, invEdge);
+          tEnd = b.tEnd;
+          if (!visibleIn(node, b.bit)) {
+            leapInvisible(ts, h, tEnd, t1);
+            continue;
           }
+          tEnd = max(tEnd, ts + 0.5 * h);  // at least this sample
+          stride = 1 << int((nodeSteps[b.bit >> 4] >> uint(2 * (b.bit & 15))) & 3u);
+        }
 #else
-          if (walkSubBlocks) {
-            tEnd = visibleRun(ts, h, t1, tLimit, ot, dtx, invDtx, invEdge, node);
-            if (tEnd <= -1e29) continue;  // nothing visible before tLimit
-          }
+        if (walkSubBlocks) {
+          tEnd = visibleRun(ts, h, t1, tLimit, ot, dtx, invDtx, invEdge, node);
+          if (tEnd <= -1e29) continue;  // nothing visible before tLimit
+        }
 #endif
 #if VS_MODE == 2
-          if (gPrevS <= -1e29 && ts - h > t0) {
-            // After a leap, the sample before this one (in the leapt region) is
-            // what the crossing interpolates from, as without leaping.
-            const float v = voxelAt(oa + da * (ts - h));
-            gPrevS = v * uTfMap.x + uTfMap.y;
-            gPrevT = ts - h;
+        if (gPrevS <= -1e29 && ts - h > t0) {
+          // After a leap, the sample before this one (in the leapt region) is
+          // what the crossing interpolates from, as without leaping.
+          const float v = voxelAt(oa + da * (ts - h));
+          gPrevS = v * uTfMap.x + uTfMap.y;
+          gPrevT = ts - h;
 #if VS_NAN_VOXELS
-            if (nonFinite(gPrevS)) gPrevS = -1e30;
-#endif
-          }
-#endif
-          // Samples before tFull stand for a whole step.
-          const float tFull = min(tEnd, t1 - 0.5 * h);
-          bool done = false;
-#if VS_PREINTEGRATION && VS_MODE == 0
-          if (ts < tEnd && !(gSegT > -1e29 && ts - gSegT <= 1.5 * h + uEpsilon)) {
-            // A run starts: the segment begins h back, not before the volume
-            // entry or the end of a leapt region (invisible). Its front value
-            // is fetched there, or at this node's entry when that lies in an
-            // earlier node the ray crossed without a sample (beyond the apron).
-            gSegT = max(ts - h, gSegFloor);
-            const float v = voxelAt(oa + da * max(gSegT, t));
-            gSegSkip = nonFinite(v);
-            gSegS = gSegSkip ? 0.0 : clamp(v * uTfMap.x + uTfMap.y, 0.0, 1.0);
-          }
-#if VS_ADAPTIVE
-          // One sample per group of `stride` grid steps (hs long), at its last
-          // grid point (tqOff into it); the group starting at or after
-          // tGroups is cut to the grid points left before tFull. A stride of
-          // 1 is the fixed-step loop exactly (hs = h, tqOff = 0).
-          float hs = h, tqOff = 0.0, tGroups = tFull;
-          if (stride > 1) {
-            hs = float(stride) * h;
-            tqOff = hs - h;
-            tGroups = tFull - tqOff;
-          }
-          for (; ts < tFull; ts += hs) {
-            if (ts >= tGroups) {
-              float r = clamp(ceil((tFull - ts) / h), 1.0, float(stride));
-              if (r > 1.0 && ts + (r - 1.0) * h >= tFull) r -= 1.0;
-              hs = r * h;
-              tqOff = hs - h;
-              tGroups = 1e30;
-            }
-            const float tq = ts + tqOff;
-            if (takeSample(oa + da * tq, tq, (tq - gSegT) / h, tfBase, texelWorld, oa, da, d,
-                           kPartial)) {
-              done = true;
-              break;
-            }
-          }
-#else
-          // The pass's first segment may be shorter (a run's start) or of
-          // another length (after another level's grid): opacity-corrected by
-          // its length. The rest are whole steps.
-          if (ts < tFull) {
-            done = takeSample(oa + da * ts, ts, (ts - gSegT) / h, tfBase, texelWorld, oa, da, d,
-                              kPartial);
-            ts += h;
-          }
-          for (; !done && ts < tFull; ts += h) {
-            if (takeSample(oa + da * ts, ts, 1.0, tfBase, texelWorld, oa, da, d, kWhole)) {
-              done = true;
-              break;
-            }
-          }
-#endif
-          if (!done && ts < tEnd) {
-            // The last segment ends at the volume exit (just inside it).
-            const float tq = max(t1 - uEpsilon, gSegT);
-            if (tq > gSegT) {
-              gExitQa = oa + da * tq;
-              gExitT = tq;
-              gExitFraction = (tq - gSegT) / h;
-              gExitBase = tfBase;
-              gExitTexelWorld = texelWorld;
-              gExitOa = oa;
-              gExitDa = da;
-            }
-            ts = kRayDone;
-          }
-#else
-#if VS_ADAPTIVE
-          // One sample per group of `stride` grid intervals (hs long), at its
-          // middle (tqOff into it), standing for `groupFraction` steps; the
-          // group starting at or after tGroups is cut to the grid samples left
-          // before tFull, and the jittered first sample of the ray stays a
-          // single one. A stride of 1 is the fixed-step loop exactly.
-          float hs = h, tqOff = 0.0, groupFraction = 1.0, tGroups = tFull;
-          if (stride > 1) {
-            hs = float(stride) * h;
-            tqOff = 0.5 * (hs - h);
-            groupFraction = float(stride);
-            tGroups = tFull - (hs - h);
-          }
-          while (ts < tFull) {
-            // With jitter the ray's first sample also stands for [t0, ts - h/2].
-            const bool first = kJitter && ts - t0 < h;
-            if (!first && ts >= tGroups) {
-              float r = clamp(ceil((tFull - ts) / h), 1.0, float(stride));
-              if (r > 1.0 && ts + (r - 1.0) * h >= tFull) r -= 1.0;
-              hs = r * h;
-              tqOff = 0.5 * (hs - h);
-              groupFraction = r;
-              tGroups = 1e30;
-            }
-            const float tq = first ? ts : ts + tqOff;
-            const float fraction = first ? (ts - t0) / h + 0.5 : groupFraction;
-            if (takeSample(oa + da * tq, tq, fraction, tfBase, texelWorld, oa, da, d,
-                           kJitter ? kPartial : kStride)) {
-              done = true;
-              break;
-            }
-            ts += first ? h : hs;
-          }
-#else
-#if VS_JITTER
-          // The pass's first sample may be the ray's first, which also stands
-          // for [t0, ts - h/2]: opacity-corrected by its length. The rest are
-          // whole steps.
-          if (ts < tFull) {
-            done = takeSample(oa + da * ts, ts, ts - t0 < h ? (ts - t0) / h + 0.5 : 1.0, tfBase,
-                              texelWorld, oa, da, d, kPartial);
-            ts += h;
-          }
-#endif
-          for (; !done && ts < tFull; ts += h) {
-            if (takeSample(oa + da * ts, ts, 1.0, tfBase, texelWorld, oa, da, d, kWhole)) {
-              done = true;
-              break;
-            }
-          }
-#endif
-          if (!done && ts < tEnd) {
-            // The last interval before the volume exit is cut short by it: its
-            // sample moves to the middle of what is left and counts for less
-            // (with jitter, the ray's first sample's interval starts at t0).
-            const float start = kJitter && ts - t0 < h ? t0 : ts - 0.5 * h;
-            const float tq = 0.5 * (start + t1);
-            gExitFraction = max((t1 - start) / h, 0.0);
-            gExitQa = oa + da * tq;
-            gExitT = tq;
-            gExitBase = tfBase;
-            gExitTexelWorld = texelWorld;
-            gExitOa = oa;
-            gExitDa = da;
-            ts = kRayDone;
-          }
+          if (nonFinite(gPrevS)) gPrevS = -1e30;
 #endif
         }
+#endif
+        // Samples before tFull stand for a whole step.
+        const float tFull = min(tEnd, t1 - 0.5 * h);
+        bool done = false;
+#if VS_PREINTEGRATION && VS_MODE == 0
+        if (ts < tEnd && !(gSegT > -1e29 && ts - gSegT <= 1.5 * h + uEpsilon)) {
+          // A run starts: the segment begins h back, not before the volume
+          // entry or the end of a leapt region (invisible). Its front value
+          // is fetched there, or at this node's entry when that lies in an
+          // earlier node the ray crossed without a sample (beyond the apron).
+          gSegT = max(ts - h, gSegFloor);
+          const float v = voxelAt(oa + da * max(gSegT, t));
+          gSegSkip = nonFinite(v);
+          gSegS = gSegSkip ? 0.0 : clamp(v * uTfMap.x + uTfMap.y, 0.0, 1.0);
+        }
+#if VS_ADAPTIVE
+        // One sample per group of `stride` grid steps (hs long), at its last
+        // grid point (tqOff into it); the group starting at or after
+        // tGroups is cut to the grid points left before tFull. A stride of
+        // 1 is the fixed-step loop exactly (hs = h, tqOff = 0).
+        float hs = h, tqOff = 0.0, tGroups = tFull;
+        if (stride > 1) {
+          hs = float(stride) * h;
+          tqOff = hs - h;
+          tGroups = tFull - tqOff;
+        }
+        for (; ts < tFull; ts += hs) {
+          if (ts >= tGroups) {
+            float r = clamp(ceil((tFull - ts) / h), 1.0, float(stride));
+            if (r > 1.0 && ts + (r - 1.0) * h >= tFull) r -= 1.0;
+            hs = r * h;
+            tqOff = hs - h;
+            tGroups = 1e30;
+          }
+          const float tq = ts + tqOff;
+          if (takeSample(oa + da * tq, tq, (tq - gSegT) / h, tfBase, texelWorld, oa, da, d,
+                         kPartial)) {
+            done = true;
+            break;
+          }
+        }
+#else
+        // The pass's first segment may be shorter (a run's start) or of
+        // another length (after another level's grid): opacity-corrected by
+        // its length. The rest are whole steps.
+        if (ts < tFull) {
+          done = takeSample(oa + da * ts, ts, (ts - gSegT) / h, tfBase, texelWorld, oa, da, d,
+                            kPartial);
+          ts += h;
+        }
+        for (; !done && ts < tFull; ts += h) {
+          if (takeSample(oa + da * ts, ts, 1.0, tfBase, texelWorld, oa, da, d, kWhole)) {
+            done = true;
+            break;
+          }
+        }
+#endif
+        if (!done && ts < tEnd) {
+          // The last segment ends at the volume exit (just inside it).
+          const float tq = max(t1 - uEpsilon, gSegT);
+          gExit = ExitSample(tq, max((tq - gSegT) / h, 0.0), tfBase, texelWorld, oa, da);
+          ts = kRayDone;
+        }
+#else
+#if VS_ADAPTIVE
+        // One sample per group of `stride` grid intervals (hs long), at its
+        // middle (tqOff into it), standing for `groupFraction` steps; the
+        // group starting at or after tGroups is cut to the grid samples left
+        // before tFull, and the jittered first sample of the ray stays a
+        // single one. A stride of 1 is the fixed-step loop exactly.
+        float hs = h, tqOff = 0.0, groupFraction = 1.0, tGroups = tFull;
+        if (stride > 1) {
+          hs = float(stride) * h;
+          tqOff = 0.5 * (hs - h);
+          groupFraction = float(stride);
+          tGroups = tFull - (hs - h);
+        }
+        while (ts < tFull) {
+          // With jitter the ray's first sample also stands for [t0, ts - h/2].
+          const bool first = kJitter && ts - t0 < h;
+          if (!first && ts >= tGroups) {
+            float r = clamp(ceil((tFull - ts) / h), 1.0, float(stride));
+            if (r > 1.0 && ts + (r - 1.0) * h >= tFull) r -= 1.0;
+            hs = r * h;
+            tqOff = 0.5 * (hs - h);
+            groupFraction = r;
+            tGroups = 1e30;
+          }
+          const float tq = first ? ts : ts + tqOff;
+          const float fraction = first ? (ts - t0) / h + 0.5 : groupFraction;
+          if (takeSample(oa + da * tq, tq, fraction, tfBase, texelWorld, oa, da, d,
+                         kJitter ? kPartial : kStride)) {
+            done = true;
+            break;
+          }
+          ts += first ? h : hs;
+        }
+#else
+#if VS_JITTER
+        // The pass's first sample may be the ray's first, which also stands
+        // for [t0, ts - h/2]: opacity-corrected by its length. The rest are
+        // whole steps.
+        if (ts < tFull) {
+          done = takeSample(oa + da * ts, ts, ts - t0 < h ? (ts - t0) / h + 0.5 : 1.0, tfBase,
+                            texelWorld, oa, da, d, kPartial);
+          ts += h;
+        }
+#endif
+        for (; !done && ts < tFull; ts += h) {
+          if (takeSample(oa + da * ts, ts, 1.0, tfBase, texelWorld, oa, da, d, kWhole)) {
+            done = true;
+            break;
+          }
+        }
+#endif
+        if (!done && ts < tEnd) {
+          // The last interval before the volume exit is cut short by it: its
+          // sample moves to the middle of what is left and counts for less
+          // (with jitter, the ray's first sample's interval starts at t0).
+          const float start = kJitter && ts - t0 < h ? t0 : ts - 0.5 * h;
+          const float tq = 0.5 * (start + t1);
+          gExit = ExitSample(tq, max((t1 - start) / h, 0.0), tfBase, texelWorld, oa, da);
+          ts = kRayDone;
+        }
+#endif
       }
     }
     // Always advance, by more than one ulp of t: at large t, t + uEpsilon == t.
     t = max(tNext, t + max(uEpsilon, abs(t) * 1e-6));
   }
-  if (gExitFraction > 0.0)
-    takeSample(gExitQa, gExitT, gExitFraction, gExitBase, gExitTexelWorld, gExitOa, gExitDa, d,
-               kPartial);
+  if (gExit.fraction > 0.0)
+    takeSample(gExit.oa + gExit.da * gExit.t, gExit.t, gExit.fraction, gExit.tfBase,
+               gExit.texelWorld, gExit.oa, gExit.da, d, kPartial);
   atomicAdd(samples, gCount);
 #if VS_MODE == 1
   if (gSampled) {
