@@ -3,6 +3,7 @@
 #include <volstream/codec/worker_pool.h>
 
 #include <atomic>
+#include <chrono>
 #include <mutex>
 #include <set>
 #include <stdexcept>
@@ -50,10 +51,14 @@ TEST(WorkerPool, ChunksCoverTheRangeExactly) {
 TEST(WorkerPool, TheFirstExceptionIsRethrownAndThePoolStaysUsable) {
   WorkerPool pool(4);
   std::atomic<int> ran{0};
+  // The other indices take 10 us each (100000 of them: 0.25 s on 4 threads),
+  // far longer than the throwing one needs to unwind, even under ASan: before,
+  // trivial indices could all start while index 10 was still unwinding.
   EXPECT_THROW(pool.parallelFor(100000,
                                 [&](std::size_t i) {
                                   ++ran;
                                   if (i == 10) throw std::runtime_error("index 10");
+                                  std::this_thread::sleep_for(std::chrono::microseconds(10));
                                 }),
                std::runtime_error);
   // No new index starts after the failure (a few already running may finish).
