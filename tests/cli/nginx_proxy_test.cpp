@@ -182,14 +182,18 @@ TEST(NginxProxy, EightViewersOnTwoServersGetFramesAgainAfterOneServerIsKilled) {
     }
   // Which server holds each session: nginx logs a WebSocket request only when
   // it ends, so ask the hash the same question with a plain request (the
-  // same $arg_dataset, both servers up: the same server).
-  proxy.clearAccessLog();
+  // same $arg_dataset, both servers up: the same server). The log is not
+  // cleared here: a viewer alone on its server may already have finished its
+  // orbit, and its session's line must stay for the check at the end.
   for (const std::string& name : names)
     EXPECT_EQ(httpGetStatus(proxy.port(), "/api/health?dataset=" + name), "HTTP/1.1 200 OK");
-  proxy.requestCount(names.size());
+  auto healthLines = upstreamsByDataset(proxy, "/api/health");
+  for (const auto until = std::chrono::steady_clock::now() + 2s;
+       healthLines.size() < names.size() && std::chrono::steady_clock::now() < until;
+       healthLines = upstreamsByDataset(proxy, "/api/health"))
+    std::this_thread::sleep_for(5ms);
   std::map<std::string, std::string> serverOf;  // dataset -> upstream of its session
-  for (const auto& [name, addr] : upstreamsByDataset(proxy, "/api/health"))
-    serverOf.emplace(name, addr);
+  for (const auto& [name, addr] : healthLines) serverOf.emplace(name, addr);
   ASSERT_EQ(serverOf.size(), names.size());
   const auto onFirst = std::count_if(serverOf.begin(), serverOf.end(),
                                      [&](const auto& e) { return e.second == upstream[0]; });
