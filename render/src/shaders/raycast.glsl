@@ -325,18 +325,39 @@ void leapInvisible(inout float ts, float h, float tEnd, float t1) {
 #endif
 }
 
+// The stride (grid steps per sample) of sub-block `bit` by the node's steps
+// (2 bits per sub-block: the log2 of the stride).
+int strideOf(uvec4 nodeSteps, int bit) {
+  return 1 << int((nodeSteps[bit >> 4] >> uint(2 * (bit & 15))) & 3u);
+}
+
+// Grid steps in the group that starts at ts and is cut short at tFull (its
+// grid samples before tFull; 1 to stride).
+float cutGroup(float ts, float h, float tFull, int stride) {
+  float r = clamp(ceil((tFull - ts) / h), 1.0, float(stride));
+  if (r > 1.0 && ts + (r - 1.0) * h >= tFull) r -= 1.0;
+  return r;
+}
+
 // Leaps the invisible sub-blocks ahead of the next sample ts, then returns the
 // end of the run of consecutive visible ones there (-1e30: none before
 // tLimit). A sub-block counts by the first grid sample in it, as when each is
-// sampled on its own: the samples are the same.
-float visibleRun(inout float ts, float h, float t1, float tLimit, vec3 ot, vec3 dtx, vec3 invDtx,
-                 float invEdge, Node node) {
+// sampled on its own: the samples are the same. With adaptive sampling the
+// run also ends where the stride changes, and `stride` is the run's
+// (nodeSteps: the node's strides; unused without).
+float visibleRun(inout float ts, inout int stride, float h, float t1, float tLimit, vec3 ot,
+                 vec3 dtx, vec3 invDtx, float invEdge, Node node, uvec4 nodeSteps) {
   float tEnd = -1e30;
   for (int k = 0; k < 4 * uSubBlockCount + 8; ++k) {
     const float tp = tEnd > -1e29 ? leap(ts, h, tEnd) : ts;
     if (!(tp < tLimit)) break;
     const SubBlockHit b = subBlockAt(tp, t1, tLimit, ot, dtx, invDtx, invEdge);
     if (visibleIn(node, b.bit)) {
+#if VS_ADAPTIVE
+      const int s = strideOf(nodeSteps, b.bit);
+      if (tEnd > -1e29 && s != stride) break;  // the run ends at the stride change
+      stride = s;
+#endif
       tEnd = max(b.tEnd, tp + 0.5 * h);  // at least this sample
     } else if (tEnd > -1e29) {
       break;  // the run ends
@@ -589,40 +610,26 @@ vec4 castRay(vec2 pixel) {
       const float invEdge = 1.0 / uSubBlockEdge;
 #if VS_ADAPTIVE
       const uvec4 nodeSteps = steps[nodeIndex];
+      const bool walkSubBlocks = true;  // the strides are per sub-block
 #else
+      const uvec4 nodeSteps = uvec4(0u);
       const bool walkSubBlocks = uSkipSubBlocks;
 #endif
       // Sub-blocks along the segment: invisible ones are leapt (their
       // samples would all classify to zero opacity), the rest sampled: each
-      // pass samples one sub-block by its stride (adaptive) or one run of
-      // consecutive visible ones (a sample loop per run, not per sub-block:
-      // every loop body runs at least once on llvmpipe). A line crosses at
+      // pass samples one run of consecutive visible ones (of one stride, with
+      // adaptive sampling): a sample loop per run, not per sub-block, as
+      // every loop body runs at least once on llvmpipe. A line crosses at
       // most 3n - 2 of n^3 sub-blocks; the bound only stops a ray that cannot
       // advance (every pass consumes a sample or a block).
       for (int block = 0; block < 4 * uSubBlockCount + 8 && ts < tLimit && gAcc.a < uErt;
            ++block) {
         float tEnd = tLimit;
-#if VS_ADAPTIVE
-        int stride = 1;  // grid steps per sample in this sub-block
-#endif
-#if VS_ADAPTIVE
-        {
-          // This sub-block, sampled by its own stride (walkSubBlocks).
-          const SubBlockHit b = subBlockAt(ts, t1, tLimit, ot, dtx, invDtx, invEdge);
-          tEnd = b.tEnd;
-          if (!visibleIn(node, b.bit)) {
-            leapInvisible(ts, h, tEnd, t1);
-            continue;
-          }
-          tEnd = max(tEnd, ts + 0.5 * h);  // at least this sample
-          stride = 1 << int((nodeSteps[b.bit >> 4] >> uint(2 * (b.bit & 15))) & 3u);
-        }
-#else
+        int stride = 1;  // grid steps per sample in this run (adaptive)
         if (walkSubBlocks) {
-          tEnd = visibleRun(ts, h, t1, tLimit, ot, dtx, invDtx, invEdge, node);
+          tEnd = visibleRun(ts, stride, h, t1, tLimit, ot, dtx, invDtx, invEdge, node, nodeSteps);
           if (tEnd <= -1e29) continue;  // nothing visible before tLimit
         }
-#endif
 #if VS_MODE == 2
         if (gPrevS <= -1e29 && ts - h > t0) {
           // After a leap, the sample before this one (in the leapt region) is
@@ -650,30 +657,25 @@ vec4 castRay(vec2 pixel) {
           gSegS = gSegSkip ? 0.0 : clamp(v * uTfMap.x + uTfMap.y, 0.0, 1.0);
         }
 #if VS_ADAPTIVE
-        // One sample per group of `stride` grid steps (hs long), at its last
-        // grid point (tqOff into it); the group starting at or after
-        // tGroups is cut to the grid points left before tFull. A stride of
-        // 1 is the fixed-step loop exactly (hs = h, tqOff = 0).
-        float hs = h, tqOff = 0.0, tGroups = tFull;
-        if (stride > 1) {
-          hs = float(stride) * h;
-          tqOff = hs - h;
-          tGroups = tFull - tqOff;
+        // One sample per group of `stride` grid steps, at its last grid point,
+        // standing for the group's k steps: k = stride, except for the group
+        // that tFull cuts short (its grid points before tFull). The pass's
+        // first segment may be of any length (a run's start, another level's
+        // grid): opacity-corrected by its length. A stride of 1 is the
+        // fixed-step loop exactly.
+        const float tGroups = tFull - float(stride - 1) * h;  // groups before it end before tFull
+        if (ts < tFull) {
+          const float k = ts < tGroups ? float(stride) : cutGroup(ts, h, tFull, stride);
+          const float tq = ts + (k - 1.0) * h;
+          ts += k * h;
+          done = takeSample(oa + da * tq, tq, (tq - gSegT) / h, tfBase, texelWorld, oa, da, d,
+                            kPartial);
         }
-        for (; ts < tFull; ts += hs) {
-          if (ts >= tGroups) {
-            float r = clamp(ceil((tFull - ts) / h), 1.0, float(stride));
-            if (r > 1.0 && ts + (r - 1.0) * h >= tFull) r -= 1.0;
-            hs = r * h;
-            tqOff = hs - h;
-            tGroups = 1e30;
-          }
-          const float tq = ts + tqOff;
-          if (takeSample(oa + da * tq, tq, (tq - gSegT) / h, tfBase, texelWorld, oa, da, d,
-                         kPartial)) {
-            done = true;
-            break;
-          }
+        while (!done && ts < tFull) {
+          const float k = ts < tGroups ? float(stride) : cutGroup(ts, h, tFull, stride);
+          const float tq = ts + (k - 1.0) * h;
+          ts += k * h;
+          done = takeSample(oa + da * tq, tq, k, tfBase, texelWorld, oa, da, d, kStride);
         }
 #else
         // The pass's first segment may be shorter (a run's start) or of
@@ -699,37 +701,25 @@ vec4 castRay(vec2 pixel) {
         }
 #else
 #if VS_ADAPTIVE
-        // One sample per group of `stride` grid intervals (hs long), at its
-        // middle (tqOff into it), standing for `groupFraction` steps; the
-        // group starting at or after tGroups is cut to the grid samples left
-        // before tFull, and the jittered first sample of the ray stays a
-        // single one. A stride of 1 is the fixed-step loop exactly.
-        float hs = h, tqOff = 0.0, groupFraction = 1.0, tGroups = tFull;
-        if (stride > 1) {
-          hs = float(stride) * h;
-          tqOff = 0.5 * (hs - h);
-          groupFraction = float(stride);
-          tGroups = tFull - (hs - h);
+        // One sample per group of `stride` grid intervals, at its middle,
+        // standing for the group's k steps: k = stride, except for the group
+        // that tFull cuts short (its grid samples before tFull). The jittered
+        // first sample of the ray stays a single one. A stride of 1 is the
+        // fixed-step loop exactly.
+        const float tGroups = tFull - float(stride - 1) * h;  // groups before it end before tFull
+#if VS_JITTER
+        if (ts < tFull && ts - t0 < h) {
+          // The ray's first sample also stands for [t0, ts - h/2].
+          done = takeSample(oa + da * ts, ts, (ts - t0) / h + 0.5, tfBase, texelWorld, oa, da, d,
+                            kPartial);
+          ts += h;
         }
-        while (ts < tFull) {
-          // With jitter the ray's first sample also stands for [t0, ts - h/2].
-          const bool first = kJitter && ts - t0 < h;
-          if (!first && ts >= tGroups) {
-            float r = clamp(ceil((tFull - ts) / h), 1.0, float(stride));
-            if (r > 1.0 && ts + (r - 1.0) * h >= tFull) r -= 1.0;
-            hs = r * h;
-            tqOff = 0.5 * (hs - h);
-            groupFraction = r;
-            tGroups = 1e30;
-          }
-          const float tq = first ? ts : ts + tqOff;
-          const float fraction = first ? (ts - t0) / h + 0.5 : groupFraction;
-          if (takeSample(oa + da * tq, tq, fraction, tfBase, texelWorld, oa, da, d,
-                         kJitter ? kPartial : kStride)) {
-            done = true;
-            break;
-          }
-          ts += first ? h : hs;
+#endif
+        while (!done && ts < tFull) {
+          const float k = ts < tGroups ? float(stride) : cutGroup(ts, h, tFull, stride);
+          const float tq = ts + 0.5 * (k - 1.0) * h;
+          ts += k * h;
+          done = takeSample(oa + da * tq, tq, k, tfBase, texelWorld, oa, da, d, kStride);
         }
 #else
 #if VS_JITTER
