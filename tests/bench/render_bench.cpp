@@ -32,6 +32,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -257,6 +258,7 @@ struct Config {
   double convergedCompleteness = 0;
   std::vector<double> repMedianMs;
   std::vector<double> ms, samplesPerRay, bricks, bricksL0, completeness, uploadFirst, uploadLater;
+  std::array<std::vector<double>, 5> stageMs;  // per frame, in FrameStats::stages() order
   int budgetLimited = 0, frames = 0;
   std::uint64_t loadErrors = 0, holes = 0;
   double ownCpu = 0, otherCpu = 0, wall = 0;
@@ -775,6 +777,8 @@ static int run(int argc, char** argv) {
         ms.push_back(s.ms);
         c->ms.push_back(s.ms);
         c->samplesPerRay.push_back(s.samplesPerRay);
+        for (std::size_t i = 0; const auto& stage : s.stages())
+          c->stageMs[i++].push_back(stage.second);
         c->bricks.push_back(double(s.bricksDrawn));
         c->bricksL0.push_back(s.bricksDrawnPerLevel.empty() ? 0.0
                                                             : double(s.bricksDrawnPerLevel[0]));
@@ -873,6 +877,8 @@ static int run(int argc, char** argv) {
          {"psnr_view0_fg", std::isfinite(c->psnr.foreground) ? nlohmann::json(c->psnr.foreground)
                                                              : nlohmann::json()},
          {"other_cores", c->otherCpu / c->wall}});
+    for (std::size_t i = 0; const auto& stage : vr::FrameStats{}.stages())
+      summary.back()["stages_ms_median"][stage.first] = median(c->stageMs[i++]);
   }
 
   double vtkGpuBestMs = std::numeric_limits<double>::quiet_NaN(), vtkFixedBestMs = vtkGpuBestMs;
@@ -914,6 +920,18 @@ static int run(int argc, char** argv) {
   const double vtkFixedShadedMs =
       vtkRow("VTK vtkFixedPointVolumeRayCast", fixedShadedRuns, fixedShadedPsnr, "mri-sh");
   if (!gpuRuns.empty()) fmt::print("  (VTK GL: {})\n", gpuRuns[0].gl);
+
+  // Where each configuration's frame goes: median CPU wall time per stage (a
+  // GL driver may defer the draw: llvmpipe rasterises during the read-back).
+  fmt::print(
+      "\nstages (median ms per frame: select, page, classify, cast = issuing the draw, "
+      "read-back = waiting for it and reading the image)\n");
+  for (const auto& c : configs) {
+    std::string stages;
+    for (std::size_t i = 0; const auto& stage : vr::FrameStats{}.stages())
+      stages += fmt::format(" {} {:.2f}", stage.first, median(c->stageMs[i++]));
+    fmt::print("  {:<7} {:<34}{}\n", c->data->name, c->label, stages);
+  }
 
   // ---- Ratios and targets ----
   auto find = [&](const std::string& data, const std::string& label) -> const Config* {

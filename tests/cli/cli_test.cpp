@@ -371,6 +371,35 @@ TEST(Cli, RenderAdaptiveSamplingFlags) {
       "--adaptive-tolerance");
 }
 
+// --stats writes each frame's stage times (issue 10): select, page, classify,
+// cast and read-back, each >= 0 and together within the frame's ms; the
+// first frame pages every brick in, the second pages none.
+TEST(Cli, RenderStatsJsonHasTheFrameStages) {
+  volstream::testing::TestDir dir;
+  const std::string store = dir.file("st.vbs"), stats = dir.file("st.json");
+  ASSERT_EQ(run("build phantom:shepp-logan:32x32x32 -q --brick 16 -o " + store, dir).status, 0);
+  RunResult r = run("render " + store + " --size 24 24 --lod-tolerance 0 --orbit 2 --stats " +
+                        stats + " -o " + dir.file("orbit"),
+                    dir);
+  ASSERT_EQ(r.status, 0) << r.err;
+  std::ifstream in(stats);
+  const auto j = nlohmann::json::parse(in);
+  ASSERT_EQ(j.size(), 2u);
+  for (const auto& frame : j) {
+    const auto& stages = frame["stages_ms"];
+    double sum = 0;
+    for (const char* stage : {"select", "page", "classify", "cast", "read_back"}) {
+      ASSERT_TRUE(stages.contains(stage)) << stage << " in " << frame.dump();
+      EXPECT_GE(stages[stage].get<double>(), 0.0) << stage;
+      sum += stages[stage].get<double>();
+    }
+    EXPECT_EQ(stages.size(), 5u) << stages.dump();
+    EXPECT_LE(sum, frame["ms"].get<double>() * (1 + 1e-9)) << frame.dump();
+  }
+  EXPECT_GT(j[0]["uploads"].get<int>(), 0);
+  EXPECT_EQ(j[1]["uploads"].get<int>(), 0);
+}
+
 // --reference-out writes the CPU reference of the view beside the GPU image
 // (same size, PNG) and implies --reference (the PSNR line).
 TEST(Cli, RenderWritesTheCpuReferenceImageWhenAsked) {

@@ -16,6 +16,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include <volstream/render/adaptive_sampling.h>
@@ -143,6 +144,16 @@ struct FrameStats {
   /// ", sub-block strides 1x 10, 2x 4, 4x 0, 8x 50 (strided 3)"; empty without
   /// adaptive sampling.
   std::string adaptiveSummary() const;
+
+  /// The stage times of ms by name, in order: "select", "page", "classify",
+  /// "cast", "read_back" (as `--stats` JSON and render_bench name them).
+  std::array<std::pair<const char*, double>, 5> stages() const {
+    return {{{"select", selectMs},
+             {"page", pageMs},
+             {"classify", classifyMs},
+             {"cast", castMs},
+             {"read_back", readbackMs}}};
+  }
 
   /// One line: "frame 3: 12.3 ms (select 0.1, page 2.0, classify 0.3, cast 0.2,
   /// read-back 9.7), drawn L0 40 L1 2, uploaded 1.2 MiB, hit rate 0.95, ...".
