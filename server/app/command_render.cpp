@@ -248,7 +248,8 @@ int runRender(const RenderArgs& args) {
                           {"gpu_decode_ms", s.gpuDecodeMs},
                           {"vq_cpu_fallbacks", s.vqCpuFallbacks},
                           {"pool_bytes", renderer.cache().counters().poolBytes}};
-      for (const auto& [stage, stageMs] : s.stages()) r["stages_ms"][stage] = stageMs;
+      for (std::size_t i = 0; const double stageMs : s.stages())
+        r["stages_ms"][render::FrameStats::kStageNames[i++]] = stageMs;
       const bool last = orbit || s.completeness >= 1.0 || pass + 1 == passes;
       if (reference && last) compareWithReference(frame.image, cameras[v], line, r);
       fmt::print("{}\n", line);

@@ -777,8 +777,8 @@ static int run(int argc, char** argv) {
         ms.push_back(s.ms);
         c->ms.push_back(s.ms);
         c->samplesPerRay.push_back(s.samplesPerRay);
-        for (std::size_t i = 0; const auto& stage : s.stages())
-          c->stageMs[i++].push_back(stage.second);
+        for (std::size_t i = 0; const double stageMs : s.stages())
+          c->stageMs[i++].push_back(stageMs);
         c->bricks.push_back(double(s.bricksDrawn));
         c->bricksL0.push_back(s.bricksDrawnPerLevel.empty() ? 0.0
                                                             : double(s.bricksDrawnPerLevel[0]));
@@ -877,8 +877,8 @@ static int run(int argc, char** argv) {
          {"psnr_view0_fg", std::isfinite(c->psnr.foreground) ? nlohmann::json(c->psnr.foreground)
                                                              : nlohmann::json()},
          {"other_cores", c->otherCpu / c->wall}});
-    for (std::size_t i = 0; const auto& stage : vr::FrameStats{}.stages())
-      summary.back()["stages_ms_median"][stage.first] = median(c->stageMs[i++]);
+    for (std::size_t i = 0; const char* stage : vr::FrameStats::kStageNames)
+      summary.back()["stages_ms_median"][stage] = median(c->stageMs[i++]);
   }
 
   double vtkGpuBestMs = std::numeric_limits<double>::quiet_NaN(), vtkFixedBestMs = vtkGpuBestMs;
@@ -928,8 +928,8 @@ static int run(int argc, char** argv) {
       "read-back = waiting for it and reading the image)\n");
   for (const auto& c : configs) {
     std::string stages;
-    for (std::size_t i = 0; const auto& stage : vr::FrameStats{}.stages())
-      stages += fmt::format(" {} {:.2f}", stage.first, median(c->stageMs[i++]));
+    for (std::size_t i = 0; const char* stage : vr::FrameStats::kStageNames)
+      stages += fmt::format(" {} {:.2f}", stage, median(c->stageMs[i++]));
     fmt::print("  {:<7} {:<34}{}\n", c->data->name, c->label, stages);
   }
 

@@ -101,6 +101,19 @@ std::multimap<std::string, std::string> upstreamsByDataset(const NginxServer& pr
   return m;
 }
 
+// upstreamsByDataset(proxy, uri) once `done` holds for it, or after `timeout`
+// (nginx writes a line after its response, a WebSocket's when it closes).
+template <typename Done>
+std::multimap<std::string, std::string> upstreamsByDatasetOnce(const NginxServer& proxy,
+                                                               const std::string& uri, Done done,
+                                                               std::chrono::milliseconds timeout) {
+  auto m = upstreamsByDataset(proxy, uri);
+  for (const auto until = std::chrono::steady_clock::now() + timeout;
+       !done(m) && std::chrono::steady_clock::now() < until; m = upstreamsByDataset(proxy, uri))
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  return m;
+}
+
 TEST(NginxProxy, EightViewersOnTwoServersGetFramesAgainAfterOneServerIsKilled) {
   TestDir dir;
   const auto www = dir.path() / "www";
@@ -187,13 +200,10 @@ TEST(NginxProxy, EightViewersOnTwoServersGetFramesAgainAfterOneServerIsKilled) {
   // orbit, and its session's line must stay for the check at the end.
   for (const std::string& name : names)
     EXPECT_EQ(httpGetStatus(proxy.port(), "/api/health?dataset=" + name), "HTTP/1.1 200 OK");
-  auto healthLines = upstreamsByDataset(proxy, "/api/health");
-  for (const auto until = std::chrono::steady_clock::now() + 2s;
-       healthLines.size() < names.size() && std::chrono::steady_clock::now() < until;
-       healthLines = upstreamsByDataset(proxy, "/api/health"))
-    std::this_thread::sleep_for(5ms);
   std::map<std::string, std::string> serverOf;  // dataset -> upstream of its session
-  for (const auto& [name, addr] : healthLines) serverOf.emplace(name, addr);
+  for (const auto& [name, addr] : upstreamsByDatasetOnce(
+           proxy, "/api/health", [&](const auto& m) { return m.size() >= names.size(); }, 2s))
+    serverOf.emplace(name, addr);
   ASSERT_EQ(serverOf.size(), names.size());
   const auto onFirst = std::count_if(serverOf.begin(), serverOf.end(),
                                      [&](const auto& e) { return e.second == upstream[0]; });
@@ -238,13 +248,13 @@ TEST(NginxProxy, EightViewersOnTwoServersGetFramesAgainAfterOneServerIsKilled) {
       return e.second.find(upstream[1 - victim]) != std::string::npos;
     });
   };
-  auto sessions = upstreamsByDataset(proxy, "/ws");
-  for (const auto until = std::chrono::steady_clock::now() + 5s;
-       std::chrono::steady_clock::now() < until &&
-       !std::all_of(names.begin(), names.end(),
-                    [&](const std::string& n) { return reachedSurvivor(sessions, n); });
-       sessions = upstreamsByDataset(proxy, "/ws"))
-    std::this_thread::sleep_for(20ms);
+  const auto sessions = upstreamsByDatasetOnce(
+      proxy, "/ws",
+      [&](const auto& m) {
+        return std::all_of(names.begin(), names.end(),
+                           [&](const std::string& n) { return reachedSurvivor(m, n); });
+      },
+      5s);
   for (const std::string& name : names)
     EXPECT_TRUE(reachedSurvivor(sessions, name))
         << name << " has no session on " << upstream[1 - victim];

@@ -331,9 +331,11 @@ int strideOf(uvec4 nodeSteps, int bit) {
   return 1 << int((nodeSteps[bit >> 4] >> uint(2 * (bit & 15))) & 3u);
 }
 
-// Grid steps in the group that starts at ts and is cut short at tFull (its
-// grid samples before tFull; 1 to stride).
-float cutGroup(float ts, float h, float tFull, int stride) {
+// Grid steps k in the group of `stride` steps that starts at ts: the stride,
+// or, for the group that tFull cuts short, its grid samples before tFull (1
+// to stride).
+float groupSteps(float ts, float h, float tFull, int stride) {
+  if (ts < tFull - float(stride - 1) * h) return float(stride);
   float r = clamp(ceil((tFull - ts) / h), 1.0, float(stride));
   if (r > 1.0 && ts + (r - 1.0) * h >= tFull) r -= 1.0;
   return r;
@@ -663,16 +665,15 @@ vec4 castRay(vec2 pixel) {
         // first segment may be of any length (a run's start, another level's
         // grid): opacity-corrected by its length. A stride of 1 is the
         // fixed-step loop exactly.
-        const float tGroups = tFull - float(stride - 1) * h;  // groups before it end before tFull
         if (ts < tFull) {
-          const float k = ts < tGroups ? float(stride) : cutGroup(ts, h, tFull, stride);
+          const float k = groupSteps(ts, h, tFull, stride);
           const float tq = ts + (k - 1.0) * h;
           ts += k * h;
           done = takeSample(oa + da * tq, tq, (tq - gSegT) / h, tfBase, texelWorld, oa, da, d,
                             kPartial);
         }
         while (!done && ts < tFull) {
-          const float k = ts < tGroups ? float(stride) : cutGroup(ts, h, tFull, stride);
+          const float k = groupSteps(ts, h, tFull, stride);
           const float tq = ts + (k - 1.0) * h;
           ts += k * h;
           done = takeSample(oa + da * tq, tq, k, tfBase, texelWorld, oa, da, d, kStride);
@@ -706,7 +707,6 @@ vec4 castRay(vec2 pixel) {
         // that tFull cuts short (its grid samples before tFull). The jittered
         // first sample of the ray stays a single one. A stride of 1 is the
         // fixed-step loop exactly.
-        const float tGroups = tFull - float(stride - 1) * h;  // groups before it end before tFull
 #if VS_JITTER
         if (ts < tFull && ts - t0 < h) {
           // The ray's first sample also stands for [t0, ts - h/2].
@@ -716,7 +716,7 @@ vec4 castRay(vec2 pixel) {
         }
 #endif
         while (!done && ts < tFull) {
-          const float k = ts < tGroups ? float(stride) : cutGroup(ts, h, tFull, stride);
+          const float k = groupSteps(ts, h, tFull, stride);
           const float tq = ts + 0.5 * (k - 1.0) * h;
           ts += k * h;
           done = takeSample(oa + da * tq, tq, k, tfBase, texelWorld, oa, da, d, kStride);

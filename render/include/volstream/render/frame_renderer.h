@@ -16,7 +16,6 @@
 #include <memory>
 #include <optional>
 #include <string>
-#include <utility>
 #include <vector>
 
 #include <volstream/render/adaptive_sampling.h>
@@ -145,14 +144,13 @@ struct FrameStats {
   /// adaptive sampling.
   std::string adaptiveSummary() const;
 
-  /// The stage times of ms by name, in order: "select", "page", "classify",
-  /// "cast", "read_back" (as `--stats` JSON and render_bench name them).
-  std::array<std::pair<const char*, double>, 5> stages() const {
-    return {{{"select", selectMs},
-             {"page", pageMs},
-             {"classify", classifyMs},
-             {"cast", castMs},
-             {"read_back", readbackMs}}};
+  /// The names of the stages of ms, in stages()' order, as `--stats` JSON and
+  /// render_bench write them.
+  static constexpr std::array<const char*, 5> kStageNames = {"select", "page", "classify", "cast",
+                                                             "read_back"};
+  /// The stage times of ms (selectMs ... readbackMs), in kStageNames' order.
+  std::array<double, 5> stages() const {
+    return {selectMs, pageMs, classifyMs, castMs, readbackMs};
   }
 
   /// One line: "frame 3: 12.3 ms (select 0.1, page 2.0, classify 0.3, cast 0.2,
