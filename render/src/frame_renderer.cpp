@@ -84,18 +84,17 @@ std::string mib(std::uint64_t bytes) {
   return fmt::format("{:.0f} MiB", double(bytes) / 1048576.0);
 }
 
-// GPU-side node record; the layout of `Node` in raycast.glsl (std430).
+// GPU-side node record; the layout of `Node` in raycast.glsl (std430). The
+// shader derives the node's box from its level and a lookup cell it covers,
+// and the brick's atlas placement from the slot's grid coordinates.
+constexpr std::uint32_t kEmptyLevel = 31;  // levels bits 5-9: nothing sampled
 struct GpuNode {
-  float lo[3];
-  float level = -1;  // of the brick sampled; < 0: empty
-  float hi[3];
-  std::uint32_t maskLo = 0;  // visible sub-blocks, bits 0-31
-  float offset[3];           // world -> normalised atlas: p * level-0 scale * 2^-level + offset
-  std::uint32_t maskHi = 0;  // bits 32-63
-  float interior[3];         // the slot's interior origin, atlas texels
-  float unused = 0;
+  std::uint32_t levels = kEmptyLevel << 5;  // node level | sampled level << 5
+  std::uint32_t slot = 0;                   // slot grid x | y << 10 | z << 20
+  std::uint32_t maskLo = 0;                 // visible sub-blocks, bits 0-31
+  std::uint32_t maskHi = 0;                 // bits 32-63
 };
-static_assert(sizeof(GpuNode) == 64);
+static_assert(sizeof(GpuNode) == 16);
 
 // Per-level classification tables: entries per level.
 constexpr int kTfTableSize = 4096;
@@ -613,28 +612,20 @@ struct FrameRenderer::Impl {
     std::fill(cells.begin(), cells.end(), -1);
     gpuNodes.clear();
     gpuStrides.clear();
-    const std::uint32_t B = layout.brickSize(), A = layout.apron();
-    const std::array<double, 3> atlasSize = a.texels();
+    for (const std::uint32_t n : a.slotGrid) VS_CHECK_LE(n, detail::kMaxSlotsPerAxis);
+    const std::uint32_t B = layout.brickSize();
     float maxError = -INFINITY;
     auto addNode = [&](const SelectedNode& node, const Draw* d) {
       const std::int32_t index = std::int32_t(gpuNodes.size());
       const auto fp = layout.footprint(node.key);
-      const Box3 box = entry.selector->nodeBox(node.key);
       GpuNode g{};
+      g.levels = std::uint32_t(node.key.level) | kEmptyLevel << 5;
       std::array<std::uint32_t, 4> strides{};
-      g.lo[0] = float(box.lo.x), g.lo[1] = float(box.lo.y), g.lo[2] = float(box.lo.z);
-      g.hi[0] = float(box.hi.x), g.hi[1] = float(box.hi.y), g.hi[2] = float(box.hi.z);
       if (d && d->source) {
         const BrickKey& s = *d->source;
-        const auto origin = a.slotOrigin(d->slot);
-        const std::uint32_t brickOrigin[3] = {s.i * B, s.j * B, s.k * B};
-        for (int axis = 0; axis < 3; ++axis) {
-          const auto ax = std::size_t(axis);
-          g.offset[axis] =
-              float((double(origin[ax]) + double(A) - double(brickOrigin[axis])) / atlasSize[ax]);
-          g.interior[axis] = float(origin[ax] + A);
-        }
-        g.level = float(s.level);
+        const auto at = a.slotCoordinates(d->slot);
+        g.slot = at[0] | at[1] << 10 | at[2] << 20;
+        g.levels = std::uint32_t(node.key.level) | std::uint32_t(s.level) << 5;
         const std::uint64_t mask =
             f.skipSubBlocks ? visibleSubBlocks(a, d->slot, cullTf, stats) : ~std::uint64_t{0};
         g.maskLo = std::uint32_t(mask);
@@ -781,6 +772,9 @@ struct FrameRenderer::Impl {
                        float(atlasSize[2]));
     glProgramUniform1f(program, uniform("uSubBlockEdge"), float(a.subBlocks.edge));
     glProgramUniform1i(program, uniform("uSubBlockCount"), GLint(a.subBlocks.perAxis));
+    glProgramUniform1i(program, uniform("uBrickEdge"), GLint(B));
+    glProgramUniform1i(program, uniform("uSlotEdge"), GLint(a.shape.edge));
+    glProgramUniform1i(program, uniform("uApron"), GLint(entry.store->layout().apron()));
     glProgramUniform1i(program, uniform("uSkipSubBlocks"), f.skipSubBlocks ? 1 : 0);
     glProgramUniform1i(program, uniform("uTfTableSize"), kTfTableSize);
     vec3("uLevel0Scale",

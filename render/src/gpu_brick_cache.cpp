@@ -350,8 +350,8 @@ void GpuBrickCache::Impl::allocateAtlas(Atlas& atlas, std::uint64_t budget) {
   }
   const std::uint64_t budgetSlots = budget / atlas.slotBytes;
   VS_CHECK_GE(budgetSlots, 1u);
-  const std::uint64_t perAxis =
-      std::max<std::uint64_t>(1, std::uint64_t(context.limits().max3dTextureSize) / edge);
+  const std::uint64_t perAxis = std::clamp<std::uint64_t>(
+      std::uint64_t(context.limits().max3dTextureSize) / edge, 1, detail::kMaxSlotsPerAxis);
   // The budget's grid, halved while the GL cannot hold it (the proxy says
   // so, or the allocation runs out of memory) down to one slot. A growing
   // atlas allocates one layer of it (growAtlas adds the others on demand).

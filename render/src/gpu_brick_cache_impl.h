@@ -43,6 +43,11 @@ struct TexelFormat {
   std::size_t uploadBytes;  // per texel sent by an upload
 };
 
+// Slots per atlas axis at most: the ray caster's node record packs a slot's
+// grid coordinates in 10 bits each (raycast.glsl, `Node`). (A 3D texture has
+// at most 16384 texels per axis, so only bricks under 14 texels reach it.)
+constexpr std::uint32_t kMaxSlotsPerAxis = 1024;
+
 // What decides whether two stores' bricks can share an atlas.
 struct AtlasShape {
   codec::VoxelType type = codec::VoxelType::kU8;
@@ -93,9 +98,13 @@ struct Atlas {
   }
   std::uint64_t bytes() const { return std::uint64_t(capacitySlots()) * slotBytes; }
   std::uint64_t allocatedBytes() const { return std::uint64_t(pageTable.slotCount()) * slotBytes; }
+  std::array<std::uint32_t, 3> slotCoordinates(std::uint32_t slot) const {
+    return {slot % slotGrid[0], slot / slotGrid[0] % slotGrid[1],
+            slot / (slotGrid[0] * slotGrid[1])};
+  }
   std::array<std::uint32_t, 3> slotOrigin(std::uint32_t slot) const {
-    return {slot % slotGrid[0] * shape.edge, slot / slotGrid[0] % slotGrid[1] * shape.edge,
-            slot / (slotGrid[0] * slotGrid[1]) * shape.edge};
+    const auto at = slotCoordinates(slot);
+    return {at[0] * shape.edge, at[1] * shape.edge, at[2] * shape.edge};
   }
   std::array<double, 3> texels() const {
     return {double(slotGrid[0] * shape.edge), double(slotGrid[1] * shape.edge),

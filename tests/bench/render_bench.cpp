@@ -331,7 +331,7 @@ void preintegrationTables() {
   for (const std::string& name : presets.names()) {
     const vr::SegmentIntegrator integrator(*presets.find(name));
     for (int size : {256, 1024})
-      for (double step : {0.5, 1.0, 2.0}) {
+      for (double step : {0.5, 0.75, 1.0, 2.0}) {
         if (size == 1024 && step != 1.0) continue;
         const auto t0 = Clock::now();
         const auto table = vr::PreintegrationTable::build(integrator, step, size);
@@ -541,8 +541,8 @@ static int run(int argc, char** argv) {
               addConfig(mri, fmt::format("full res, {:g} voxel step", step), all, 0, true, true))
         c->step = step;
     // Pre-integrated classification against post-classification at steps
-    // 0.5, 1 and 2 (issue 10's target: pre at 1 >= post at 0.5).
-    for (double step : {0.5, 1.0, 2.0}) {
+    // 0.5, 0.75, 1 and 2 (issue 10's target: pre at 1 >= post at 0.5).
+    for (double step : {0.5, 0.75, 1.0, 2.0}) {
       if (Config* c = addConfig(mri, fmt::format("full res, pre-int, {:g} voxel step", step), all,
                                 0, true, true))
         c->step = step, c->preintegration = true;

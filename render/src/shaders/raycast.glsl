@@ -123,16 +123,22 @@ layout(binding = 4) uniform sampler3D uGradients;  // pre-computed unit directio
 layout(binding = 5) uniform sampler2DArray uPreint;
 #endif
 
+// A node in four words; its box and atlas placement follow from a lookup cell
+// it covers (nodeBox, nodeAtlas). The traversal reads `levels` of every node
+// it meets, the rest only of a node it samples. (llvmpipe loads an SSBO word
+// per lane in a scalar loop: measured 1.02x faster than a 16-word record of
+// boxes and offsets, with the same images.)
 struct Node {
-  vec3 lo;        // world box
-  float level;    // level of the brick sampled (its step, scale and table); < 0: empty
-  vec3 hi;
-  uint maskLo;    // bit s (x fastest over the sub-blocks) set = something visible there
-  vec3 offset;    // world -> normalised atlas coordinate: p * uLevel0Scale * 2^-level + offset
+  uint levels;  // bits 0-4: the node's level (its box: the 2^level-aligned block
+                // of lookup cells around any it covers); bits 5-9: the level of
+                // the brick sampled (its step, scale and table), 31: empty
+  uint slot;    // the brick's atlas slot, x | y << 10 | z << 20 (slot grid coordinates)
+  uint maskLo;  // bit s (x fastest over the sub-blocks) set = something visible there
   uint maskHi;
-  vec3 interior;  // the slot's interior origin (atlas texels)
-  float unused;
 };
+uniform int uBrickEdge;  // interior voxels per brick axis
+uniform int uSlotEdge;   // atlas texels per slot axis (interior + aprons)
+uniform int uApron;      // apron texels per side
 layout(std430, binding = 0) readonly buffer NodeBuffer { Node nodes[]; };
 layout(std430, binding = 1) buffer CounterBuffer {
   uint samples;
@@ -187,9 +193,50 @@ float leap(float ts, float h, float te) {
   return ts < te ? ts + ceil((te - ts) / h) * h : ts;
 }
 
-// Whether sub-block `bit` of the node holds something visible.
-bool visibleIn(Node node, int bit) {
-  return (((bit < 32 ? node.maskLo : node.maskHi) >> uint(bit & 31)) & 1u) != 0u;
+const uint kEmptyLevel = 31u;
+
+// The level of the brick a node's `levels` word samples (-1: empty).
+float sampledLevel(uint levels) {
+  const uint s = (levels >> 5u) & 31u;
+  return s == kEmptyLevel ? -1.0 : float(s);
+}
+
+// The world box of the node covering lookup cell `cell`, from its `levels`.
+struct Box {
+  vec3 lo;
+  vec3 hi;
+};
+Box nodeBox(uint levels, ivec3 cell) {
+  const int level = int(levels & 31u);
+  const vec3 lo = uBoxLo + vec3((cell >> level) << level) * uCellSize;
+  return Box(lo, min(lo + uCellSize * float(1 << level), uBoxHi));
+}
+
+// Where a sampled node's brick lies in the atlas: the slot's interior origin
+// (texels) and the world -> normalised atlas offset (p * uLevel0Scale *
+// 2^-level + offset), from its slot word and a lookup cell it covers.
+struct Placement {
+  vec3 interior;
+  vec3 offset;
+};
+Placement nodeAtlas(uint slot, ivec3 cell, int level) {
+  const ivec3 slotAt = ivec3(uvec3(slot, slot >> 10u, slot >> 20u) & 1023u);
+  const vec3 interior = vec3(slotAt * uSlotEdge + uApron);
+  return Placement(interior, (interior - vec3((cell >> level) * uBrickEdge)) / uAtlasSize);
+}
+
+// Whether every sub-block of a node (its masks) holds something visible.
+bool allVisible(uvec2 mask) {
+  const int n = uSubBlockCount * uSubBlockCount * uSubBlockCount;
+  const uvec2 full = n >= 64 ? uvec2(~0u)
+                     : n >= 32 ? uvec2(~0u, (1u << uint(n - 32)) - 1u)
+                               : uvec2((1u << uint(n)) - 1u, 0u);
+  return mask == full;
+}
+
+// Whether sub-block `bit` of a node (its masks) holds something visible.
+bool visibleIn(uvec2 mask, int bit) {
+  return (((bit < 32 ? mask.x : mask.y) >> uint(bit & 31)) & 1u) != 0u;
 }
 
 // The sub-block of a node that the ray is in at tp (clamped to t1): its bit in
@@ -348,13 +395,13 @@ float groupSteps(float ts, float h, float tFull, int stride) {
 // run also ends where the stride changes, and `stride` is the run's
 // (nodeSteps: the node's strides; unused without).
 float visibleRun(inout float ts, inout int stride, float h, float t1, float tLimit, vec3 ot,
-                 vec3 dtx, vec3 invDtx, float invEdge, Node node, uvec4 nodeSteps) {
+                 vec3 dtx, vec3 invDtx, float invEdge, uvec2 mask, uvec4 nodeSteps) {
   float tEnd = -1e30;
   for (int k = 0; k < 4 * uSubBlockCount + 8; ++k) {
     const float tp = tEnd > -1e29 ? leap(ts, h, tEnd) : ts;
     if (!(tp < tLimit)) break;
     const SubBlockHit b = subBlockAt(tp, t1, tLimit, ot, dtx, invDtx, invEdge);
-    if (visibleIn(node, b.bit)) {
+    if (visibleIn(mask, b.bit)) {
 #if VS_ADAPTIVE
       const int s = strideOf(nodeSteps, b.bit);
       if (tEnd > -1e29 && s != stride) break;  // the run ends at the stride change
@@ -481,9 +528,10 @@ vec4 slice(vec3 o, vec3 d) {
   const ivec3 cell = clamp(ivec3(floor((p - uBoxLo) * uInvCellSize)), ivec3(0), uCellCount - 1);
   const int index = lookup[(cell.z * uCellCount.y + cell.y) * uCellCount.x + cell.x];
   if (index < 0) return vec4(0.0, 0.0, 0.0, 1.0);  // (the selection keeps every node the plane cuts)
-  const Node node = nodes[index];
-  if (node.level < 0.0) return vec4(0.0, 0.0, 0.0, 1.0);
-  const float v = voxelAt(p * (uLevel0Scale / exp2(node.level)) + node.offset);
+  const float level = sampledLevel(nodes[index].levels);
+  if (level < 0.0) return vec4(0.0, 0.0, 0.0, 1.0);
+  const vec3 offset = nodeAtlas(nodes[index].slot, cell, int(level)).offset;
+  const float v = voxelAt(p * (uLevel0Scale / exp2(level)) + offset);
 #if VS_NAN_VOXELS
   if (nonFinite(v)) return vec4(0.0, 0.0, 0.0, 1.0);
 #endif
@@ -551,8 +599,9 @@ vec4 castRay(vec2 pixel) {
   while (guard < maxIterations && t < t1 && gAcc.a < uErt) {
     // Culled cells and empty nodes are leapt in a loop of their own, up to
     // the next node to sample: they cost no pass of the sampling loops.
-    Node node;
     int nodeIndex = -1;
+    ivec3 nodeCell;  // the lookup cell where the ray met it
+    float level = -1.0;  // the level it samples
     float tNext = t1;
     for (; guard < maxIterations && t < t1; ++guard) {
       const vec3 p = o + d * (t + uEpsilon);
@@ -564,12 +613,15 @@ vec4 castRay(vec2 pixel) {
         tNext = exitT(o, d, invD, cellLo, cellLo + uCellSize);
         if (h > 0.0) ts = leap(ts, h, tNext);
       } else {
-        node = nodes[index];
+        const uint levels = nodes[index].levels;
         nodeIndex = index;
-        tNext = min(exitT(o, d, invD, node.lo.xyz, node.hi.xyz), t1);
+        nodeCell = cell;
+        level = sampledLevel(levels);
+        const Box box = nodeBox(levels, cell);
+        tNext = min(exitT(o, d, invD, box.lo, box.hi), t1);
         // (Re)base the grid at the end of the last interval for this node's
         // step (an empty node's is level 0's).
-        const float hn = uLevel0Step * exp2(max(node.level, 0.0));
+        const float hn = uLevel0Step * exp2(max(level, 0.0));
         if (h == 0.0) {
           // The grid starts at the volume entry (a ray whose whole path
           // through the volume is shorter than a step still gets its one,
@@ -579,7 +631,7 @@ vec4 castRay(vec2 pixel) {
           ts += 0.5 * (hn - h);
         }
         h = hn;
-        if (node.level >= 0.0) break;  // sampled below
+        if (level >= 0.0) break;  // sampled below
         ts = leap(ts, h, tNext);
       }
 #if VS_MODE == 2
@@ -593,20 +645,22 @@ vec4 castRay(vec2 pixel) {
     }
     if (!(guard < maxIterations && t < t1)) break;
     ++guard;
-    const float levelScale = exp2(node.level);
+    const float levelScale = exp2(level);
     // The last node also takes the sample whose interval the volume exit cuts
     // short (its midpoint lies past t1).
     const float tLimit = tNext >= t1 ? t1 + tail * h : tNext;
     if (ts < tLimit) {
-      const int tfBase = int(node.level) * uTfTableSize;
+      const int tfBase = int(level) * uTfTableSize;
+      const Placement place = nodeAtlas(nodes[nodeIndex].slot, nodeCell, int(level));
+      const uvec2 mask = uvec2(nodes[nodeIndex].maskLo, nodes[nodeIndex].maskHi);
       // The ray in normalised atlas coordinates of this node's slot.
       const vec3 scale = uLevel0Scale / levelScale;
-      const vec3 oa = o * scale + node.offset;
+      const vec3 oa = o * scale + place.offset;
       const vec3 da = d * scale;
       const vec3 texelWorld = scale * uAtlasSize;
       // ... and in atlas texels, relative to the slot's interior origin, for
       // the sub-block walk.
-      const vec3 ot = oa * uAtlasSize - node.interior;
+      const vec3 ot = oa * uAtlasSize - place.interior;
       const vec3 dtx = d * texelWorld;
       const vec3 invDtx = mix(1.0 / dtx, vec3(0.0), equal(dtx, vec3(0.0)));
       const float invEdge = 1.0 / uSubBlockEdge;
@@ -615,7 +669,8 @@ vec4 castRay(vec2 pixel) {
       const bool walkSubBlocks = true;  // the strides are per sub-block
 #else
       const uvec4 nodeSteps = uvec4(0u);
-      const bool walkSubBlocks = uSkipSubBlocks;
+      // (A node whose sub-blocks are all visible is one run.)
+      const bool walkSubBlocks = uSkipSubBlocks && !allVisible(mask);
 #endif
       // Sub-blocks along the segment: invisible ones are leapt (their
       // samples would all classify to zero opacity), the rest sampled: each
@@ -629,7 +684,7 @@ vec4 castRay(vec2 pixel) {
         float tEnd = tLimit;
         int stride = 1;  // grid steps per sample in this run (adaptive)
         if (walkSubBlocks) {
-          tEnd = visibleRun(ts, stride, h, t1, tLimit, ot, dtx, invDtx, invEdge, node, nodeSteps);
+          tEnd = visibleRun(ts, stride, h, t1, tLimit, ot, dtx, invDtx, invEdge, mask, nodeSteps);
           if (tEnd <= -1e29) continue;  // nothing visible before tLimit
         }
 #if VS_MODE == 2
