@@ -253,5 +253,34 @@ TEST(HardCases, TransparentTfUploadsNothingAndOpaqueTfStopsAtOnce) {
   expectNoGlErrors();
 }
 
+// Early ray termination completes the ray: the transmittance left when the
+// opacity passes the threshold takes the colour of the sample that passed it.
+// Through a homogeneous volume that is the reference's colour exactly, where
+// dropping it would leave the pixel 1 - ERT short (here 0.1: 20 dB).
+TEST(HardCases, EarlyRayTerminationCompletesTheRayWithItsLastSample) {
+  TestDir dir;
+  const brickstore::Dims d{32, 32, 32};
+  const auto store =
+      buildStore(dir, "uniform", d, std::vector<std::uint8_t>(d.voxelCount(), 200), 8);
+  // Orthographic along z through the whole depth: every ray crosses 32
+  // voxels, to an opacity of 1 - 0.7^32 in the reference.
+  Camera camera;
+  camera.projection = Projection::kOrthographic;
+  camera.target = {16, 16, 16};
+  camera.eye = {16, 16, 80};
+  camera.orthoHeight = 24;
+  const TransferFunction tf =
+      TransferFunction::fromPoints({{0.0, {1.0, 0.5, 0.25, 0.3}}, {1.0, {1.0, 0.5, 0.25, 0.3}}});
+  RenderSettings s = fullResolution();
+  s.ertThreshold = 0.9;
+  const Comparison c = compare(store, camera, tf, s);
+  std::printf("  ERT 0.9 through a uniform volume: %s, %.2f samples per ray\n",
+              c.diff.toString().c_str(), c.gpu.stats.samplesPerRay);
+  EXPECT_LE(c.gpu.stats.samplesPerRay, 16.0);  // terminated: 32 voxels are 64 steps
+  EXPECT_GT(c.diff.psnr, 60.0);
+  EXPECT_LT(c.diff.maxError, 1e-3);
+  expectNoGlErrors();
+}
+
 }  // namespace
 }  // namespace volstream::render

@@ -44,7 +44,9 @@
 // a' = 1 - (1 - a)^(h / dx0), is baked into one classification table per
 // level (tfTable: premultiplied colour and corrected opacity): no pow per
 // sample. Front-to-back compositing (eq. 5.1) with early ray termination
-// (ch. 50.3).
+// (ch. 50.3), completed: the transmittance left when the opacity passes uErt
+// takes the colour of the sample that passed it, an estimate of the unsampled
+// rest of the ray instead of nothing (render/README.md, "cast").
 //
 // Pre-integration (VS_PREINTEGRATION, ch. 22): a sample composites the
 // segment from the previous sample to it, looked up by (s_front, s_back) in
@@ -323,6 +325,7 @@ vec4 correctOpacity(vec4 c, float fraction, int correction) {
 
 // Per-ray state (invocation-private).
 vec4 gAcc;    // premultiplied colour and opacity so far
+vec4 gLast;   // the last sample's premultiplied colour and opacity
 uint gCount;  // samples taken
 // The ray's last sample, which the volume exit cuts short: takeSample's
 // arguments, taken after the traversal (fraction > 0: pending).
@@ -502,11 +505,12 @@ bool takeSample(vec3 qa, float tq, float fraction, int tfBase, vec3 texelWorld, 
 #else
     const vec2 l = lighting(gradient(qa, texelWorld), d);
 #endif
-    gAcc.rgb += (1.0 - gAcc.a) * (c.rgb * l.x + vec3(l.y * c.a));
-    gAcc.a += (1.0 - gAcc.a) * c.a;
+    gLast = vec4(c.rgb * l.x + vec3(l.y * c.a), c.a);
+    gAcc += (1.0 - gAcc.a) * gLast;
   }
 #else
   gAcc += (1.0 - gAcc.a) * c;
+  gLast = c;
 #endif
   return gAcc.a >= uErt;
 #endif
@@ -562,6 +566,7 @@ vec4 castRay(vec2 pixel) {
   const float t1 = exitT(o, d, invD, uBoxLo, uBoxHi);
   const float t0 = max(entryT(o, d, invD, uBoxLo, uBoxHi), 0.0);
   gAcc = vec4(0.0);
+  gLast = vec4(0.0);
   gExit.fraction = 0.0;
   if (parallelMiss || !(t1 > t0)) return gAcc;
   atomicAdd(rays, 1u);
@@ -813,6 +818,12 @@ vec4 castRay(vec2 pixel) {
     takeSample(gExit.oa + gExit.da * gExit.t, gExit.t, gExit.fraction, gExit.tfBase,
                gExit.texelWorld, gExit.oa, gExit.da, d, kPartial);
   atomicAdd(samples, gCount);
+#if VS_MODE == 0
+  // Early ray termination's completion: the rest of the ray as opaque as
+  // needed and of the last sample's colour.
+  if (gAcc.a >= uErt && gLast.a > 0.0)
+    gAcc = vec4(gAcc.rgb + (1.0 - gAcc.a) * gLast.rgb / gLast.a, 1.0);
+#endif
 #if VS_MODE == 1
   if (gSampled) {
     const vec4 c = classify(gMaxS);
