@@ -360,7 +360,8 @@ Command addRenderCommand(CLI::App& app) {
   cmd->add_option("--step", args->step,
                   "Ray step as a fraction of the sampled level's voxel (default 0.5)");
   cmd->add_option("--ert", args->ert,
-                  "Early ray termination opacity (default 0.998, below one 8-bit step; 1 = off)");
+                  "Early ray termination opacity (default 0.998; the rest of the ray then takes "
+                  "the colour of its last sample; 1 = off)");
   cmd->add_flag("--no-ess", args->noEss, "Disable empty-space culling and skipping");
   cmd->add_flag("--reference", args->reference,
                 "Also render the CPU reference and print PSNR / max error");
