@@ -627,7 +627,7 @@ struct FrameRenderer::Impl {
         g.slot = at[0] | at[1] << 10 | at[2] << 20;
         g.levels = std::uint32_t(node.key.level) | std::uint32_t(s.level) << 5;
         const std::uint64_t mask =
-            f.skipSubBlocks ? visibleSubBlocks(a, d->slot, cullTf, stats) : ~std::uint64_t{0};
+            f.skipSubBlocks ? visibleSubBlocks(a, d->slot, cullTf, stats) : a.subBlocks.all();
         g.maskLo = std::uint32_t(mask);
         g.maskHi = std::uint32_t(mask >> 32);
         if (f.adaptive) {
@@ -772,6 +772,8 @@ struct FrameRenderer::Impl {
                        float(atlasSize[2]));
     glProgramUniform1f(program, uniform("uSubBlockEdge"), float(a.subBlocks.edge));
     glProgramUniform1i(program, uniform("uSubBlockCount"), GLint(a.subBlocks.perAxis));
+    glProgramUniform2ui(program, uniform("uAllSubBlocks"), GLuint(a.subBlocks.all()),
+                        GLuint(a.subBlocks.all() >> 32));
     glProgramUniform1i(program, uniform("uBrickEdge"), GLint(B));
     glProgramUniform1i(program, uniform("uSlotEdge"), GLint(a.shape.edge));
     glProgramUniform1i(program, uniform("uApron"), GLint(entry.store->layout().apron()));

@@ -101,6 +101,7 @@ uniform vec3 uLevel0Scale;    // world -> normalised atlas scale of a level-0 br
 uniform float uLevel0Step;    // the ray step h at level 0 (world)
 uniform float uSubBlockEdge;  // sub-block edge, in texels of the sampled level
 uniform int uSubBlockCount;   // sub-blocks per brick axis
+uniform uvec2 uAllSubBlocks;  // the mask with every sub-block set (SubBlockGrid::all)
 uniform bool uSkipSubBlocks;  // leap sub-blocks whose range is invisible
 uniform float uIso;           // iso mode: the iso value, normalised tf position
 uniform vec4 uIsoColour;      // iso mode: the surface colour (tf at the iso value)
@@ -225,15 +226,6 @@ Placement nodeAtlas(uint slot, ivec3 cell, int level) {
   const ivec3 slotAt = ivec3(uvec3(slot, slot >> 10u, slot >> 20u) & 1023u);
   const vec3 interior = vec3(slotAt * uSlotEdge + uApron);
   return Placement(interior, (interior - vec3((cell >> level) * uBrickEdge)) / uAtlasSize);
-}
-
-// Whether every sub-block of a node (its masks) holds something visible.
-bool allVisible(uvec2 mask) {
-  const int n = uSubBlockCount * uSubBlockCount * uSubBlockCount;
-  const uvec2 full = n >= 64 ? uvec2(~0u)
-                     : n >= 32 ? uvec2(~0u, (1u << uint(n - 32)) - 1u)
-                               : uvec2((1u << uint(n)) - 1u, 0u);
-  return mask == full;
 }
 
 // Whether sub-block `bit` of a node (its masks) holds something visible.
@@ -675,7 +667,7 @@ vec4 castRay(vec2 pixel) {
 #else
       const uvec4 nodeSteps = uvec4(0u);
       // (A node whose sub-blocks are all visible is one run.)
-      const bool walkSubBlocks = uSkipSubBlocks && !allVisible(mask);
+      const bool walkSubBlocks = uSkipSubBlocks && mask != uAllSubBlocks;
 #endif
       // Sub-blocks along the segment: invisible ones are leapt (their
       // samples would all classify to zero opacity), the rest sampled: each

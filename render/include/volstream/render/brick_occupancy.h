@@ -24,6 +24,10 @@ struct SubBlockGrid {
   std::uint32_t edge = 1;
   std::uint32_t perAxis = 1;
   std::uint32_t count() const { return perAxis * perAxis * perAxis; }
+  /// The visibility mask with every sub-block set.
+  std::uint64_t all() const {
+    return count() >= 64 ? ~std::uint64_t{0} : (std::uint64_t{1} << count()) - 1;
+  }
 };
 
 /// 4^3 sub-blocks of B/4 voxels when B is a multiple of 4 (and >= 8), else 2^3
